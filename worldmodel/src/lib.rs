@@ -1,15 +1,39 @@
 //! # worldmodel
 //!
-//! The paper's contribution: an application states *logical* relations between coordinate
-//! frames and the *meaning* of sensor data (observations); estimators derive the geometry.
-//! No simulator, no viewer: this crate is usable on a real robot.
+//! The paper's contribution ("Consistent World Models for Cooperating Robots"): an
+//! application states *logical* relations between coordinate frames (Static Connections,
+//! Dynamic Connections with motion models, Placements) and the *meaning* of sensor data
+//! (Observations); each system's estimator derives the geometry by itself and follows
+//! topology changes. No simulator, no viewer: usable on a real robot.
+//!
+//! Conventions: a pose `a_from_b` maps coordinates in `b` to coordinates in `a`; SI units,
+//! radians, right-handed, z up (REP 103). The paper's Origin / Start Position / youBot play
+//! the REP 105 roles map / odom / base_link.
 #![deny(missing_docs)]
 
+mod error;
+mod estimator;
+mod file;
 mod math;
+mod model;
+mod motion;
+mod observation;
+mod relation;
 mod sample;
+mod view;
 
+pub use error::{Error, Result};
+pub use estimator::{
+    CycleEstimator, EstimateId, EstimateInfo, Estimator, Explanation, Step, Unresolved,
+};
+pub use file::{load_model_file, parse_model};
 pub use math::{
     QUATERNION_NORM_TOLERANCE, Pose, Twist, planar_pose, pose_is_finite, try_rotation_from_xyzw,
     yaw_of,
 };
+pub use model::{Change, Model};
+pub use motion::MotionModel;
+pub use observation::{Observation, ObservationId, ObservationKind};
+pub use relation::{FrameId, LogicalRelation, PlacementDof, RelationId, RelationKind};
 pub use sample::{Measurement, Sample};
+pub use view::{World, WorldView};

@@ -1,0 +1,85 @@
+//! Shortest paths between frames over a view's edges (bidirectional breadth-first search).
+
+use std::collections::HashMap;
+
+use super::Step;
+use crate::FrameId;
+
+/// One edge as seen from a frame: the step, the frame at its other end, and whether
+/// following it from this frame goes along its direction (`from → to`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Hop {
+    pub step: Step,
+    pub other: FrameId,
+    pub forward: bool,
+}
+
+/// The fewest-hop path `a → b`, as `(step, forward)` pairs, over the edges `neighbours`
+/// lists. Stops as soon as either side runs out of frames, so a search from a frame in a
+/// small component costs only that component.
+pub(crate) fn shortest_path(
+    a: FrameId,
+    b: FrameId,
+    mut neighbours: impl FnMut(FrameId, &mut Vec<Hop>),
+) -> Option<Vec<(Step, bool)>> {
+    if a == b {
+        return Some(Vec::new());
+    }
+    // For each visited frame: the hop that reached it, as seen from the frame it came from.
+    let mut from_a: HashMap<FrameId, Option<(FrameId, Hop)>> = HashMap::from([(a, None)]);
+    let mut from_b: HashMap<FrameId, Option<(FrameId, Hop)>> = HashMap::from([(b, None)]);
+    let mut frontier_a = vec![a];
+    let mut frontier_b = vec![b];
+    let mut hops = Vec::new();
+    while !frontier_a.is_empty() && !frontier_b.is_empty() {
+        let expand_a = frontier_a.len() <= frontier_b.len();
+        let (frontier, seen, other_seen) = if expand_a {
+            (&mut frontier_a, &mut from_a, &from_b)
+        } else {
+            (&mut frontier_b, &mut from_b, &from_a)
+        };
+        let mut next = Vec::new();
+        let mut meet = None;
+        'level: for &frame in frontier.iter() {
+            hops.clear();
+            neighbours(frame, &mut hops);
+            for hop in &hops {
+                if seen.contains_key(&hop.other) {
+                    continue;
+                }
+                seen.insert(hop.other, Some((frame, *hop)));
+                if other_seen.contains_key(&hop.other) {
+                    meet = Some(hop.other);
+                    break 'level;
+                }
+                next.push(hop.other);
+            }
+        }
+        if let Some(middle) = meet {
+            return Some(join(middle, &from_a, &from_b));
+        }
+        *frontier = next;
+    }
+    None
+}
+
+fn join(
+    middle: FrameId,
+    from_a: &HashMap<FrameId, Option<(FrameId, Hop)>>,
+    from_b: &HashMap<FrameId, Option<(FrameId, Hop)>>,
+) -> Vec<(Step, bool)> {
+    let mut first = Vec::new();
+    let mut cur = middle;
+    while let Some(Some((prev, hop))) = from_a.get(&cur) {
+        first.push((hop.step, hop.forward));
+        cur = *prev;
+    }
+    first.reverse();
+    let mut cur = middle;
+    while let Some(Some((prev, hop))) = from_b.get(&cur) {
+        // The hop went prev → cur on b's side; a's path goes cur → prev: reversed.
+        first.push((hop.step, !hop.forward));
+        cur = *prev;
+    }
+    first
+}

@@ -1,0 +1,245 @@
+//! Model files: the logical model, observations and systems in TOML (the `[model]` table).
+//!
+//! ```toml
+//! [model]
+//! systems = ["youbot"]
+//! frames = ["Origin", "Tracking Origin"]
+//!
+//! [[model.relations]]
+//! kind = "static"                   # static | dynamic | placement
+//! from = "Origin"
+//! to = "Tracking Origin"
+//! transform = { translation = [-1.0, -1.0, 0.0], rpy = [0.0, 0.0, 0.0] }
+//! # dynamic: motion = "omni_base" | "revolute" | "prismatic", origin = {..}, axis = [0, 0, 1]
+//! # placement: dof = "planar" | "full", prior = {..} (optional)
+//!
+//! [[model.observations]]
+//! sensor = "vicon_a"                # one observation per sensor id
+//! kind = "pose"                     # pose | position | distance | yaw | orientation | height | state
+//! from = "Tracking Origin"
+//! to = "Marker"
+//! noise = [0.0005, 0.0005, 0.0005, 0.001, 0.001, 0.001]  # std devs, SI units
+//! systems = ["youbot"]              # systems that receive the data
+//! ```
+//! Other top-level tables (a scenario's `[sim]`, `[application]`) are ignored. Errors name
+//! the file, line and column and the key at fault.
+
+use std::ops::Range;
+use std::path::Path;
+
+use nalgebra::{Translation3, Unit, UnitQuaternion, Vector3};
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::{
+    Error, MotionModel, Model, ObservationKind, PlacementDof, Pose, QUATERNION_NORM_TOLERANCE,
+    RelationKind, Result,
+};
+
+#[derive(Deserialize)]
+struct Document {
+    model: ModelSpec,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModelSpec {
+    #[serde(default)]
+    systems: Vec<Spanned<String>>,
+    frames: Vec<Spanned<String>>,
+    #[serde(default)]
+    relations: Vec<Spanned<RelationSpec>>,
+    #[serde(default)]
+    observations: Vec<Spanned<ObservationSpec>>,
+}
+
+/// A pose in a model file: translation in metres and either roll-pitch-yaw (radians, applied
+/// as yaw·pitch·roll) or a quaternion `[x, y, z, w]`.
+#[derive(Deserialize, Clone, Copy)]
+#[serde(deny_unknown_fields)]
+struct PoseSpec {
+    #[serde(default)]
+    translation: [f64; 3],
+    rpy: Option<[f64; 3]>,
+    quaternion: Option<[f64; 4]>,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "snake_case")]
+enum KindSpec {
+    Static,
+    Dynamic,
+    Placement,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq)]
+#[serde(rename_all = "snake_case")]
+enum MotionSpec {
+    OmniBase,
+    Revolute,
+    Prismatic,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RelationSpec {
+    kind: KindSpec,
+    from: String,
+    to: String,
+    transform: Option<PoseSpec>,
+    motion: Option<MotionSpec>,
+    origin: Option<PoseSpec>,
+    axis: Option<[f64; 3]>,
+    dof: Option<PlacementDof>,
+    prior: Option<PoseSpec>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ObservationSpec {
+    sensor: String,
+    kind: ObservationKind,
+    from: String,
+    to: String,
+    noise: Vec<f64>,
+    systems: Vec<String>,
+}
+
+/// Line and column (1-based) of a byte offset.
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map_or(before.len(), |nl| before.len() - nl - 1) + 1;
+    (line, column)
+}
+
+fn at(text: &str, file: &str, span: Range<usize>, message: String) -> Error {
+    let (line, column) = line_column(text, span.start);
+    Error::ModelFile { file: file.to_string(), line, column, message }
+}
+
+fn pose_of(spec: &PoseSpec, key: &str) -> std::result::Result<Pose, String> {
+    let rotation = match (spec.rpy, spec.quaternion) {
+        (Some(_), Some(_)) => return Err(format!("`{key}`: give either `rpy` or `quaternion`")),
+        (Some([r, p, y]), None) => UnitQuaternion::from_euler_angles(r, p, y),
+        (None, Some(q)) => {
+            let raw = nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]);
+            if (raw.norm() - 1.0).abs() > QUATERNION_NORM_TOLERANCE || !raw.norm().is_finite() {
+                return Err(format!(
+                    "`{key}.quaternion` is not normalized (|q| = {}, tolerance {QUATERNION_NORM_TOLERANCE})",
+                    raw.norm()
+                ));
+            }
+            UnitQuaternion::new_normalize(raw)
+        }
+        (None, None) => UnitQuaternion::identity(),
+    };
+    let t = spec.translation;
+    if t.iter().any(|v| !v.is_finite()) || spec.rpy.is_some_and(|r| r.iter().any(|v| !v.is_finite())) {
+        return Err(format!("`{key}` has a non-finite value"));
+    }
+    Ok(Pose::from_parts(Translation3::new(t[0], t[1], t[2]), rotation))
+}
+
+fn relation_kind(spec: &RelationSpec) -> std::result::Result<RelationKind, String> {
+    let need = |v: Option<PoseSpec>, key: &str| v.ok_or_else(|| format!("missing key `{key}`"));
+    Ok(match spec.kind {
+        KindSpec::Static => {
+            RelationKind::Static { transform: pose_of(&need(spec.transform, "transform")?, "transform")? }
+        }
+        KindSpec::Placement => RelationKind::Placement {
+            dof: spec.dof.unwrap_or(PlacementDof::Full),
+            prior: spec.prior.map(|p| pose_of(&p, "prior")).transpose()?,
+        },
+        KindSpec::Dynamic => {
+            let motion = spec.motion.ok_or("missing key `motion`")?;
+            let joint = || -> std::result::Result<(Pose, Unit<Vector3<f64>>), String> {
+                let origin = spec.origin.map(|o| pose_of(&o, "origin")).transpose()?.unwrap_or_else(Pose::identity);
+                let [x, y, z] = spec.axis.ok_or("missing key `axis`")?;
+                let axis = Vector3::new(x, y, z);
+                if !(axis.norm() > 1e-9) || !axis.norm().is_finite() {
+                    return Err("`axis` must be a finite non-zero vector".to_string());
+                }
+                Ok((origin, Unit::new_normalize(axis)))
+            };
+            RelationKind::Dynamic {
+                motion: match motion {
+                    MotionSpec::OmniBase => MotionModel::OmniBase,
+                    MotionSpec::Revolute => {
+                        let (origin, axis) = joint()?;
+                        MotionModel::Revolute { origin, axis }
+                    }
+                    MotionSpec::Prismatic => {
+                        let (origin, axis) = joint()?;
+                        MotionModel::Prismatic { origin, axis }
+                    }
+                },
+            }
+        }
+    })
+}
+
+/// Parses the `[model]` table of a TOML document into a [`Model`]. `file` names the file in
+/// errors ([`Error::ModelFile`] with line and column).
+///
+/// # Example
+/// ```
+/// let text = r#"
+/// [model]
+/// frames = ["Origin", "Baton"]
+/// [[model.relations]]
+/// kind = "placement"
+/// from = "Origin"
+/// to = "Nowhere"
+/// "#;
+/// let err = worldmodel::parse_model(text, "world.toml").unwrap_err();
+/// assert_eq!(err.to_string(), "world.toml:5:1: relation `Origin` -> `Nowhere`: unknown frame `Nowhere`");
+/// ```
+pub fn parse_model(text: &str, file: &str) -> Result<Model> {
+    let document: Document = toml::from_str(text).map_err(|e| {
+        let span = e.span().unwrap_or(0..0);
+        at(text, file, span, e.message().trim().to_string())
+    })?;
+    let spec = document.model;
+    let mut model = Model::new();
+    for system in &spec.systems {
+        model
+            .add_system(system.get_ref())
+            .map_err(|e| at(text, file, system.span(), format!("systems: {e}")))?;
+    }
+    for frame in &spec.frames {
+        model
+            .add_frame(frame.get_ref())
+            .map_err(|e| at(text, file, frame.span(), format!("frames: {e}")))?;
+    }
+    for relation in &spec.relations {
+        let span = relation.span();
+        let r = relation.get_ref();
+        let name = format!("relation `{}` -> `{}`", r.from, r.to);
+        let kind = relation_kind(r).map_err(|m| at(text, file, span.clone(), format!("{name}: {m}")))?;
+        model
+            .add_relation(&r.from, &r.to, kind)
+            .map_err(|e| at(text, file, span.clone(), format!("{name}: {e}")))?;
+    }
+    for observation in &spec.observations {
+        let span = observation.span();
+        let o = observation.get_ref();
+        let systems: Vec<&str> = o.systems.iter().map(String::as_str).collect();
+        model
+            .observe(&o.sensor, o.kind, &o.from, &o.to, o.noise.clone(), &systems)
+            .map_err(|e| at(text, file, span.clone(), format!("observation `{}`: {e}", o.sensor)))?;
+    }
+    Ok(model)
+}
+
+/// Reads and parses a model file; see [`parse_model`].
+pub fn load_model_file(path: &Path) -> Result<Model> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| Error::ModelFile {
+        file: file.clone(),
+        line: 0,
+        column: 0,
+        message: e.to_string(),
+    })?;
+    parse_model(&text, &file)
+}

@@ -1,0 +1,203 @@
+//! World views and the world: one common logical model, one view per system.
+
+use crate::estimator::{EstimateInfo, Estimator, Explanation};
+use crate::{
+    Change, CycleEstimator, Error, FrameId, Model, Observation, Pose, RelationId, RelationKind,
+    Result, Sample, Twist,
+};
+
+/// One system's knowledge: the common logical model, the observations whose sensor data the
+/// system has, and the Estimated Positions its estimator derived.
+#[derive(Debug)]
+pub struct WorldView {
+    system: String,
+    estimator: Box<dyn Estimator>,
+}
+
+impl WorldView {
+    /// The system whose view this is.
+    pub fn system(&self) -> &str {
+        &self.system
+    }
+
+    /// The pose `from_from_to` at the latest data, following geometric relations in either
+    /// direction.
+    pub fn pose(&self, model: &Model, from: FrameId, to: FrameId) -> Result<Pose> {
+        Ok(self.estimator.pose_and_twist(model, from, to)?.0)
+    }
+
+    /// The pose `from_from_to` and the twist of `to` relative to `from` (in `from`).
+    pub fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)> {
+        self.estimator.pose_and_twist(model, from, to)
+    }
+
+    /// The Estimated Positions of this view.
+    pub fn estimates(&self, model: &Model) -> Vec<EstimateInfo> {
+        self.estimator.estimates(model)
+    }
+
+    /// Every estimate with its cycle; every unresolved relation with the reason.
+    pub fn explain(&self, model: &Model) -> Explanation {
+        self.estimator.explain(model)
+    }
+}
+
+/// The application's world: the common logical model and every system's view of it.
+///
+/// Every change goes through here: it is checked and applied to the model, then each view's
+/// estimator reacts by itself. A failed call changes nothing.
+///
+/// # Example
+/// ```
+/// use worldmodel::{World, RelationKind, PlacementDof, ObservationKind, Pose, Sample, Measurement};
+/// let mut world = World::new();
+/// world.add_system("robot")?;
+/// for f in ["Origin", "Sensor", "Baton"] { world.add_frame(f)?; }
+/// world.add_relation("Origin", "Sensor", RelationKind::Static { transform: Pose::translation(1.0, 0.0, 0.0) })?;
+/// world.add_relation("Origin", "Baton", RelationKind::Placement { dof: PlacementDof::Full, prior: None })?;
+/// world.observe("laser", ObservationKind::Position, "Sensor", "Baton", vec![0.01; 3], &["robot"])?;
+/// world.push_sample("robot", Sample::new(0.0, "laser", Measurement::Position([0.5, 0.0, 0.0].into())))?;
+/// let origin_from_baton = world.pose("robot", "Origin", "Baton")?;
+/// assert!((origin_from_baton.translation.vector.x - 1.5).abs() < 1e-12);
+/// # Ok::<(), worldmodel::Error>(())
+/// ```
+#[derive(Debug, Default)]
+pub struct World {
+    model: Model,
+    views: Vec<WorldView>,
+}
+
+impl World {
+    /// An empty world.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A world over a complete model, one view per system, each derived once.
+    pub fn from_model(model: Model) -> Self {
+        let views = model
+            .systems()
+            .iter()
+            .map(|s| WorldView { system: s.clone(), estimator: Box::new(CycleEstimator::new(&model, s)) })
+            .collect();
+        Self { model, views }
+    }
+
+    /// The common logical model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The views, one per system.
+    pub fn views(&self) -> &[WorldView] {
+        &self.views
+    }
+
+    /// The view of a system.
+    pub fn view(&self, system: &str) -> Result<&WorldView> {
+        self.views
+            .iter()
+            .find(|v| v.system == system)
+            .ok_or_else(|| Error::UnknownSystem { system: system.to_string() })
+    }
+
+    fn view_index(&self, system: &str) -> Result<usize> {
+        self.views
+            .iter()
+            .position(|v| v.system == system)
+            .ok_or_else(|| Error::UnknownSystem { system: system.to_string() })
+    }
+
+    fn broadcast(&mut self, change: &Change) {
+        for view in &mut self.views {
+            view.estimator.on_change(&self.model, change);
+        }
+    }
+
+    /// Adds a system and its view (with the cycle estimator).
+    pub fn add_system(&mut self, system: &str) -> Result<()> {
+        self.model.add_system(system)?;
+        let estimator = Box::new(CycleEstimator::new(&self.model, system));
+        self.views.push(WorldView { system: system.to_string(), estimator });
+        Ok(())
+    }
+
+    /// Adds a frame.
+    pub fn add_frame(&mut self, name: &str) -> Result<FrameId> {
+        let (id, change) = self.model.add_frame(name)?;
+        self.broadcast(&change);
+        Ok(id)
+    }
+
+    /// Adds a logical relation; every view re-derives what it affects.
+    pub fn add_relation(&mut self, from: &str, to: &str, kind: RelationKind) -> Result<RelationId> {
+        let (id, change) = self.model.add_relation(from, to, kind)?;
+        self.broadcast(&change);
+        Ok(id)
+    }
+
+    /// Removes the logical relation between two frames; estimates that used it go.
+    pub fn remove_relation(&mut self, from: &str, to: &str) -> Result<()> {
+        let change = self.model.remove_relation(from, to)?;
+        self.broadcast(&change);
+        Ok(())
+    }
+
+    /// Adds an observation.
+    pub fn add_observation(&mut self, observation: Observation) -> Result<()> {
+        let (_, change) = self.model.add_observation(observation)?;
+        self.broadcast(&change);
+        Ok(())
+    }
+
+    /// Adds an observation from frame names; see [`Model::observe`].
+    pub fn observe(
+        &mut self,
+        sensor: &str,
+        kind: crate::ObservationKind,
+        from: &str,
+        to: &str,
+        noise_std: Vec<f64>,
+        systems: &[&str],
+    ) -> Result<()> {
+        let (_, change) = self.model.observe(sensor, kind, from, to, noise_std, systems)?;
+        self.broadcast(&change);
+        Ok(())
+    }
+
+    /// Removes the observation of a sensor.
+    pub fn remove_observation(&mut self, sensor: &str) -> Result<()> {
+        let change = self.model.remove_observation(sensor)?;
+        self.broadcast(&change);
+        Ok(())
+    }
+
+    /// Delivers a sample to `system`'s view. It must be a sensor of that view, of the
+    /// observation's kind, finite, and newer than the latest of its sensor.
+    pub fn push_sample(&mut self, system: &str, sample: Sample) -> Result<()> {
+        let index = self.view_index(system)?;
+        let id = crate::estimator::validate_sample(&self.model, &sample)?;
+        let in_view = self.model.observation(id).is_some_and(|o| o.systems.iter().any(|s| s == system));
+        if !in_view {
+            return Err(Error::SensorNotInView { sensor: sample.sensor.clone(), system: system.to_string() });
+        }
+        self.views[index].estimator.on_sample(&self.model, &sample)
+    }
+
+    /// The pose `from_from_to` in `system`'s view, frames by name.
+    pub fn pose(&self, system: &str, from: &str, to: &str) -> Result<Pose> {
+        let (a, b) = (self.model.frame(from)?, self.model.frame(to)?);
+        self.view(system)?.pose(&self.model, a, b)
+    }
+
+    /// The pose and twist in `system`'s view, frames by name.
+    pub fn pose_and_twist(&self, system: &str, from: &str, to: &str) -> Result<(Pose, Twist)> {
+        let (a, b) = (self.model.frame(from)?, self.model.frame(to)?);
+        self.view(system)?.pose_and_twist(&self.model, a, b)
+    }
+
+    /// The explanation of `system`'s view.
+    pub fn explain(&self, system: &str) -> Result<Explanation> {
+        Ok(self.view(system)?.explain(&self.model))
+    }
+}
