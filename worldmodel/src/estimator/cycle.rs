@@ -428,6 +428,10 @@ impl CycleEstimator {
             .ok_or_else(|| Error::UnknownRelation { from: format!("estimate #{}", id.0), to: String::new() })?;
         let (pose, twist) = self.compose(model, &e.gseq)?;
         match e.project_onto.and_then(|rid| model.relation(rid)) {
+            // Placements are constant until moved: their estimate has no velocity.
+            Some(r) if matches!(r.kind, RelationKind::Placement { .. }) => {
+                Ok((r.project(&pose), Twist::zero()))
+            }
             Some(r) => Ok((r.project(&pose), twist)),
             None => Ok((pose, twist)),
         }
