@@ -295,3 +295,321 @@ mod grasp_and_handover {
         assert_pose(&world.pose("youbot", "Origin", "Baton").unwrap(), 2.0, 3.3, 0.1, FRAC_PI_2);
     }
 }
+
+mod bad_input {
+    use super::*;
+
+    /// Everything observable about the world, to check that a failed call changed nothing.
+    fn fingerprint(world: &World) -> String {
+        let mut out = String::new();
+        for (_, r) in world.model().relations() {
+            out.push_str(&format!("{:?}\n", r));
+        }
+        for (_, o) in world.model().observations() {
+            out.push_str(&format!("{:?}\n", o));
+        }
+        for system in world.model().systems() {
+            out.push_str(&world.explain(system).unwrap().to_string());
+            for a in ["Origin", "youBot", "Baton"] {
+                for b in ["Start Position", "Sensor"] {
+                    out.push_str(&format!("{:?}\n", world.pose(system, a, b)));
+                }
+            }
+        }
+        out
+    }
+
+    fn check(world: &mut World, call: impl FnOnce(&mut World) -> Result<(), Error>, expect: impl Fn(&Error) -> bool) {
+        let before = fingerprint(world);
+        let err = call(world).expect_err("must fail");
+        assert!(expect(&err), "unexpected error: {err}");
+        assert_eq!(before, fingerprint(world), "model changed by a failed call ({err})");
+    }
+
+    fn world_with_samples() -> World {
+        let mut world = youbot_world();
+        feed_paper_samples(&mut world, 0.0);
+        world
+    }
+
+    #[test]
+    fn unknown_frame_is_named() {
+        let mut w = world_with_samples();
+        check(&mut w, |w| w.add_relation("Origin", "Nowhere", full()).map(|_| ()), |e| {
+            matches!(e, Error::UnknownFrame { frame } if frame == "Nowhere")
+        });
+    }
+
+    #[test]
+    fn relation_to_itself_is_refused() {
+        let mut w = world_with_samples();
+        check(&mut w, |w| w.add_relation("Baton", "Baton", full()).map(|_| ()), |e| {
+            matches!(e, Error::SelfRelation { frame } if frame == "Baton")
+        });
+    }
+
+    #[test]
+    fn duplicate_relation_in_either_direction_is_refused() {
+        let mut w = world_with_samples();
+        check(&mut w, |w| w.add_relation("Baton", "Origin", full()).map(|_| ()), |e| {
+            matches!(e, Error::DuplicateRelation { .. })
+        });
+    }
+
+    #[test]
+    fn non_finite_transform_is_refused() {
+        let mut w = world_with_samples();
+        w.add_frame("Extra").unwrap();
+        let nan = RelationKind::Static { transform: Pose::translation(f64::NAN, 0.0, 0.0) };
+        check(&mut w, |w| w.add_relation("youBot", "Extra", nan).map(|_| ()), |e| matches!(e, Error::NonFinite { .. }));
+        let sample = Sample::new(1.0, "laser", Measurement::Position(Vector3::new(f64::INFINITY, 0.0, 0.0)));
+        check(&mut w, |w| w.push_sample("youbot", sample), |e| matches!(e, Error::NonFinite { what } if what.contains("laser")));
+    }
+
+    #[test]
+    fn unnormalized_rotation_is_refused_beyond_the_documented_tolerance() {
+        let mut w = world_with_samples();
+        w.add_frame("Extra").unwrap();
+        let q = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.1, 0.0, 0.0, 0.0));
+        let bad = Pose::from_parts(nalgebra::Translation3::identity(), q);
+        check(&mut w, |w| w.add_relation("youBot", "Extra", RelationKind::Static { transform: bad }).map(|_| ()), |e| {
+            matches!(e, Error::RotationNotNormalized { norm, .. } if (*norm - 1.1).abs() < 1e-12)
+        });
+        let sample = Sample::new(1.0, "vicon", Measurement::Pose(bad));
+        check(&mut w, |w| w.push_sample("youbot", sample), |e| matches!(e, Error::RotationNotNormalized { .. }));
+        // Within the tolerance (1e-6) it is accepted.
+        let q = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.0 + 5e-7, 0.0, 0.0, 0.0));
+        let ok = Pose::from_parts(nalgebra::Translation3::identity(), q);
+        assert!(w.add_relation("youBot", "Extra", RelationKind::Static { transform: ok }).is_ok());
+    }
+
+    #[test]
+    fn removing_what_does_not_exist_is_an_error() {
+        let mut w = world_with_samples();
+        check(&mut w, |w| w.remove_relation("Marker", "Baton"), |e| matches!(e, Error::UnknownRelation { .. }));
+        check(&mut w, |w| w.remove_observation("sonar"), |e| matches!(e, Error::UnknownSensor { sensor } if sensor == "sonar"));
+    }
+
+    #[test]
+    fn stale_and_foreign_samples_are_refused() {
+        let mut w = world_with_samples();
+        let old = Sample::new(0.0, "odometry", Measurement::Pose(planar_pose(9.0, 0.0, 0.0)));
+        check(&mut w, |w| w.push_sample("youbot", old), |e| matches!(e, Error::StaleSample { sensor, .. } if sensor == "odometry"));
+        let foreign = Sample::new(1.0, "odometry", Measurement::Pose(planar_pose(9.0, 0.0, 0.0)));
+        check(&mut w, |w| w.push_sample("observer", foreign), |e| matches!(e, Error::SensorNotInView { .. }));
+        let wrong = Sample::new(1.0, "odometry", Measurement::Distance(1.0));
+        check(&mut w, |w| w.push_sample("youbot", wrong), |e| matches!(e, Error::MeasurementMismatch { .. }));
+    }
+
+    #[test]
+    fn non_positive_definite_noise_is_refused() {
+        let mut w = world_with_samples();
+        check(
+            &mut w,
+            |w| w.observe("sonar", ObservationKind::Distance, "Sensor", "Baton", vec![0.0], &["youbot"]),
+            |e| matches!(e, Error::CovarianceNotPositiveDefinite { what } if what.contains("sonar")),
+        );
+        let bad = nalgebra::DMatrix::from_row_slice(3, 3, &[1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        let sample = Sample::new(1.0, "laser", Measurement::Position(Vector3::new(1.0, 0.0, 0.0))).with_covariance(bad);
+        check(&mut w, |w| w.push_sample("youbot", sample), |e| matches!(e, Error::CovarianceNotPositiveDefinite { .. }));
+    }
+
+    #[test]
+    fn queries_name_both_frames_and_say_why() {
+        let mut w = world_with_samples();
+        w.add_frame("Island").unwrap();
+        let err = w.pose("youbot", "Origin", "Island").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "frames `Origin` and `Island` are not connected by geometric relations in view `youbot`"
+        );
+        let err = w.pose("observer", "Origin", "Baton").unwrap_err();
+        let Error::NotEstimable { from, to, reason, .. } = err else { panic!("{err}") };
+        assert_eq!((from.as_str(), to.as_str()), ("Origin", "Baton"));
+        assert!(reason.contains("observation between"), "{reason}");
+    }
+
+    #[test]
+    fn malformed_model_file_names_file_line_and_column() {
+        let err = parse_model("[model]\nframes = [\"A\", \"B\"]\n[[model.relations]]\nkind = \"glue\"\nfrom = \"A\"\nto = \"B\"\n", "bad.toml")
+            .unwrap_err();
+        let Error::ModelFile { file, line, column, message } = err else { panic!() };
+        assert_eq!((file.as_str(), line, column), ("bad.toml", 4, 8));
+        assert!(message.contains("glue"), "{message}");
+        let err = parse_model("[model]\nframes = [\"A\", \"A\"]\n", "dup.toml").unwrap_err();
+        assert_eq!(err.to_string(), "dup.toml:2:16: frames: frame `A` exists already");
+        let err = parse_model("[model]\nframes = [\"A\", \"B\"]\n[[model.relations]]\nkind = \"static\"\nfrom = \"A\"\nto = \"B\"\ntransform = { quaternion = [0.0, 0.0, 0.0, 2.0] }\n", "q.toml").unwrap_err();
+        assert!(err.to_string().starts_with("q.toml:3:1:") && err.to_string().contains("not normalized"), "{err}");
+    }
+}
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    const FRAMES: [&str; 12] = [
+        "Origin", "Tracking Origin", "Start Position", "youBot", "Marker", "Sensor", "Baton",
+        "Gripper A", "Start B", "youBot B", "Marker B", "Gripper B",
+    ];
+
+    #[derive(Clone, Debug)]
+    enum Op {
+        AddPlacement(usize, usize, bool),
+        RemoveRelation(usize, usize),
+        AddObservation(usize, usize, u8),
+        RemoveObservation(u8),
+    }
+
+    fn op() -> impl Strategy<Value = Op> {
+        prop_oneof![
+            (0..12usize, 0..12usize, any::<bool>()).prop_map(|(a, b, p)| Op::AddPlacement(a, b, p)),
+            (0..12usize, 0..12usize).prop_map(|(a, b)| Op::RemoveRelation(a, b)),
+            (0..12usize, 0..12usize, 0..4u8).prop_map(|(a, b, k)| Op::AddObservation(a, b, k)),
+            (0..4u8).prop_map(Op::RemoveObservation),
+        ]
+    }
+
+    fn sensor(k: u8) -> String {
+        ["odometry", "vicon", "laser", "vicon_b"][k as usize % 4].to_string()
+            + if k >= 4 { "_x" } else { "" }
+    }
+
+    fn apply(world: &mut World, op: &Op, t: f64) {
+        match *op {
+            Op::AddPlacement(a, b, planar) => {
+                let dof = if planar { PlacementDof::Planar } else { PlacementDof::Full };
+                let _ = world.add_relation(FRAMES[a], FRAMES[b], RelationKind::Placement { dof, prior: None });
+            }
+            Op::RemoveRelation(a, b) => {
+                let _ = world.remove_relation(FRAMES[a], FRAMES[b]);
+            }
+            Op::AddObservation(a, b, k) => {
+                let name = format!("extra_{a}_{b}_{k}");
+                let kind = if k % 2 == 0 { ObservationKind::Pose } else { ObservationKind::Position };
+                let noise = if kind == ObservationKind::Pose { vec![0.01; 6] } else { vec![0.01; 3] };
+                if world.observe(&name, kind, FRAMES[a], FRAMES[b], noise, &["youbot"]).is_ok() {
+                    let yaw = (a as f64) * 0.3 - (b as f64) * 0.2 + k as f64;
+                    let value = if kind == ObservationKind::Pose {
+                        Measurement::Pose(Pose::from_parts(
+                            nalgebra::Translation3::new(a as f64 * 0.1, b as f64 * -0.2, 0.05),
+                            nalgebra::UnitQuaternion::from_euler_angles(0.1, -0.2, yaw),
+                        ))
+                    } else {
+                        Measurement::Position(Vector3::new(0.3 * a as f64, 0.1, -0.2 * b as f64))
+                    };
+                    world.push_sample("youbot", Sample::new(t, &name, value)).unwrap();
+                }
+            }
+            Op::RemoveObservation(k) => {
+                let _ = world.remove_observation(&sensor(k));
+            }
+        }
+    }
+
+    fn check_estimates_are_live(world: &World) -> Result<(), TestCaseError> {
+        let model = world.model();
+        for view in world.views() {
+            let estimates = view.estimates(model);
+            let ids: BTreeSet<_> = estimates.iter().map(|e| e.id).collect();
+            for e in &estimates {
+                for r in e.relations.iter().chain(&e.fixed) {
+                    prop_assert!(model.relation(*r).is_some(), "estimate {}->{} uses removed relation", e.from, e.to);
+                }
+                for s in &e.sensors {
+                    prop_assert!(model.observation_of(s).is_ok(), "estimate uses removed sensor {s}");
+                }
+                for u in &e.uses {
+                    prop_assert!(ids.contains(u), "estimate uses removed estimate");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn close(a: &Pose, b: &Pose) -> bool {
+        (a.translation.vector - b.translation.vector).norm() < 1e-9 && a.rotation.angle_to(&b.rotation) < 1e-9
+    }
+
+    /// World poses of the 12 frames, consistent with the fixed transforms of
+    /// `two_gripper_world` and the degrees of freedom of its relations (planar start
+    /// positions and bases, the baton upright on the floor, turned like the Sensor since a
+    /// position observation carries no rotation).
+    fn truth_strategy() -> impl Strategy<Value = Vec<Pose>> {
+        let planar = || (-5.0..5.0f64, -5.0..5.0f64, -3.0..3.0f64);
+        (planar(), planar(), planar(), planar(), (-5.0..5.0f64, -5.0..5.0f64)).prop_map(
+            |(s, r, sb, rb, (bx, by))| {
+                let origin = Pose::identity();
+                let tracking = Pose::translation(-1.0, -1.0, 0.0);
+                let start = planar_pose(s.0, s.1, s.2);
+                let youbot = start * planar_pose(r.0, r.1, r.2);
+                let marker = youbot * Pose::translation(0.0, 0.0, 0.3);
+                let sensor = youbot * Pose::translation(0.3, 0.0, 0.1);
+                let baton = Pose::from_parts(nalgebra::Translation3::new(bx, by, 0.0), sensor.rotation);
+                let gripper_a = youbot * Pose::translation(0.5, 0.0, 0.2);
+                let start_b = planar_pose(sb.0, sb.1, sb.2);
+                let youbot_b = start_b * planar_pose(rb.0, rb.1, rb.2);
+                let marker_b = youbot_b * Pose::translation(0.0, 0.0, 0.3);
+                let gripper_b = youbot_b * Pose::translation(0.5, 0.0, 0.3);
+                vec![origin, tracking, start, youbot, marker, sensor, baton, gripper_a, start_b, youbot_b, marker_b, gripper_b]
+            },
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        #[test]
+        fn random_topology_changes_never_leave_an_estimate_on_removed_parts(ops in proptest::collection::vec(op(), 1..25)) {
+            let mut world = two_gripper_world();
+            feed_paper_samples(&mut world, 0.0);
+            world.push_sample("youbot", Sample::new(0.0, "vicon_b", Measurement::Pose(planar_pose(3.0, 5.5, -1.0)))).unwrap();
+            for (i, op) in ops.iter().enumerate() {
+                apply(&mut world, op, 0.01 * (i + 1) as f64);
+                check_estimates_are_live(&world)?;
+            }
+        }
+
+        #[test]
+        fn composition_is_consistent(
+            ops in proptest::collection::vec(op(), 0..10),
+            truth in truth_strategy(),
+            a in 0..12usize, b in 0..12usize, c in 0..12usize,
+        ) {
+            // Every sample comes from one ground truth, and added placements are full 6-DOF,
+            // so every geometric path between two frames must give the same pose.
+            let mut world = two_gripper_world();
+            let rel = |x: usize, y: usize| truth[x].inverse() * truth[y];
+            let feed = |world: &mut World, t: f64| {
+                let s = |sensor: &str, value| Sample::new(t, sensor, value);
+                world.push_sample("youbot", s("odometry", Measurement::Pose(rel(2, 3)))).unwrap();
+                world.push_sample("youbot", s("vicon", Measurement::Pose(rel(1, 4)))).unwrap();
+                world.push_sample("youbot", s("vicon_b", Measurement::Pose(rel(1, 10)))).unwrap();
+                world.push_sample("youbot", s("laser", Measurement::Position(rel(5, 6).translation.vector))).unwrap();
+            };
+            feed(&mut world, 0.0);
+            for (i, op) in ops.iter().enumerate() {
+                let t = 0.01 * (i + 1) as f64;
+                match *op {
+                    Op::AddPlacement(x, y, _) => {
+                        let _ = world.add_relation(FRAMES[x], FRAMES[y], full());
+                    }
+                    Op::AddObservation(x, y, k) => {
+                        let name = format!("extra_{x}_{y}_{k}");
+                        if world.observe(&name, ObservationKind::Pose, FRAMES[x], FRAMES[y], vec![0.01; 6], &["youbot"]).is_ok() {
+                            world.push_sample("youbot", Sample::new(t, &name, Measurement::Pose(rel(x, y)))).unwrap();
+                        }
+                    }
+                    _ => apply(&mut world, op, t),
+                }
+            }
+            let pose = |x: usize, y: usize| world.pose("youbot", FRAMES[x], FRAMES[y]);
+            if let (Ok(ab), Ok(ba)) = (pose(a, b), pose(b, a)) {
+                prop_assert!(close(&(ab * ba), &Pose::identity()));
+                prop_assert!(close(&ab, &rel(a, b)), "pose({a},{b}) differs from the ground truth");
+            }
+            if let (Ok(ab), Ok(bc), Ok(ac)) = (pose(a, b), pose(b, c), pose(a, c)) {
+                prop_assert!(close(&(ab * bc), &ac), "pose(a,c) != pose(a,b)·pose(b,c)");
+            }
+        }
+    }
+}
