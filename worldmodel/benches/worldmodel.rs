@@ -1,1 +1,230 @@
-fn main() {}
+//! Benchmarks: a pose query through a 6-hop chain, and the re-derivation after a grasp in
+//! worlds of 10 and 100 youBots (each its own system), for the grasping robot's view alone
+//! and for every view of the world.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // benchmark set-up
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use worldmodel::{
+    CycleEstimator, Estimator, Measurement, Model, MotionModel, ObservationKind, PlacementDof,
+    Pose, RelationKind, Sample, World, planar_pose,
+};
+
+fn chain_world() -> World {
+    let mut world = World::new();
+    world.add_system("robot").unwrap();
+    for i in 0..=6 {
+        world.add_frame(&format!("F{i}")).unwrap();
+    }
+    for i in 0..6 {
+        let transform = Pose::from_parts(
+            nalgebra::Translation3::new(0.1 * i as f64, 0.2, 0.05),
+            nalgebra::UnitQuaternion::from_euler_angles(0.1, 0.0, 0.3 * i as f64),
+        );
+        world
+            .add_relation(
+                &format!("F{i}"),
+                &format!("F{}", i + 1),
+                RelationKind::Static { transform },
+            )
+            .unwrap();
+    }
+    world
+}
+
+fn placement(dof: PlacementDof) -> RelationKind {
+    RelationKind::Placement { dof, prior: None }
+}
+
+/// `robots` youBots built from the paper's youBot world plus a 5-joint arm each; every robot
+/// is its own system, owns its odometry, laser and joint encoders, and receives every Vicon.
+fn robots_model(robots: usize) -> Model {
+    let mut m = Model::new();
+    m.add_frame("Origin").unwrap();
+    m.add_frame("Tracking Origin").unwrap();
+    m.add_relation(
+        "Origin",
+        "Tracking Origin",
+        RelationKind::Static {
+            transform: Pose::translation(-1.0, -1.0, 0.0),
+        },
+    )
+    .unwrap();
+    let systems: Vec<String> = (0..robots).map(|k| format!("robot_{k}")).collect();
+    for s in &systems {
+        m.add_system(s).unwrap();
+    }
+    let all: Vec<&str> = systems.iter().map(String::as_str).collect();
+    for (k, system) in systems.iter().enumerate() {
+        let f = |name: &str| format!("{name} {k}");
+        for name in [
+            "Start", "youBot", "Marker", "Sensor", "L1", "L2", "L3", "L4", "Gripper", "Baton",
+        ] {
+            m.add_frame(&f(name)).unwrap();
+        }
+        m.add_relation("Origin", &f("Start"), placement(PlacementDof::Planar))
+            .unwrap();
+        m.add_relation(
+            &f("Start"),
+            &f("youBot"),
+            RelationKind::Dynamic {
+                motion: MotionModel::OmniBase,
+            },
+        )
+        .unwrap();
+        m.add_relation(
+            &f("youBot"),
+            &f("Marker"),
+            RelationKind::Static {
+                transform: Pose::translation(0.0, 0.0, 0.3),
+            },
+        )
+        .unwrap();
+        m.add_relation(
+            &f("youBot"),
+            &f("Sensor"),
+            RelationKind::Static {
+                transform: Pose::translation(0.3, 0.0, 0.1),
+            },
+        )
+        .unwrap();
+        let chain = ["youBot", "L1", "L2", "L3", "L4", "Gripper"];
+        for (j, pair) in chain.windows(2).enumerate() {
+            let axis = if j == 0 || j == 4 {
+                nalgebra::Vector3::z_axis()
+            } else {
+                nalgebra::Vector3::y_axis()
+            };
+            let motion = MotionModel::Revolute {
+                origin: Pose::translation(0.0, 0.0, 0.1),
+                axis,
+            };
+            m.add_relation(&f(pair[0]), &f(pair[1]), RelationKind::Dynamic { motion })
+                .unwrap();
+            let owner = [system.as_str()];
+            m.observe(
+                &format!("arm_{k}_j{j}"),
+                ObservationKind::State,
+                &f(pair[0]),
+                &f(pair[1]),
+                vec![0.001],
+                &owner,
+            )
+            .unwrap();
+        }
+        m.add_relation("Origin", &f("Baton"), placement(PlacementDof::Planar))
+            .unwrap();
+        let owner = [system.as_str()];
+        m.observe(
+            &format!("odometry_{k}"),
+            ObservationKind::Pose,
+            &f("Start"),
+            &f("youBot"),
+            vec![0.01; 6],
+            &owner,
+        )
+        .unwrap();
+        m.observe(
+            &format!("vicon_{k}"),
+            ObservationKind::Pose,
+            "Tracking Origin",
+            &f("Marker"),
+            vec![0.001; 6],
+            &all,
+        )
+        .unwrap();
+        m.observe(
+            &format!("laser_{k}"),
+            ObservationKind::Position,
+            &f("Sensor"),
+            &f("Baton"),
+            vec![0.01; 3],
+            &owner,
+        )
+        .unwrap();
+    }
+    m
+}
+
+fn bench_pose_query(c: &mut Criterion) {
+    let world = chain_world();
+    let (a, b) = (
+        world.model().frame("F0").unwrap(),
+        world.model().frame("F6").unwrap(),
+    );
+    let view = world.view("robot").unwrap();
+    c.bench_function("pose query, 6-hop chain", |bench| {
+        bench.iter(|| {
+            black_box(
+                view.pose(world.model(), black_box(a), black_box(b))
+                    .unwrap(),
+            )
+        })
+    });
+}
+
+fn bench_grasp(c: &mut Criterion) {
+    let mut group = c.benchmark_group("grasp");
+    for robots in [10usize, 100] {
+        // The grasping robot's view alone: time the grasp (remove Origin->Baton, add
+        // Gripper->Baton); the release that restores the world runs outside the timing.
+        let mut model = robots_model(robots);
+        let mut view = CycleEstimator::new(&model, "robot_0");
+        group.bench_function(format!("one view, {robots} robots"), |bench| {
+            bench.iter_custom(|iterations| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iterations {
+                    let start = std::time::Instant::now();
+                    let change = model.remove_relation("Origin", "Baton 0").unwrap();
+                    view.on_change(&model, &change);
+                    let (_, change) = model
+                        .add_relation("Gripper 0", "Baton 0", placement(PlacementDof::Full))
+                        .unwrap();
+                    view.on_change(&model, &change);
+                    total += start.elapsed();
+                    let change = model.remove_relation("Gripper 0", "Baton 0").unwrap();
+                    view.on_change(&model, &change);
+                    let (_, change) = model
+                        .add_relation("Origin", "Baton 0", placement(PlacementDof::Planar))
+                        .unwrap();
+                    view.on_change(&model, &change);
+                }
+                total
+            })
+        });
+        // Every robot's view (the world broadcasts the change to all of them).
+        let mut world = World::from_model(robots_model(robots));
+        world
+            .push_sample(
+                "robot_0",
+                Sample::new(
+                    0.0,
+                    "odometry_0",
+                    Measurement::Pose(planar_pose(1.0, 0.0, 0.0)),
+                ),
+            )
+            .unwrap();
+        group.bench_function(format!("all views, {robots} robots"), |bench| {
+            bench.iter_custom(|iterations| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iterations {
+                    let start = std::time::Instant::now();
+                    world.remove_relation("Origin", "Baton 0").unwrap();
+                    world
+                        .add_relation("Gripper 0", "Baton 0", placement(PlacementDof::Full))
+                        .unwrap();
+                    total += start.elapsed();
+                    world.remove_relation("Gripper 0", "Baton 0").unwrap();
+                    world
+                        .add_relation("Origin", "Baton 0", placement(PlacementDof::Planar))
+                        .unwrap();
+                }
+                total
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_pose_query, bench_grasp);
+criterion_main!(benches);

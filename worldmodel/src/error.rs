@@ -117,7 +117,9 @@ pub enum Error {
         reason: String,
     },
     /// Two frames that no geometric relation path connects in the view.
-    #[error("frames `{from}` and `{to}` are not connected by geometric relations in view `{system}`")]
+    #[error(
+        "frames `{from}` and `{to}` are not connected by geometric relations in view `{system}`"
+    )]
     NotConnected {
         /// Start frame.
         from: String,

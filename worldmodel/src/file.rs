@@ -32,7 +32,7 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use crate::{
-    Error, MotionModel, Model, ObservationKind, PlacementDof, Pose, QUATERNION_NORM_TOLERANCE,
+    Error, Model, MotionModel, ObservationKind, PlacementDof, Pose, QUATERNION_NORM_TOLERANCE,
     RelationKind, Result,
 };
 
@@ -109,13 +109,21 @@ struct ObservationSpec {
 fn line_column(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
-    let column = before.rfind('\n').map_or(before.len(), |nl| before.len() - nl - 1) + 1;
+    let column = before
+        .rfind('\n')
+        .map_or(before.len(), |nl| before.len() - nl - 1)
+        + 1;
     (line, column)
 }
 
 fn at(text: &str, file: &str, span: Range<usize>, message: String) -> Error {
     let (line, column) = line_column(text, span.start);
-    Error::ModelFile { file: file.to_string(), line, column, message }
+    Error::ModelFile {
+        file: file.to_string(),
+        line,
+        column,
+        message,
+    }
 }
 
 fn pose_of(spec: &PoseSpec, key: &str) -> std::result::Result<Pose, String> {
@@ -135,18 +143,23 @@ fn pose_of(spec: &PoseSpec, key: &str) -> std::result::Result<Pose, String> {
         (None, None) => UnitQuaternion::identity(),
     };
     let t = spec.translation;
-    if t.iter().any(|v| !v.is_finite()) || spec.rpy.is_some_and(|r| r.iter().any(|v| !v.is_finite())) {
+    if t.iter().any(|v| !v.is_finite())
+        || spec.rpy.is_some_and(|r| r.iter().any(|v| !v.is_finite()))
+    {
         return Err(format!("`{key}` has a non-finite value"));
     }
-    Ok(Pose::from_parts(Translation3::new(t[0], t[1], t[2]), rotation))
+    Ok(Pose::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        rotation,
+    ))
 }
 
 fn relation_kind(spec: &RelationSpec) -> std::result::Result<RelationKind, String> {
     let need = |v: Option<PoseSpec>, key: &str| v.ok_or_else(|| format!("missing key `{key}`"));
     Ok(match spec.kind {
-        KindSpec::Static => {
-            RelationKind::Static { transform: pose_of(&need(spec.transform, "transform")?, "transform")? }
-        }
+        KindSpec::Static => RelationKind::Static {
+            transform: pose_of(&need(spec.transform, "transform")?, "transform")?,
+        },
         KindSpec::Placement => RelationKind::Placement {
             dof: spec.dof.unwrap_or(PlacementDof::Full),
             prior: spec.prior.map(|p| pose_of(&p, "prior")).transpose()?,
@@ -154,10 +167,14 @@ fn relation_kind(spec: &RelationSpec) -> std::result::Result<RelationKind, Strin
         KindSpec::Dynamic => {
             let motion = spec.motion.ok_or("missing key `motion`")?;
             let joint = || -> std::result::Result<(Pose, Unit<Vector3<f64>>), String> {
-                let origin = spec.origin.map(|o| pose_of(&o, "origin")).transpose()?.unwrap_or_else(Pose::identity);
+                let origin = spec
+                    .origin
+                    .map(|o| pose_of(&o, "origin"))
+                    .transpose()?
+                    .unwrap_or_else(Pose::identity);
                 let [x, y, z] = spec.axis.ok_or("missing key `axis`")?;
                 let axis = Vector3::new(x, y, z);
-                if !(axis.norm() > 1e-9) || !axis.norm().is_finite() {
+                if axis.norm().is_nan() || axis.norm() <= 1e-9 || !axis.norm().is_finite() {
                     return Err("`axis` must be a finite non-zero vector".to_string());
                 }
                 Ok((origin, Unit::new_normalize(axis)))
@@ -193,7 +210,7 @@ fn relation_kind(spec: &RelationSpec) -> std::result::Result<RelationKind, Strin
 /// to = "Nowhere"
 /// "#;
 /// let err = worldmodel::parse_model(text, "world.toml").unwrap_err();
-/// assert_eq!(err.to_string(), "world.toml:5:1: relation `Origin` -> `Nowhere`: unknown frame `Nowhere`");
+/// assert_eq!(err.to_string(), "world.toml:4:1: relation `Origin` -> `Nowhere`: unknown frame `Nowhere`");
 /// ```
 pub fn parse_model(text: &str, file: &str) -> Result<Model> {
     let document: Document = toml::from_str(text).map_err(|e| {
@@ -216,7 +233,8 @@ pub fn parse_model(text: &str, file: &str) -> Result<Model> {
         let span = relation.span();
         let r = relation.get_ref();
         let name = format!("relation `{}` -> `{}`", r.from, r.to);
-        let kind = relation_kind(r).map_err(|m| at(text, file, span.clone(), format!("{name}: {m}")))?;
+        let kind =
+            relation_kind(r).map_err(|m| at(text, file, span.clone(), format!("{name}: {m}")))?;
         model
             .add_relation(&r.from, &r.to, kind)
             .map_err(|e| at(text, file, span.clone(), format!("{name}: {e}")))?;
@@ -227,7 +245,14 @@ pub fn parse_model(text: &str, file: &str) -> Result<Model> {
         let systems: Vec<&str> = o.systems.iter().map(String::as_str).collect();
         model
             .observe(&o.sensor, o.kind, &o.from, &o.to, o.noise.clone(), &systems)
-            .map_err(|e| at(text, file, span.clone(), format!("observation `{}`: {e}", o.sensor)))?;
+            .map_err(|e| {
+                at(
+                    text,
+                    file,
+                    span.clone(),
+                    format!("observation `{}`: {e}", o.sensor),
+                )
+            })?;
     }
     Ok(model)
 }

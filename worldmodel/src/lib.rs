@@ -28,7 +28,7 @@ pub use estimator::{
 };
 pub use file::{load_model_file, parse_model};
 pub use math::{
-    QUATERNION_NORM_TOLERANCE, Pose, Twist, planar_pose, pose_is_finite, try_rotation_from_xyzw,
+    Pose, QUATERNION_NORM_TOLERANCE, Twist, planar_pose, pose_is_finite, try_rotation_from_xyzw,
     yaw_of,
 };
 pub use model::{Change, Model};

@@ -78,7 +78,10 @@ impl Twist {
 
     /// Whether every component is finite.
     pub fn is_finite(&self) -> bool {
-        self.linear.iter().chain(self.angular.iter()).all(|v| v.is_finite())
+        self.linear
+            .iter()
+            .chain(self.angular.iter())
+            .all(|v| v.is_finite())
     }
 }
 

@@ -64,7 +64,9 @@ impl Model {
     /// Adds a frame.
     pub fn add_frame(&mut self, name: &str) -> Result<(FrameId, Change)> {
         if self.frame_ids.contains_key(name) {
-            return Err(Error::DuplicateFrame { frame: name.to_string() });
+            return Err(Error::DuplicateFrame {
+                frame: name.to_string(),
+            });
         }
         let id = FrameId(self.frame_names.len() as u32);
         self.frame_names.push(name.to_string());
@@ -77,7 +79,9 @@ impl Model {
     /// Adds a system (a robot or computer with its own sensors and view).
     pub fn add_system(&mut self, system: &str) -> Result<()> {
         if self.systems.iter().any(|s| s == system) {
-            return Err(Error::DuplicateSystem { system: system.to_string() });
+            return Err(Error::DuplicateSystem {
+                system: system.to_string(),
+            });
         }
         self.systems.push(system.to_string());
         Ok(())
@@ -93,12 +97,16 @@ impl Model {
         self.frame_ids
             .get(name)
             .copied()
-            .ok_or_else(|| Error::UnknownFrame { frame: name.to_string() })
+            .ok_or_else(|| Error::UnknownFrame {
+                frame: name.to_string(),
+            })
     }
 
     /// The name of a frame.
     pub fn frame_name(&self, id: FrameId) -> &str {
-        self.frame_names.get(id.0 as usize).map_or("?", String::as_str)
+        self.frame_names
+            .get(id.0 as usize)
+            .map_or("?", String::as_str)
     }
 
     /// Number of frames (frame ids are `0..frame_count()`).
@@ -127,19 +135,27 @@ impl Model {
     ) -> Result<(RelationId, Change)> {
         let (a, b) = (self.frame(from)?, self.frame(to)?);
         if a == b {
-            return Err(Error::SelfRelation { frame: from.to_string() });
+            return Err(Error::SelfRelation {
+                frame: from.to_string(),
+            });
         }
         if self.relation_between.contains_key(&key(a, b)) {
-            return Err(Error::DuplicateRelation { from: from.to_string(), to: to.to_string() });
+            return Err(Error::DuplicateRelation {
+                from: from.to_string(),
+                to: to.to_string(),
+            });
         }
         let what = || format!("relation `{from}` -> `{to}`");
         match &kind {
             RelationKind::Static { transform } => check_pose(transform, what)?,
-            RelationKind::Placement { prior: Some(prior), .. } => check_pose(prior, what)?,
+            RelationKind::Placement {
+                prior: Some(prior), ..
+            } => check_pose(prior, what)?,
             RelationKind::Placement { prior: None, .. } => {}
             RelationKind::Dynamic { motion } => match motion {
                 MotionModel::OmniBase => {}
-                MotionModel::Revolute { origin, axis } | MotionModel::Prismatic { origin, axis } => {
+                MotionModel::Revolute { origin, axis }
+                | MotionModel::Prismatic { origin, axis } => {
                     check_pose(origin, what)?;
                     if !axis.iter().all(|v| v.is_finite()) {
                         return Err(Error::NonFinite { what: what() });
@@ -148,7 +164,11 @@ impl Model {
             },
         }
         let id = RelationId(self.relations.len() as u32);
-        self.relations.push(Some(LogicalRelation { from: a, to: b, kind }));
+        self.relations.push(Some(LogicalRelation {
+            from: a,
+            to: b,
+            kind,
+        }));
         self.relation_between.insert(key(a, b), id);
         self.relations_at[a.0 as usize].push(id);
         self.relations_at[b.0 as usize].push(id);
@@ -159,9 +179,13 @@ impl Model {
     pub fn remove_relation(&mut self, from: &str, to: &str) -> Result<Change> {
         let id = self.relation_between_names(from, to)?;
         let Some(relation) = self.relations.get_mut(id.0 as usize).and_then(Option::take) else {
-            return Err(Error::UnknownRelation { from: from.to_string(), to: to.to_string() });
+            return Err(Error::UnknownRelation {
+                from: from.to_string(),
+                to: to.to_string(),
+            });
         };
-        self.relation_between.remove(&key(relation.from, relation.to));
+        self.relation_between
+            .remove(&key(relation.from, relation.to));
         for frame in [relation.from, relation.to] {
             self.relations_at[frame.0 as usize].retain(|r| *r != id);
         }
@@ -174,7 +198,10 @@ impl Model {
         self.relation_between
             .get(&key(a, b))
             .copied()
-            .ok_or_else(|| Error::UnknownRelation { from: from.to_string(), to: to.to_string() })
+            .ok_or_else(|| Error::UnknownRelation {
+                from: from.to_string(),
+                to: to.to_string(),
+            })
     }
 
     /// The relation between two frames, if any.
@@ -189,7 +216,9 @@ impl Model {
 
     /// The relations at a frame.
     pub fn relations_at(&self, frame: FrameId) -> &[RelationId] {
-        self.relations_at.get(frame.0 as usize).map_or(&[], Vec::as_slice)
+        self.relations_at
+            .get(frame.0 as usize)
+            .map_or(&[], Vec::as_slice)
     }
 
     /// All live relations with their ids.
@@ -213,32 +242,44 @@ impl Model {
         }
         for frame in [observation.from, observation.to] {
             if frame.0 as usize >= self.frame_names.len() {
-                return Err(Error::UnknownFrame { frame: format!("#{}", frame.0) });
+                return Err(Error::UnknownFrame {
+                    frame: format!("#{}", frame.0),
+                });
             }
         }
         if observation.from == observation.to {
-            return Err(Error::SelfRelation { frame: self.frame_name(observation.from).to_string() });
+            return Err(Error::SelfRelation {
+                frame: self.frame_name(observation.from).to_string(),
+            });
         }
         for system in &observation.systems {
             if !self.systems.contains(system) {
-                return Err(Error::UnknownSystem { system: system.clone() });
+                return Err(Error::UnknownSystem {
+                    system: system.clone(),
+                });
             }
         }
         let expected = match observation.kind.noise_dim() {
             Some(n) => n,
-            None => self.state_dim(observation.from, observation.to).ok_or_else(|| {
-                Error::InvalidMotionModel {
+            None => self
+                .state_dim(observation.from, observation.to)
+                .ok_or_else(|| Error::InvalidMotionModel {
                     what: format!("sensor `{sensor}`"),
                     reason: "a state observation needs a Dynamic Connection between its frames"
                         .to_string(),
-                }
-            })?,
+                })?,
         };
         if observation.noise_std.iter().any(|s| !s.is_finite()) {
-            return Err(Error::NonFinite { what: format!("noise of sensor `{sensor}`") });
+            return Err(Error::NonFinite {
+                what: format!("noise of sensor `{sensor}`"),
+            });
         }
-        if observation.noise_std.len() != expected || observation.noise_std.iter().any(|s| *s <= 0.0) {
-            return Err(Error::CovarianceNotPositiveDefinite { what: format!("sensor `{sensor}`") });
+        if observation.noise_std.len() != expected
+            || observation.noise_std.iter().any(|s| *s <= 0.0)
+        {
+            return Err(Error::CovarianceNotPositiveDefinite {
+                what: format!("sensor `{sensor}`"),
+            });
         }
         let id = ObservationId(self.observations.len() as u32);
         self.observations_at[observation.from.0 as usize].push(id);
@@ -280,9 +321,14 @@ impl Model {
     /// Removes the observation of a sensor.
     pub fn remove_observation(&mut self, sensor: &str) -> Result<Change> {
         let id = self.observation_of(sensor)?;
-        let Some(observation) = self.observations.get_mut(id.0 as usize).and_then(Option::take)
+        let Some(observation) = self
+            .observations
+            .get_mut(id.0 as usize)
+            .and_then(Option::take)
         else {
-            return Err(Error::UnknownSensor { sensor: sensor.to_string() });
+            return Err(Error::UnknownSensor {
+                sensor: sensor.to_string(),
+            });
         };
         self.observation_of_sensor.remove(sensor);
         for frame in [observation.from, observation.to] {
@@ -296,17 +342,23 @@ impl Model {
         self.observation_of_sensor
             .get(sensor)
             .copied()
-            .ok_or_else(|| Error::UnknownSensor { sensor: sensor.to_string() })
+            .ok_or_else(|| Error::UnknownSensor {
+                sensor: sensor.to_string(),
+            })
     }
 
     /// An observation by id (`None` once removed).
     pub fn observation(&self, id: ObservationId) -> Option<&Observation> {
-        self.observations.get(id.0 as usize).and_then(Option::as_ref)
+        self.observations
+            .get(id.0 as usize)
+            .and_then(Option::as_ref)
     }
 
     /// The observations at a frame.
     pub fn observations_at(&self, frame: FrameId) -> &[ObservationId] {
-        self.observations_at.get(frame.0 as usize).map_or(&[], Vec::as_slice)
+        self.observations_at
+            .get(frame.0 as usize)
+            .map_or(&[], Vec::as_slice)
     }
 
     /// All live observations with their ids.

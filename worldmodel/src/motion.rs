@@ -76,12 +76,14 @@ impl MotionModel {
                     Vector3::new(0.0, 0.0, at(v, 2)),
                 )
             }
-            MotionModel::Revolute { origin, axis } => {
-                Twist::new(Vector3::zeros(), origin.rotation * (axis.into_inner() * at(v, 0)))
-            }
-            MotionModel::Prismatic { origin, axis } => {
-                Twist::new(origin.rotation * (axis.into_inner() * at(v, 0)), Vector3::zeros())
-            }
+            MotionModel::Revolute { origin, axis } => Twist::new(
+                Vector3::zeros(),
+                origin.rotation * (axis.into_inner() * at(v, 0)),
+            ),
+            MotionModel::Prismatic { origin, axis } => Twist::new(
+                origin.rotation * (axis.into_inner() * at(v, 0)),
+                Vector3::zeros(),
+            ),
         }
     }
 
@@ -114,7 +116,8 @@ mod tests {
     #[test]
     fn omni_base_twist_rotates_body_velocity_into_parent() {
         // Base at yaw 90° moving forward at 1 m/s (body x) moves along parent +y.
-        let twist = MotionModel::OmniBase.twist(&[0.0, 0.0, std::f64::consts::FRAC_PI_2], &[1.0, 0.0, 0.5]);
+        let twist =
+            MotionModel::OmniBase.twist(&[0.0, 0.0, std::f64::consts::FRAC_PI_2], &[1.0, 0.0, 0.5]);
         assert!((twist.linear - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-12);
         assert!((twist.angular.z - 0.5).abs() < 1e-12);
     }

@@ -80,7 +80,11 @@ impl LogicalRelation {
 
     /// The frame at the other end from `frame`.
     pub fn other(&self, frame: FrameId) -> FrameId {
-        if self.from == frame { self.to } else { self.from }
+        if self.from == frame {
+            self.to
+        } else {
+            self.from
+        }
     }
 
     /// Projects an estimated `from_from_to` onto the relation's degrees of freedom: the
@@ -89,8 +93,14 @@ impl LogicalRelation {
         match &self.kind {
             RelationKind::Static { transform } => *transform,
             RelationKind::Dynamic { motion } => motion.transform(&motion.project(from_from_to)),
-            RelationKind::Placement { dof: PlacementDof::Full, .. } => *from_from_to,
-            RelationKind::Placement { dof: PlacementDof::Planar, prior } => {
+            RelationKind::Placement {
+                dof: PlacementDof::Full,
+                ..
+            } => *from_from_to,
+            RelationKind::Placement {
+                dof: PlacementDof::Planar,
+                prior,
+            } => {
                 let t = from_from_to.translation.vector;
                 let z = prior.map_or(0.0, |p| p.translation.vector.z);
                 Pose::from_parts(

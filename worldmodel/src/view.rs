@@ -27,7 +27,12 @@ impl WorldView {
     }
 
     /// The pose `from_from_to` and the twist of `to` relative to `from` (in `from`).
-    pub fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)> {
+    pub fn pose_and_twist(
+        &self,
+        model: &Model,
+        from: FrameId,
+        to: FrameId,
+    ) -> Result<(Pose, Twist)> {
         self.estimator.pose_and_twist(model, from, to)
     }
 
@@ -78,7 +83,10 @@ impl World {
         let views = model
             .systems()
             .iter()
-            .map(|s| WorldView { system: s.clone(), estimator: Box::new(CycleEstimator::new(&model, s)) })
+            .map(|s| WorldView {
+                system: s.clone(),
+                estimator: Box::new(CycleEstimator::new(&model, s)),
+            })
             .collect();
         Self { model, views }
     }
@@ -98,14 +106,18 @@ impl World {
         self.views
             .iter()
             .find(|v| v.system == system)
-            .ok_or_else(|| Error::UnknownSystem { system: system.to_string() })
+            .ok_or_else(|| Error::UnknownSystem {
+                system: system.to_string(),
+            })
     }
 
     fn view_index(&self, system: &str) -> Result<usize> {
         self.views
             .iter()
             .position(|v| v.system == system)
-            .ok_or_else(|| Error::UnknownSystem { system: system.to_string() })
+            .ok_or_else(|| Error::UnknownSystem {
+                system: system.to_string(),
+            })
     }
 
     fn broadcast(&mut self, change: &Change) {
@@ -118,7 +130,10 @@ impl World {
     pub fn add_system(&mut self, system: &str) -> Result<()> {
         self.model.add_system(system)?;
         let estimator = Box::new(CycleEstimator::new(&self.model, system));
-        self.views.push(WorldView { system: system.to_string(), estimator });
+        self.views.push(WorldView {
+            system: system.to_string(),
+            estimator,
+        });
         Ok(())
     }
 
@@ -160,7 +175,9 @@ impl World {
         noise_std: Vec<f64>,
         systems: &[&str],
     ) -> Result<()> {
-        let (_, change) = self.model.observe(sensor, kind, from, to, noise_std, systems)?;
+        let (_, change) = self
+            .model
+            .observe(sensor, kind, from, to, noise_std, systems)?;
         self.broadcast(&change);
         Ok(())
     }
@@ -177,9 +194,15 @@ impl World {
     pub fn push_sample(&mut self, system: &str, sample: Sample) -> Result<()> {
         let index = self.view_index(system)?;
         let id = crate::estimator::validate_sample(&self.model, &sample)?;
-        let in_view = self.model.observation(id).is_some_and(|o| o.systems.iter().any(|s| s == system));
+        let in_view = self
+            .model
+            .observation(id)
+            .is_some_and(|o| o.systems.iter().any(|s| s == system));
         if !in_view {
-            return Err(Error::SensorNotInView { sensor: sample.sensor.clone(), system: system.to_string() });
+            return Err(Error::SensorNotInView {
+                sensor: sample.sensor.clone(),
+                system: system.to_string(),
+            });
         }
         self.views[index].estimator.on_sample(&self.model, &sample)
     }

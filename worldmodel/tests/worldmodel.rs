@@ -26,11 +26,19 @@ fn youbot_world() -> World {
 /// the Sensor: (1.2, 0, 0) in the scan plane.
 fn feed_paper_samples(world: &mut World, t: f64) {
     let odometry = Sample::new(t, "odometry", Measurement::Pose(planar_pose(1.0, 0.0, 0.0)));
-    let vicon = Sample::new(t, "vicon", Measurement::Pose(Pose::from_parts(
-        nalgebra::Translation3::new(3.0, 3.0, 0.3),
-        nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), FRAC_PI_2),
-    )));
-    let laser = Sample::new(t, "laser", Measurement::Position(Vector3::new(1.2, 0.0, 0.0)));
+    let vicon = Sample::new(
+        t,
+        "vicon",
+        Measurement::Pose(Pose::from_parts(
+            nalgebra::Translation3::new(3.0, 3.0, 0.3),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), FRAC_PI_2),
+        )),
+    );
+    let laser = Sample::new(
+        t,
+        "laser",
+        Measurement::Position(Vector3::new(1.2, 0.0, 0.0)),
+    );
     world.push_sample("youbot", odometry).unwrap();
     world.push_sample("youbot", vicon.clone()).unwrap();
     world.push_sample("youbot", laser).unwrap();
@@ -48,15 +56,28 @@ fn estimate_set(world: &World, system: &str) -> BTreeSet<(String, String)> {
 }
 
 fn set(pairs: &[(&str, &str)]) -> BTreeSet<(String, String)> {
-    pairs.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect()
+    pairs
+        .iter()
+        .map(|(a, b)| (a.to_string(), b.to_string()))
+        .collect()
 }
 
 fn assert_pose(pose: &Pose, x: f64, y: f64, z: f64, yaw: f64) {
     let t = pose.translation.vector;
-    assert!((t - Vector3::new(x, y, z)).norm() < TOL, "translation {t:?} != ({x}, {y}, {z})");
-    assert!((yaw_of(pose) - yaw).abs() < TOL, "yaw {} != {yaw}", yaw_of(pose));
+    assert!(
+        (t - Vector3::new(x, y, z)).norm() < TOL,
+        "translation {t:?} != ({x}, {y}, {z})"
+    );
+    assert!(
+        (yaw_of(pose) - yaw).abs() < TOL,
+        "yaw {} != {yaw}",
+        yaw_of(pose)
+    );
     let (roll, pitch, _) = pose.rotation.euler_angles();
-    assert!(roll.abs() < TOL && pitch.abs() < TOL, "tilted: roll {roll} pitch {pitch}");
+    assert!(
+        roll.abs() < TOL && pitch.abs() < TOL,
+        "tilted: roll {roll} pitch {pitch}"
+    );
 }
 
 mod paper_world {
@@ -67,7 +88,11 @@ mod paper_world {
         let world = youbot_world();
         assert_eq!(
             estimate_set(&world, "youbot"),
-            set(&[("Start Position", "youBot"), ("Origin", "Start Position"), ("Origin", "Baton")])
+            set(&[
+                ("Start Position", "youBot"),
+                ("Origin", "Start Position"),
+                ("Origin", "Baton")
+            ])
         );
         // Origin -> Start Position goes through Tracking Origin, Vicon, Marker and the
         // estimated odometry relation, as the paper describes.
@@ -78,34 +103,76 @@ mod paper_world {
             .find(|e| e.to == "Start Position")
             .unwrap();
         assert_eq!(start.sensors, vec!["vicon".to_string()]);
-        assert_eq!(start.uses.len(), 1, "uses the odometry estimate: {:?}", start.geometric);
+        assert_eq!(
+            start.uses.len(),
+            1,
+            "uses the odometry estimate: {:?}",
+            start.geometric
+        );
     }
 
     #[test]
     fn observer_view_derives_only_origin_to_youbot_of_fig_7() {
         let world = youbot_world();
-        assert_eq!(estimate_set(&world, "observer"), set(&[("Origin", "youBot")]));
+        assert_eq!(
+            estimate_set(&world, "observer"),
+            set(&[("Origin", "youBot")])
+        );
         let e = &world.view("observer").unwrap().estimates(world.model())[0];
-        assert_eq!(e.relations.len(), 2, "shortcuts Origin->Start Position->youBot");
+        assert_eq!(
+            e.relations.len(),
+            2,
+            "shortcuts Origin->Start Position->youBot"
+        );
     }
 
     #[test]
     fn youbot_view_poses_match_hand_computation() {
         let mut world = youbot_world();
         feed_paper_samples(&mut world, 0.0);
-        assert_pose(&world.pose("youbot", "Start Position", "youBot").unwrap(), 1.0, 0.0, 0.0, 0.0);
-        assert_pose(&world.pose("youbot", "Origin", "Start Position").unwrap(), 2.0, 1.0, 0.0, FRAC_PI_2);
+        assert_pose(
+            &world.pose("youbot", "Start Position", "youBot").unwrap(),
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+        );
+        assert_pose(
+            &world.pose("youbot", "Origin", "Start Position").unwrap(),
+            2.0,
+            1.0,
+            0.0,
+            FRAC_PI_2,
+        );
         // Planar placement: x, y, yaw from the cycle (yaw of the Sensor, as a position
         // observation gives no rotation), z from the floor.
-        assert_pose(&world.pose("youbot", "Origin", "Baton").unwrap(), 2.0, 3.5, 0.0, FRAC_PI_2);
-        assert_pose(&world.pose("youbot", "Origin", "youBot").unwrap(), 2.0, 2.0, 0.0, FRAC_PI_2);
+        assert_pose(
+            &world.pose("youbot", "Origin", "Baton").unwrap(),
+            2.0,
+            3.5,
+            0.0,
+            FRAC_PI_2,
+        );
+        assert_pose(
+            &world.pose("youbot", "Origin", "youBot").unwrap(),
+            2.0,
+            2.0,
+            0.0,
+            FRAC_PI_2,
+        );
     }
 
     #[test]
     fn observer_view_poses_match_hand_computation() {
         let mut world = youbot_world();
         feed_paper_samples(&mut world, 0.0);
-        assert_pose(&world.pose("observer", "Origin", "youBot").unwrap(), 2.0, 2.0, 0.0, FRAC_PI_2);
+        assert_pose(
+            &world.pose("observer", "Origin", "youBot").unwrap(),
+            2.0,
+            2.0,
+            0.0,
+            FRAC_PI_2,
+        );
         // The observer has no odometry: Origin -> Start Position cannot be estimated.
         let err = world.pose("observer", "Origin", "Baton").unwrap_err();
         assert!(matches!(err, Error::NotEstimable { .. }), "{err}");
@@ -116,10 +183,17 @@ mod paper_world {
         let world = youbot_world();
         let explanation = world.explain("observer").unwrap();
         assert_eq!(explanation.estimates.len(), 1);
-        let unresolved: Vec<&str> = explanation.unresolved.iter().map(|u| u.relation.as_str()).collect();
+        let unresolved: Vec<&str> = explanation
+            .unresolved
+            .iter()
+            .map(|u| u.relation.as_str())
+            .collect();
         assert_eq!(unresolved, vec!["placement Origin -> Baton"]);
         let reason = &explanation.unresolved[0].reason;
-        assert!(reason.contains("`Baton`") && reason.contains("Tracking Origin"), "{reason}");
+        assert!(
+            reason.contains("`Baton`") && reason.contains("Tracking Origin"),
+            "{reason}"
+        );
         let text = world.explain("youbot").unwrap().to_string();
         assert!(text.contains("observation laser Sensor -> Baton"), "{text}");
     }
@@ -129,13 +203,23 @@ mod paper_world {
         let mut world = youbot_world();
         feed_paper_samples(&mut world, 0.0);
         // 0.1 s later the youBot moved 0.05 m forward (body x = Start x): 0.5 m/s.
-        let odometry = Sample::new(0.1, "odometry", Measurement::Pose(planar_pose(1.05, 0.0, 0.0)));
+        let odometry = Sample::new(
+            0.1,
+            "odometry",
+            Measurement::Pose(planar_pose(1.05, 0.0, 0.0)),
+        );
         world.push_sample("youbot", odometry).unwrap();
-        let (_, twist) = world.pose_and_twist("youbot", "Start Position", "youBot").unwrap();
+        let (_, twist) = world
+            .pose_and_twist("youbot", "Start Position", "youBot")
+            .unwrap();
         assert!((twist.linear - Vector3::new(0.5, 0.0, 0.0)).norm() < TOL);
         // In Origin (Start yawed 90°) that is +y at 0.5 m/s.
         let (_, twist) = world.pose_and_twist("youbot", "Origin", "youBot").unwrap();
-        assert!((twist.linear - Vector3::new(0.0, 0.5, 0.0)).norm() < TOL, "{:?}", twist.linear);
+        assert!(
+            (twist.linear - Vector3::new(0.0, 0.5, 0.0)).norm() < TOL,
+            "{:?}",
+            twist.linear
+        );
     }
 }
 
@@ -146,23 +230,50 @@ fn two_gripper_world() -> World {
     for f in ["Gripper A", "Start B", "youBot B", "Marker B", "Gripper B"] {
         world.add_frame(f).unwrap();
     }
-    let fixed = |x: f64, y: f64, z: f64| RelationKind::Static { transform: Pose::translation(x, y, z) };
-    world.add_relation("youBot", "Gripper A", fixed(0.5, 0.0, 0.2)).unwrap();
-    let planar = RelationKind::Placement { dof: PlacementDof::Planar, prior: None };
+    let fixed = |x: f64, y: f64, z: f64| RelationKind::Static {
+        transform: Pose::translation(x, y, z),
+    };
+    world
+        .add_relation("youBot", "Gripper A", fixed(0.5, 0.0, 0.2))
+        .unwrap();
+    let planar = RelationKind::Placement {
+        dof: PlacementDof::Planar,
+        prior: None,
+    };
     world.add_relation("Origin", "Start B", planar).unwrap();
     world
-        .add_relation("Start B", "youBot B", RelationKind::Dynamic { motion: worldmodel::MotionModel::OmniBase })
+        .add_relation(
+            "Start B",
+            "youBot B",
+            RelationKind::Dynamic {
+                motion: worldmodel::MotionModel::OmniBase,
+            },
+        )
         .unwrap();
-    world.add_relation("youBot B", "Marker B", fixed(0.0, 0.0, 0.3)).unwrap();
-    world.add_relation("youBot B", "Gripper B", fixed(0.5, 0.0, 0.3)).unwrap();
     world
-        .observe("vicon_b", ObservationKind::Pose, "Tracking Origin", "Marker B", vec![1e-3; 6], &["youbot"])
+        .add_relation("youBot B", "Marker B", fixed(0.0, 0.0, 0.3))
+        .unwrap();
+    world
+        .add_relation("youBot B", "Gripper B", fixed(0.5, 0.0, 0.3))
+        .unwrap();
+    world
+        .observe(
+            "vicon_b",
+            ObservationKind::Pose,
+            "Tracking Origin",
+            "Marker B",
+            vec![1e-3; 6],
+            &["youbot"],
+        )
         .unwrap();
     world
 }
 
 fn full() -> RelationKind {
-    RelationKind::Placement { dof: PlacementDof::Full, prior: None }
+    RelationKind::Placement {
+        dof: PlacementDof::Full,
+        prior: None,
+    }
 }
 
 mod reactions {
@@ -176,7 +287,13 @@ mod reactions {
         assert!(estimate_set(&world, "youbot").contains(&("Gripper A".into(), "Baton".into())));
         // Gripper A at (0.5, 0, 0.2) on the youBot, the laser point at (1.5, 0, 0.1):
         // the baton is 1.0 m ahead and 0.1 m below the gripper (full placement, no projection).
-        assert_pose(&world.pose("youbot", "Gripper A", "Baton").unwrap(), 1.0, 0.0, -0.1, 0.0);
+        assert_pose(
+            &world.pose("youbot", "Gripper A", "Baton").unwrap(),
+            1.0,
+            0.0,
+            -0.1,
+            0.0,
+        );
     }
 
     #[test]
@@ -197,7 +314,9 @@ mod reactions {
         )
         .unwrap();
         // The same model without the odometry observation.
-        let cut = text.find("[[model.observations]]\nsensor = \"odometry\"").unwrap();
+        let cut = text
+            .find("[[model.observations]]\nsensor = \"odometry\"")
+            .unwrap();
         let end = cut + text[cut..].find("\n\n").unwrap();
         let edited = format!("{}{}", &text[..cut], &text[end + 2..]);
         World::from_model(parse_model(&edited, "no_odometry.toml").unwrap())
@@ -206,13 +325,27 @@ mod reactions {
     #[test]
     fn fig9a_added_observation_refines_a_shortcut_into_the_logical_structure() {
         let mut world = no_odometry_world();
-        assert_eq!(estimate_set(&world, "youbot"), set(&[("Origin", "youBot"), ("Origin", "Baton")]));
+        assert_eq!(
+            estimate_set(&world, "youbot"),
+            set(&[("Origin", "youBot"), ("Origin", "Baton")])
+        );
         world
-            .observe("odometry", ObservationKind::Pose, "Start Position", "youBot", vec![0.01; 6], &["youbot"])
+            .observe(
+                "odometry",
+                ObservationKind::Pose,
+                "Start Position",
+                "youBot",
+                vec![0.01; 6],
+                &["youbot"],
+            )
             .unwrap();
         assert_eq!(
             estimate_set(&world, "youbot"),
-            set(&[("Start Position", "youBot"), ("Origin", "Start Position"), ("Origin", "Baton")])
+            set(&[
+                ("Start Position", "youBot"),
+                ("Origin", "Start Position"),
+                ("Origin", "Baton")
+            ])
         );
     }
 
@@ -220,7 +353,10 @@ mod reactions {
     fn fig9b_removed_observation_drops_its_estimates_and_searches_again() {
         let mut world = youbot_world();
         world.remove_observation("odometry").unwrap();
-        assert_eq!(estimate_set(&world, "youbot"), set(&[("Origin", "youBot"), ("Origin", "Baton")]));
+        assert_eq!(
+            estimate_set(&world, "youbot"),
+            set(&[("Origin", "youBot"), ("Origin", "Baton")])
+        );
         // Removing Vicon as well leaves only the laser: nothing reaches Origin any more, but
         // the laser still closes the cycle youBot -> Start -> Origin -> Baton -> Sensor: one
         // shortcut estimate of the baton relative to the robot.
@@ -229,7 +365,10 @@ mod reactions {
         let e = &world.view("youbot").unwrap().estimates(world.model())[0];
         assert_eq!(e.relations.len(), 3);
         assert!(world.explain("youbot").unwrap().unresolved.is_empty());
-        assert!(matches!(world.pose("youbot", "Origin", "youBot"), Err(Error::NotConnected { .. })));
+        assert!(matches!(
+            world.pose("youbot", "Origin", "youBot"),
+            Err(Error::NotConnected { .. })
+        ));
     }
 
     #[test]
@@ -247,13 +386,24 @@ mod reactions {
         // rotated like the Sensor (yaw 0 relative to Start, since the youBot has yaw 0 there).
         let start_from_baton = world.pose("youbot", "Start Position", "Baton").unwrap();
         assert!((start_from_baton.translation.vector - Vector3::new(2.5, 0.0, 0.1)).norm() < TOL);
-        assert!(matches!(world.pose("youbot", "Origin", "Baton"), Err(Error::NotConnected { .. })));
+        assert!(matches!(
+            world.pose("youbot", "Origin", "Baton"),
+            Err(Error::NotConnected { .. })
+        ));
     }
 }
 
 fn feed_without_vicon(world: &mut World) {
-    let odometry = Sample::new(0.0, "odometry", Measurement::Pose(planar_pose(1.0, 0.0, 0.0)));
-    let laser = Sample::new(0.0, "laser", Measurement::Position(Vector3::new(1.2, 0.0, 0.0)));
+    let odometry = Sample::new(
+        0.0,
+        "odometry",
+        Measurement::Pose(planar_pose(1.0, 0.0, 0.0)),
+    );
+    let laser = Sample::new(
+        0.0,
+        "laser",
+        Measurement::Position(Vector3::new(1.2, 0.0, 0.0)),
+    );
     world.push_sample("youbot", odometry).unwrap();
     world.push_sample("youbot", laser).unwrap();
 }
@@ -271,28 +421,71 @@ mod grasp_and_handover {
             nalgebra::Translation3::new(3.0, 5.5, 0.3),
             nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -FRAC_PI_2),
         );
-        world.push_sample("youbot", Sample::new(0.0, "vicon_b", Measurement::Pose(vicon_b))).unwrap();
+        world
+            .push_sample(
+                "youbot",
+                Sample::new(0.0, "vicon_b", Measurement::Pose(vicon_b)),
+            )
+            .unwrap();
 
         // Stage 1: on the floor.
-        assert_pose(&world.pose("youbot", "Origin", "Baton").unwrap(), 2.0, 3.5, 0.0, FRAC_PI_2);
+        assert_pose(
+            &world.pose("youbot", "Origin", "Baton").unwrap(),
+            2.0,
+            3.5,
+            0.0,
+            FRAC_PI_2,
+        );
 
         // Stage 2: A grasps (the application swaps the placement) and lifts the baton so the
         // laser now sees it 1.0 m ahead: Sensor (2, 2.3) yaw 90° -> baton (2, 3.3, 0.1).
         world.remove_relation("Origin", "Baton").unwrap();
         world.add_relation("Gripper A", "Baton", full()).unwrap();
-        let laser = Sample::new(0.1, "laser", Measurement::Position(Vector3::new(1.0, 0.0, 0.0)));
+        let laser = Sample::new(
+            0.1,
+            "laser",
+            Measurement::Position(Vector3::new(1.0, 0.0, 0.0)),
+        );
         world.push_sample("youbot", laser).unwrap();
-        assert_pose(&world.pose("youbot", "Origin", "Baton").unwrap(), 2.0, 3.3, 0.1, FRAC_PI_2);
-        assert_pose(&world.pose("youbot", "Gripper A", "Baton").unwrap(), 0.8, 0.0, -0.1, 0.0);
+        assert_pose(
+            &world.pose("youbot", "Origin", "Baton").unwrap(),
+            2.0,
+            3.3,
+            0.1,
+            FRAC_PI_2,
+        );
+        assert_pose(
+            &world.pose("youbot", "Gripper A", "Baton").unwrap(),
+            0.8,
+            0.0,
+            -0.1,
+            0.0,
+        );
 
         // Stage 3: B closes, A opens. Gripper B (0.5, 0, 0.3) on youBot B is at (2, 4.0, 0.3)
         // yaw -90°; the baton (2, 3.3, 0.1) is 0.7 m ahead of it and 0.2 m below.
         world.add_relation("Gripper B", "Baton", full()).unwrap();
         world.remove_relation("Gripper A", "Baton").unwrap();
         assert!(estimate_set(&world, "youbot").contains(&("Gripper B".into(), "Baton".into())));
-        assert!(!estimate_set(&world, "youbot").iter().any(|(a, _)| a == "Gripper A"));
-        assert_pose(&world.pose("youbot", "Gripper B", "Baton").unwrap(), 0.7, 0.0, -0.2, FRAC_PI_2 * 2.0);
-        assert_pose(&world.pose("youbot", "Origin", "Baton").unwrap(), 2.0, 3.3, 0.1, FRAC_PI_2);
+        assert!(
+            !estimate_set(&world, "youbot")
+                .iter()
+                .any(|(a, _)| a == "Gripper A")
+        );
+        assert_pose(
+            &world.pose("youbot", "Gripper B", "Baton").unwrap(),
+            0.7,
+            0.0,
+            -0.2,
+            FRAC_PI_2 * 2.0,
+        );
+        assert_pose(
+            &world.pose("youbot", "Origin", "Baton").unwrap(),
+            2.0,
+            3.3,
+            0.1,
+            FRAC_PI_2,
+        );
     }
 }
 
@@ -319,11 +512,19 @@ mod bad_input {
         out
     }
 
-    fn check(world: &mut World, call: impl FnOnce(&mut World) -> Result<(), Error>, expect: impl Fn(&Error) -> bool) {
+    fn check(
+        world: &mut World,
+        call: impl FnOnce(&mut World) -> Result<(), Error>,
+        expect: impl Fn(&Error) -> bool,
+    ) {
         let before = fingerprint(world);
         let err = call(world).expect_err("must fail");
         assert!(expect(&err), "unexpected error: {err}");
-        assert_eq!(before, fingerprint(world), "model changed by a failed call ({err})");
+        assert_eq!(
+            before,
+            fingerprint(world),
+            "model changed by a failed call ({err})"
+        );
     }
 
     fn world_with_samples() -> World {
@@ -335,70 +536,136 @@ mod bad_input {
     #[test]
     fn unknown_frame_is_named() {
         let mut w = world_with_samples();
-        check(&mut w, |w| w.add_relation("Origin", "Nowhere", full()).map(|_| ()), |e| {
-            matches!(e, Error::UnknownFrame { frame } if frame == "Nowhere")
-        });
+        check(
+            &mut w,
+            |w| w.add_relation("Origin", "Nowhere", full()).map(|_| ()),
+            |e| matches!(e, Error::UnknownFrame { frame } if frame == "Nowhere"),
+        );
     }
 
     #[test]
     fn relation_to_itself_is_refused() {
         let mut w = world_with_samples();
-        check(&mut w, |w| w.add_relation("Baton", "Baton", full()).map(|_| ()), |e| {
-            matches!(e, Error::SelfRelation { frame } if frame == "Baton")
-        });
+        check(
+            &mut w,
+            |w| w.add_relation("Baton", "Baton", full()).map(|_| ()),
+            |e| matches!(e, Error::SelfRelation { frame } if frame == "Baton"),
+        );
     }
 
     #[test]
     fn duplicate_relation_in_either_direction_is_refused() {
         let mut w = world_with_samples();
-        check(&mut w, |w| w.add_relation("Baton", "Origin", full()).map(|_| ()), |e| {
-            matches!(e, Error::DuplicateRelation { .. })
-        });
+        check(
+            &mut w,
+            |w| w.add_relation("Baton", "Origin", full()).map(|_| ()),
+            |e| matches!(e, Error::DuplicateRelation { .. }),
+        );
     }
 
     #[test]
     fn non_finite_transform_is_refused() {
         let mut w = world_with_samples();
         w.add_frame("Extra").unwrap();
-        let nan = RelationKind::Static { transform: Pose::translation(f64::NAN, 0.0, 0.0) };
-        check(&mut w, |w| w.add_relation("youBot", "Extra", nan).map(|_| ()), |e| matches!(e, Error::NonFinite { .. }));
-        let sample = Sample::new(1.0, "laser", Measurement::Position(Vector3::new(f64::INFINITY, 0.0, 0.0)));
-        check(&mut w, |w| w.push_sample("youbot", sample), |e| matches!(e, Error::NonFinite { what } if what.contains("laser")));
+        let nan = RelationKind::Static {
+            transform: Pose::translation(f64::NAN, 0.0, 0.0),
+        };
+        check(
+            &mut w,
+            |w| w.add_relation("youBot", "Extra", nan).map(|_| ()),
+            |e| matches!(e, Error::NonFinite { .. }),
+        );
+        let sample = Sample::new(
+            1.0,
+            "laser",
+            Measurement::Position(Vector3::new(f64::INFINITY, 0.0, 0.0)),
+        );
+        check(
+            &mut w,
+            |w| w.push_sample("youbot", sample),
+            |e| matches!(e, Error::NonFinite { what } if what.contains("laser")),
+        );
     }
 
     #[test]
     fn unnormalized_rotation_is_refused_beyond_the_documented_tolerance() {
         let mut w = world_with_samples();
         w.add_frame("Extra").unwrap();
-        let q = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.1, 0.0, 0.0, 0.0));
+        let q =
+            nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.1, 0.0, 0.0, 0.0));
         let bad = Pose::from_parts(nalgebra::Translation3::identity(), q);
-        check(&mut w, |w| w.add_relation("youBot", "Extra", RelationKind::Static { transform: bad }).map(|_| ()), |e| {
-            matches!(e, Error::RotationNotNormalized { norm, .. } if (*norm - 1.1).abs() < 1e-12)
-        });
+        check(
+            &mut w,
+            |w| {
+                w.add_relation("youBot", "Extra", RelationKind::Static { transform: bad })
+                    .map(|_| ())
+            },
+            |e| matches!(e, Error::RotationNotNormalized { norm, .. } if (*norm - 1.1).abs() < 1e-12),
+        );
         let sample = Sample::new(1.0, "vicon", Measurement::Pose(bad));
-        check(&mut w, |w| w.push_sample("youbot", sample), |e| matches!(e, Error::RotationNotNormalized { .. }));
+        check(
+            &mut w,
+            |w| w.push_sample("youbot", sample),
+            |e| matches!(e, Error::RotationNotNormalized { .. }),
+        );
         // Within the tolerance (1e-6) it is accepted.
-        let q = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.0 + 5e-7, 0.0, 0.0, 0.0));
+        let q = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
+            1.0 + 5e-7,
+            0.0,
+            0.0,
+            0.0,
+        ));
         let ok = Pose::from_parts(nalgebra::Translation3::identity(), q);
-        assert!(w.add_relation("youBot", "Extra", RelationKind::Static { transform: ok }).is_ok());
+        assert!(
+            w.add_relation("youBot", "Extra", RelationKind::Static { transform: ok })
+                .is_ok()
+        );
     }
 
     #[test]
     fn removing_what_does_not_exist_is_an_error() {
         let mut w = world_with_samples();
-        check(&mut w, |w| w.remove_relation("Marker", "Baton"), |e| matches!(e, Error::UnknownRelation { .. }));
-        check(&mut w, |w| w.remove_observation("sonar"), |e| matches!(e, Error::UnknownSensor { sensor } if sensor == "sonar"));
+        check(
+            &mut w,
+            |w| w.remove_relation("Marker", "Baton"),
+            |e| matches!(e, Error::UnknownRelation { .. }),
+        );
+        check(
+            &mut w,
+            |w| w.remove_observation("sonar"),
+            |e| matches!(e, Error::UnknownSensor { sensor } if sensor == "sonar"),
+        );
     }
 
     #[test]
     fn stale_and_foreign_samples_are_refused() {
         let mut w = world_with_samples();
-        let old = Sample::new(0.0, "odometry", Measurement::Pose(planar_pose(9.0, 0.0, 0.0)));
-        check(&mut w, |w| w.push_sample("youbot", old), |e| matches!(e, Error::StaleSample { sensor, .. } if sensor == "odometry"));
-        let foreign = Sample::new(1.0, "odometry", Measurement::Pose(planar_pose(9.0, 0.0, 0.0)));
-        check(&mut w, |w| w.push_sample("observer", foreign), |e| matches!(e, Error::SensorNotInView { .. }));
+        let old = Sample::new(
+            0.0,
+            "odometry",
+            Measurement::Pose(planar_pose(9.0, 0.0, 0.0)),
+        );
+        check(
+            &mut w,
+            |w| w.push_sample("youbot", old),
+            |e| matches!(e, Error::StaleSample { sensor, .. } if sensor == "odometry"),
+        );
+        let foreign = Sample::new(
+            1.0,
+            "odometry",
+            Measurement::Pose(planar_pose(9.0, 0.0, 0.0)),
+        );
+        check(
+            &mut w,
+            |w| w.push_sample("observer", foreign),
+            |e| matches!(e, Error::SensorNotInView { .. }),
+        );
         let wrong = Sample::new(1.0, "odometry", Measurement::Distance(1.0));
-        check(&mut w, |w| w.push_sample("youbot", wrong), |e| matches!(e, Error::MeasurementMismatch { .. }));
+        check(
+            &mut w,
+            |w| w.push_sample("youbot", wrong),
+            |e| matches!(e, Error::MeasurementMismatch { .. }),
+        );
     }
 
     #[test]
@@ -406,12 +673,31 @@ mod bad_input {
         let mut w = world_with_samples();
         check(
             &mut w,
-            |w| w.observe("sonar", ObservationKind::Distance, "Sensor", "Baton", vec![0.0], &["youbot"]),
+            |w| {
+                w.observe(
+                    "sonar",
+                    ObservationKind::Distance,
+                    "Sensor",
+                    "Baton",
+                    vec![0.0],
+                    &["youbot"],
+                )
+            },
             |e| matches!(e, Error::CovarianceNotPositiveDefinite { what } if what.contains("sonar")),
         );
-        let bad = nalgebra::DMatrix::from_row_slice(3, 3, &[1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
-        let sample = Sample::new(1.0, "laser", Measurement::Position(Vector3::new(1.0, 0.0, 0.0))).with_covariance(bad);
-        check(&mut w, |w| w.push_sample("youbot", sample), |e| matches!(e, Error::CovarianceNotPositiveDefinite { .. }));
+        let bad =
+            nalgebra::DMatrix::from_row_slice(3, 3, &[1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        let sample = Sample::new(
+            1.0,
+            "laser",
+            Measurement::Position(Vector3::new(1.0, 0.0, 0.0)),
+        )
+        .with_covariance(bad);
+        check(
+            &mut w,
+            |w| w.push_sample("youbot", sample),
+            |e| matches!(e, Error::CovarianceNotPositiveDefinite { .. }),
+        );
     }
 
     #[test]
@@ -424,7 +710,12 @@ mod bad_input {
             "frames `Origin` and `Island` are not connected by geometric relations in view `youbot`"
         );
         let err = w.pose("observer", "Origin", "Baton").unwrap_err();
-        let Error::NotEstimable { from, to, reason, .. } = err else { panic!("{err}") };
+        let Error::NotEstimable {
+            from, to, reason, ..
+        } = err
+        else {
+            panic!("{err}")
+        };
         assert_eq!((from.as_str(), to.as_str()), ("Origin", "Baton"));
         assert!(reason.contains("observation between"), "{reason}");
     }
@@ -433,13 +724,28 @@ mod bad_input {
     fn malformed_model_file_names_file_line_and_column() {
         let err = parse_model("[model]\nframes = [\"A\", \"B\"]\n[[model.relations]]\nkind = \"glue\"\nfrom = \"A\"\nto = \"B\"\n", "bad.toml")
             .unwrap_err();
-        let Error::ModelFile { file, line, column, message } = err else { panic!() };
+        let Error::ModelFile {
+            file,
+            line,
+            column,
+            message,
+        } = err
+        else {
+            panic!()
+        };
         assert_eq!((file.as_str(), line, column), ("bad.toml", 4, 8));
         assert!(message.contains("glue"), "{message}");
         let err = parse_model("[model]\nframes = [\"A\", \"A\"]\n", "dup.toml").unwrap_err();
-        assert_eq!(err.to_string(), "dup.toml:2:16: frames: frame `A` exists already");
+        assert_eq!(
+            err.to_string(),
+            "dup.toml:2:16: frames: frame `A` exists already"
+        );
         let err = parse_model("[model]\nframes = [\"A\", \"B\"]\n[[model.relations]]\nkind = \"static\"\nfrom = \"A\"\nto = \"B\"\ntransform = { quaternion = [0.0, 0.0, 0.0, 2.0] }\n", "q.toml").unwrap_err();
-        assert!(err.to_string().starts_with("q.toml:3:1:") && err.to_string().contains("not normalized"), "{err}");
+        assert!(
+            err.to_string().starts_with("q.toml:3:1:")
+                && err.to_string().contains("not normalized"),
+            "{err}"
+        );
     }
 }
 
@@ -448,8 +754,18 @@ mod properties {
     use proptest::prelude::*;
 
     const FRAMES: [&str; 12] = [
-        "Origin", "Tracking Origin", "Start Position", "youBot", "Marker", "Sensor", "Baton",
-        "Gripper A", "Start B", "youBot B", "Marker B", "Gripper B",
+        "Origin",
+        "Tracking Origin",
+        "Start Position",
+        "youBot",
+        "Marker",
+        "Sensor",
+        "Baton",
+        "Gripper A",
+        "Start B",
+        "youBot B",
+        "Marker B",
+        "Gripper B",
     ];
 
     #[derive(Clone, Debug)]
@@ -477,17 +793,36 @@ mod properties {
     fn apply(world: &mut World, op: &Op, t: f64) {
         match *op {
             Op::AddPlacement(a, b, planar) => {
-                let dof = if planar { PlacementDof::Planar } else { PlacementDof::Full };
-                let _ = world.add_relation(FRAMES[a], FRAMES[b], RelationKind::Placement { dof, prior: None });
+                let dof = if planar {
+                    PlacementDof::Planar
+                } else {
+                    PlacementDof::Full
+                };
+                let _ = world.add_relation(
+                    FRAMES[a],
+                    FRAMES[b],
+                    RelationKind::Placement { dof, prior: None },
+                );
             }
             Op::RemoveRelation(a, b) => {
                 let _ = world.remove_relation(FRAMES[a], FRAMES[b]);
             }
             Op::AddObservation(a, b, k) => {
                 let name = format!("extra_{a}_{b}_{k}");
-                let kind = if k % 2 == 0 { ObservationKind::Pose } else { ObservationKind::Position };
-                let noise = if kind == ObservationKind::Pose { vec![0.01; 6] } else { vec![0.01; 3] };
-                if world.observe(&name, kind, FRAMES[a], FRAMES[b], noise, &["youbot"]).is_ok() {
+                let kind = if k % 2 == 0 {
+                    ObservationKind::Pose
+                } else {
+                    ObservationKind::Position
+                };
+                let noise = if kind == ObservationKind::Pose {
+                    vec![0.01; 6]
+                } else {
+                    vec![0.01; 3]
+                };
+                if world
+                    .observe(&name, kind, FRAMES[a], FRAMES[b], noise, &["youbot"])
+                    .is_ok()
+                {
                     let yaw = (a as f64) * 0.3 - (b as f64) * 0.2 + k as f64;
                     let value = if kind == ObservationKind::Pose {
                         Measurement::Pose(Pose::from_parts(
@@ -497,7 +832,9 @@ mod properties {
                     } else {
                         Measurement::Position(Vector3::new(0.3 * a as f64, 0.1, -0.2 * b as f64))
                     };
-                    world.push_sample("youbot", Sample::new(t, &name, value)).unwrap();
+                    world
+                        .push_sample("youbot", Sample::new(t, &name, value))
+                        .unwrap();
                 }
             }
             Op::RemoveObservation(k) => {
@@ -513,10 +850,18 @@ mod properties {
             let ids: BTreeSet<_> = estimates.iter().map(|e| e.id).collect();
             for e in &estimates {
                 for r in e.relations.iter().chain(&e.fixed) {
-                    prop_assert!(model.relation(*r).is_some(), "estimate {}->{} uses removed relation", e.from, e.to);
+                    prop_assert!(
+                        model.relation(*r).is_some(),
+                        "estimate {}->{} uses removed relation",
+                        e.from,
+                        e.to
+                    );
                 }
                 for s in &e.sensors {
-                    prop_assert!(model.observation_of(s).is_ok(), "estimate uses removed sensor {s}");
+                    prop_assert!(
+                        model.observation_of(s).is_ok(),
+                        "estimate uses removed sensor {s}"
+                    );
                 }
                 for u in &e.uses {
                     prop_assert!(ids.contains(u), "estimate uses removed estimate");
@@ -527,7 +872,8 @@ mod properties {
     }
 
     fn close(a: &Pose, b: &Pose) -> bool {
-        (a.translation.vector - b.translation.vector).norm() < 1e-9 && a.rotation.angle_to(&b.rotation) < 1e-9
+        (a.translation.vector - b.translation.vector).norm() < 1e-9
+            && a.rotation.angle_to(&b.rotation) < 1e-9
     }
 
     /// World poses of the 12 frames, consistent with the fixed transforms of
@@ -536,23 +882,32 @@ mod properties {
     /// position observation carries no rotation).
     fn truth_strategy() -> impl Strategy<Value = Vec<Pose>> {
         let planar = || (-5.0..5.0f64, -5.0..5.0f64, -3.0..3.0f64);
-        (planar(), planar(), planar(), planar(), (-5.0..5.0f64, -5.0..5.0f64)).prop_map(
-            |(s, r, sb, rb, (bx, by))| {
+        (
+            planar(),
+            planar(),
+            planar(),
+            planar(),
+            (-5.0..5.0f64, -5.0..5.0f64),
+        )
+            .prop_map(|(s, r, sb, rb, (bx, by))| {
                 let origin = Pose::identity();
                 let tracking = Pose::translation(-1.0, -1.0, 0.0);
                 let start = planar_pose(s.0, s.1, s.2);
                 let youbot = start * planar_pose(r.0, r.1, r.2);
                 let marker = youbot * Pose::translation(0.0, 0.0, 0.3);
                 let sensor = youbot * Pose::translation(0.3, 0.0, 0.1);
-                let baton = Pose::from_parts(nalgebra::Translation3::new(bx, by, 0.0), sensor.rotation);
+                let baton =
+                    Pose::from_parts(nalgebra::Translation3::new(bx, by, 0.0), sensor.rotation);
                 let gripper_a = youbot * Pose::translation(0.5, 0.0, 0.2);
                 let start_b = planar_pose(sb.0, sb.1, sb.2);
                 let youbot_b = start_b * planar_pose(rb.0, rb.1, rb.2);
                 let marker_b = youbot_b * Pose::translation(0.0, 0.0, 0.3);
                 let gripper_b = youbot_b * Pose::translation(0.5, 0.0, 0.3);
-                vec![origin, tracking, start, youbot, marker, sensor, baton, gripper_a, start_b, youbot_b, marker_b, gripper_b]
-            },
-        )
+                vec![
+                    origin, tracking, start, youbot, marker, sensor, baton, gripper_a, start_b,
+                    youbot_b, marker_b, gripper_b,
+                ]
+            })
     }
 
     proptest! {

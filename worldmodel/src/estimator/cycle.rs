@@ -13,7 +13,7 @@
 //! anew; removing one drops the estimates that used it and searches again for their
 //! relations (Fig. 9b).
 
-use std::collections::{BTreeSet, HashSet, VecDeque};
+use std::collections::{BTreeSet, HashMap, HashSet, VecDeque};
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -44,8 +44,8 @@ pub struct CycleEstimator {
     covered_by: Vec<Option<EstimateId>>,
     /// For each frame: the estimates ending there.
     estimates_at: Vec<Vec<EstimateId>>,
-    /// For each estimate: the estimates whose gseq uses it.
-    dependents: Vec<Vec<EstimateId>>,
+    /// For each gseq step: the estimates that use it.
+    users: HashMap<Step, Vec<EstimateId>>,
     samples: Latest,
 }
 
@@ -57,7 +57,7 @@ impl CycleEstimator {
             estimates: Vec::new(),
             covered_by: Vec::new(),
             estimates_at: Vec::new(),
-            dependents: Vec::new(),
+            users: HashMap::new(),
             samples: Latest::default(),
         };
         estimator.derive_all(model);
@@ -66,7 +66,7 @@ impl CycleEstimator {
 
     fn in_view(&self, model: &Model, id: ObservationId) -> bool {
         model.observation(id).is_some_and(|o| {
-            o.kind.gives_full_pose() && o.systems.iter().any(|s| *s == self.system)
+            o.kind.gives_full_pose() && o.systems.contains(&self.system)
         })
     }
 
@@ -75,8 +75,13 @@ impl CycleEstimator {
     }
 
     fn is_uncovered(&self, model: &Model, id: RelationId) -> bool {
-        model.relation(id).is_some_and(|r| r.fixed_position().is_none())
-            && self.covered_by.get(id.0 as usize).is_none_or(Option::is_none)
+        model
+            .relation(id)
+            .is_some_and(|r| r.fixed_position().is_none())
+            && self
+                .covered_by
+                .get(id.0 as usize)
+                .is_none_or(Option::is_none)
     }
 
     /// Geometric edges (Fixed and Estimated Positions) at `frame`, plus the view's
@@ -86,14 +91,22 @@ impl CycleEstimator {
             if let Some(r) = model.relation(rid)
                 && r.fixed_position().is_some()
             {
-                out.push(Hop { step: Step::Fixed(rid), other: r.other(frame), forward: r.from == frame });
+                out.push(Hop {
+                    step: Step::Fixed(rid),
+                    other: r.other(frame),
+                    forward: r.from == frame,
+                });
             }
         }
         if let Some(ids) = self.estimates_at.get(frame.0 as usize) {
             for &eid in ids {
                 if let Some(e) = self.estimate(eid) {
                     let other = if e.from == frame { e.to } else { e.from };
-                    out.push(Hop { step: Step::Estimate(eid), other, forward: e.from == frame });
+                    out.push(Hop {
+                        step: Step::Estimate(eid),
+                        other,
+                        forward: e.from == frame,
+                    });
                 }
             }
         }
@@ -103,7 +116,11 @@ impl CycleEstimator {
                     && let Some(o) = model.observation(oid)
                 {
                     let other = if o.from == frame { o.to } else { o.from };
-                    out.push(Hop { step: Step::Observation(oid), other, forward: o.from == frame });
+                    out.push(Hop {
+                        step: Step::Observation(oid),
+                        other,
+                        forward: o.from == frame,
+                    });
                 }
             }
         }
@@ -114,14 +131,17 @@ impl CycleEstimator {
         self.estimates.clear();
         self.covered_by.clear();
         self.estimates_at.clear();
-        self.dependents.clear();
+        self.users.clear();
         let seeds: BTreeSet<FrameId> = model
             .relations()
             .filter(|(_, r)| r.fixed_position().is_none())
             .flat_map(|(_, r)| [r.from, r.to])
             .collect();
         let mut components = UnionFind::new(model.frame_count());
-        for (_, r) in model.relations().filter(|(_, r)| r.fixed_position().is_some()) {
+        for (_, r) in model
+            .relations()
+            .filter(|(_, r)| r.fixed_position().is_some())
+        {
             components.union(r.from.0 as usize, r.to.0 as usize);
         }
         for (oid, o) in model.observations() {
@@ -129,7 +149,7 @@ impl CycleEstimator {
                 components.union(o.from.0 as usize, o.to.0 as usize);
             }
         }
-        self.search(model, seeds, Some(&mut components));
+        self.search(model, seeds, Some(&mut components), None);
     }
 
     /// Algorithm 1 from `seeds`: take the shortest lseqs of uncovered relations through a
@@ -140,11 +160,15 @@ impl CycleEstimator {
         model: &Model,
         mut seeds: BTreeSet<FrameId>,
         mut components: Option<&mut UnionFind>,
+        mut through: Option<RelationId>,
     ) {
-        self.expand_to_clusters(model, &mut seeds);
         let mut rejected: HashSet<(FrameId, FrameId)> = HashSet::new();
         'rounds: loop {
-            for level in self.lseq_levels(model, &seeds) {
+            let levels = match through.take() {
+                Some(rid) => self.lseq_levels_through(model, rid),
+                None => self.lseq_levels(model, &seeds),
+            };
+            for level in levels {
                 let mut found = Vec::new();
                 for (order, (a, b, lseq)) in level.into_iter().enumerate() {
                     let pair = if a <= b { (a, b) } else { (b, a) };
@@ -157,7 +181,9 @@ impl CycleEstimator {
                         continue;
                     }
                     match self.gseq(model, a, b) {
-                        Some(g) if Self::non_trivial(&g) => found.push((g.len(), order, a, b, lseq)),
+                        Some(g) if Self::non_trivial(&g) => {
+                            found.push((g.len(), order, a, b, lseq))
+                        }
                         Some(_) => {
                             rejected.insert(pair);
                         }
@@ -196,22 +222,6 @@ impl CycleEstimator {
         }
     }
 
-    /// Adds to `seeds` every frame joined to one by uncovered relations, so that every lseq
-    /// through a seed starts at a seed.
-    fn expand_to_clusters(&self, model: &Model, seeds: &mut BTreeSet<FrameId>) {
-        let mut queue: Vec<FrameId> = seeds.iter().copied().collect();
-        while let Some(frame) = queue.pop() {
-            for &rid in model.relations_at(frame) {
-                if self.is_uncovered(model, rid)
-                    && let Some(r) = model.relation(rid)
-                    && seeds.insert(r.other(frame))
-                {
-                    queue.push(r.other(frame));
-                }
-            }
-        }
-    }
-
     /// The gseq condition of Algorithm 1: not made of estimates alone.
     fn non_trivial(gseq: &[(Step, bool)]) -> bool {
         gseq.iter().any(|(s, _)| !matches!(s, Step::Estimate(_)))
@@ -219,6 +229,64 @@ impl CycleEstimator {
 
     fn gseq(&self, model: &Model, a: FrameId, b: FrameId) -> Option<Vec<(Step, bool)>> {
         shortest_path(a, b, |f, out| self.hops(model, f, true, out))
+    }
+
+    /// Every path of uncovered relations through `rid` (a relation just added), grouped by
+    /// length: a path ending at one end of `rid`, `rid`, and a path from its other end.
+    fn lseq_levels_through(
+        &self,
+        model: &Model,
+        rid: RelationId,
+    ) -> Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>> {
+        let Some(r) = model.relation(rid) else {
+            return Vec::new();
+        };
+        let side = |start: FrameId, avoid: FrameId| {
+            let mut out = vec![(start, Vec::<RelationId>::new())];
+            let mut seen = HashSet::from([start, avoid]);
+            let mut i = 0;
+            while i < out.len() {
+                let (frame, path) = out[i].clone();
+                i += 1;
+                for &next_rid in model.relations_at(frame) {
+                    if next_rid == rid || !self.is_uncovered(model, next_rid) {
+                        continue;
+                    }
+                    let Some(n) = model.relation(next_rid) else {
+                        continue;
+                    };
+                    let next = n.other(frame);
+                    if seen.insert(next) {
+                        let mut longer = path.clone();
+                        longer.push(next_rid);
+                        out.push((next, longer));
+                    }
+                }
+            }
+            out
+        };
+        let before = side(r.from, r.to);
+        let after = side(r.to, r.from);
+        let mut levels: Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>> = Vec::new();
+        for (u, to_u) in &before {
+            for (v, to_v) in &after {
+                if u == v || to_u.iter().any(|x| to_v.contains(x)) {
+                    continue;
+                }
+                let mut lseq: Vec<RelationId> = to_u.iter().rev().copied().collect();
+                lseq.push(rid);
+                lseq.extend_from_slice(to_v);
+                let depth = lseq.len();
+                if levels.len() < depth {
+                    levels.resize(depth, Vec::new());
+                }
+                levels[depth - 1].push((*u, *v, lseq));
+            }
+        }
+        for level in &mut levels {
+            level.sort_by_key(|(u, v, _)| (*u, *v));
+        }
+        levels
     }
 
     /// Every path of uncovered relations starting at a seed, grouped by length.
@@ -236,7 +304,9 @@ impl CycleEstimator {
                     if !self.is_uncovered(model, rid) {
                         continue;
                     }
-                    let Some(r) = model.relation(rid) else { continue };
+                    let Some(r) = model.relation(rid) else {
+                        continue;
+                    };
                     let next = r.other(frame);
                     if !seen.insert(next) {
                         continue;
@@ -281,37 +351,36 @@ impl CycleEstimator {
         for &rid in &lseq {
             let index = rid.0 as usize;
             if self.covered_by.len() <= index {
-                self.covered_by.resize(model.relation_capacity().max(index + 1), None);
+                self.covered_by
+                    .resize(model.relation_capacity().max(index + 1), None);
             }
             self.covered_by[index] = Some(id);
         }
-        let frames = model.frame_count().max(from.0 as usize + 1).max(to.0 as usize + 1);
+        let frames = model
+            .frame_count()
+            .max(from.0 as usize + 1)
+            .max(to.0 as usize + 1);
         if self.estimates_at.len() < frames {
             self.estimates_at.resize(frames, Vec::new());
         }
         self.estimates_at[from.0 as usize].push(id);
         self.estimates_at[to.0 as usize].push(id);
         for (step, _) in &gseq {
-            if let Step::Estimate(used) = step
-                && let Some(d) = self.dependents.get_mut(used.0 as usize)
-            {
-                d.push(id);
-            }
+            self.users.entry(*step).or_default().push(id);
         }
-        self.dependents.push(Vec::new());
-        self.estimates.push(Some(Estimate { from, to, lseq, gseq, project_onto }));
+        self.estimates.push(Some(Estimate {
+            from,
+            to,
+            lseq,
+            gseq,
+            project_onto,
+        }));
     }
 
-    /// Removes the estimates matching `uses` and every estimate built on them; returns the
-    /// frames of the logical relations they had covered.
-    fn drop_where(&mut self, model: &Model, uses: impl Fn(&Estimate) -> bool) -> BTreeSet<FrameId> {
-        let mut stack: Vec<EstimateId> = self
-            .estimates
-            .iter()
-            .enumerate()
-            .filter(|(_, e)| e.as_ref().is_some_and(&uses))
-            .map(|(i, _)| EstimateId(i as u32))
-            .collect();
+    /// Removes the estimates `ids` and every estimate built on them; returns the frames of
+    /// the logical relations they had covered (that still exist).
+    fn drop_estimates(&mut self, model: &Model, ids: Vec<EstimateId>) -> BTreeSet<FrameId> {
+        let mut stack = ids;
         let mut freed = BTreeSet::new();
         while let Some(id) = stack.pop() {
             let Some(e) = self.estimates.get_mut(id.0 as usize).and_then(Option::take) else {
@@ -331,17 +400,22 @@ impl CycleEstimator {
                     list.retain(|x| *x != id);
                 }
             }
-            if let Some(d) = self.dependents.get_mut(id.0 as usize) {
-                stack.append(d);
+            for (step, _) in &e.gseq {
+                if let Some(list) = self.users.get_mut(step) {
+                    list.retain(|x| *x != id);
+                }
+            }
+            if let Some(dependents) = self.users.remove(&Step::Estimate(id)) {
+                stack.extend(dependents);
             }
         }
         freed
     }
 
     fn observation_value(&self, model: &Model, oid: ObservationId) -> Result<(Pose, Twist)> {
-        let observation = model
-            .observation(oid)
-            .ok_or_else(|| Error::UnknownSensor { sensor: format!("#{}", oid.0) })?;
+        let observation = model.observation(oid).ok_or_else(|| Error::UnknownSensor {
+            sensor: format!("#{}", oid.0),
+        })?;
         let (latest, previous) = self.samples.get(oid);
         let latest = latest.ok_or_else(|| Error::NoData {
             sensor: observation.sensor.clone(),
@@ -349,7 +423,10 @@ impl CycleEstimator {
         })?;
         let motion = || -> Result<&crate::MotionModel> {
             let rid = model.relation_between(observation.from, observation.to);
-            match rid.and_then(|rid| model.relation(rid)).map(|r| (&r.kind, r.from)) {
+            match rid
+                .and_then(|rid| model.relation(rid))
+                .map(|r| (&r.kind, r.from))
+            {
                 Some((RelationKind::Dynamic { motion }, parent)) if parent == observation.from => {
                     Ok(motion)
                 }
@@ -362,7 +439,9 @@ impl CycleEstimator {
         let pose_of = |sample: &Sample| -> Result<Pose> {
             Ok(match &sample.value {
                 Measurement::Pose(p) => *p,
-                Measurement::Position(v) => Pose::from_parts(v.clone().into(), UnitQuaternion::identity()),
+                Measurement::Position(v) => {
+                    Pose::from_parts((*v).into(), UnitQuaternion::identity())
+                }
                 Measurement::State(q) => motion()?.transform(q),
                 _ => {
                     return Err(Error::MeasurementMismatch {
@@ -401,7 +480,10 @@ impl CycleEstimator {
                 .relation(rid)
                 .and_then(|r| r.fixed_position())
                 .map(|p| (*p, Twist::zero()))
-                .ok_or_else(|| Error::UnknownRelation { from: format!("#{}", rid.0), to: String::new() }),
+                .ok_or_else(|| Error::UnknownRelation {
+                    from: format!("#{}", rid.0),
+                    to: String::new(),
+                }),
             Step::Estimate(eid) => self.estimate_value(model, eid),
             Step::Observation(oid) => self.observation_value(model, oid),
         }
@@ -423,9 +505,10 @@ impl CycleEstimator {
     }
 
     fn estimate_value(&self, model: &Model, id: EstimateId) -> Result<(Pose, Twist)> {
-        let e = self
-            .estimate(id)
-            .ok_or_else(|| Error::UnknownRelation { from: format!("estimate #{}", id.0), to: String::new() })?;
+        let e = self.estimate(id).ok_or_else(|| Error::UnknownRelation {
+            from: format!("estimate #{}", id.0),
+            to: String::new(),
+        })?;
         let (pose, twist) = self.compose(model, &e.gseq)?;
         match e.project_onto.and_then(|rid| model.relation(rid)) {
             // Placements are constant until moved: their estimate has no velocity.
@@ -445,13 +528,24 @@ impl CycleEstimator {
             Step::Estimate(eid) => self.estimate(eid).map_or(("estimate", "?", "?"), |e| {
                 ("estimate", model.frame_name(e.from), model.frame_name(e.to))
             }),
-            Step::Observation(oid) => model.observation(oid).map_or(("observation", "?", "?"), |o| {
-                ("observation", model.frame_name(o.from), model.frame_name(o.to))
-            }),
+            Step::Observation(oid) => {
+                model
+                    .observation(oid)
+                    .map_or(("observation", "?", "?"), |o| {
+                        (
+                            "observation",
+                            model.frame_name(o.from),
+                            model.frame_name(o.to),
+                        )
+                    })
+            }
         };
         let label = match step {
             Step::Observation(oid) => {
-                format!("{kind} {}", model.observation(oid).map_or("?", |o| o.sensor.as_str()))
+                format!(
+                    "{kind} {}",
+                    model.observation(oid).map_or("?", |o| o.sensor.as_str())
+                )
             }
             _ => kind.to_string(),
         };
@@ -462,7 +556,14 @@ impl CycleEstimator {
     fn relation_name(model: &Model, rid: RelationId) -> String {
         model.relation(rid).map_or_else(
             || "?".to_string(),
-            |r| format!("{} {} -> {}", r.kind.name(), model.frame_name(r.from), model.frame_name(r.to)),
+            |r| {
+                format!(
+                    "{} {} -> {}",
+                    r.kind.name(),
+                    model.frame_name(r.from),
+                    model.frame_name(r.to)
+                )
+            },
         )
     }
 
@@ -486,7 +587,9 @@ impl CycleEstimator {
     }
 
     fn reason_unresolved(&self, model: &Model, rid: RelationId) -> String {
-        let Some(r) = model.relation(rid) else { return "removed".to_string() };
+        let Some(r) = model.relation(rid) else {
+            return "removed".to_string();
+        };
         let name = |fs: &[FrameId]| {
             let names: Vec<&str> = fs.iter().map(|f| model.frame_name(*f)).collect();
             names.join(", ")
@@ -497,8 +600,10 @@ impl CycleEstimator {
             .observations()
             .filter(|(_, o)| {
                 !o.kind.gives_full_pose()
-                    && o.systems.iter().any(|s| *s == self.system)
-                    && [o.from, o.to].iter().any(|f| a.contains(f) || b.contains(f))
+                    && o.systems.contains(&self.system)
+                    && [o.from, o.to]
+                        .iter()
+                        .any(|f| a.contains(f) || b.contains(f))
             })
             .map(|(_, o)| o.sensor.as_str())
             .collect();
@@ -524,19 +629,33 @@ impl Estimator for CycleEstimator {
         match change {
             Change::FrameAdded(_) => {}
             Change::RelationAdded(rid) => {
-                let Some(r) = model.relation(*rid) else { return };
+                let Some(r) = model.relation(*rid) else {
+                    return;
+                };
                 if r.fixed_position().is_some() {
                     self.derive_all(model);
                 } else {
-                    self.search(model, BTreeSet::from([r.from, r.to]), None);
+                    self.search(model, BTreeSet::new(), None, Some(*rid));
                 }
             }
             Change::RelationRemoved(rid, _) => {
                 let rid = *rid;
-                let freed = self.drop_where(model, |e| {
-                    e.lseq.contains(&rid) || e.gseq.iter().any(|(s, _)| *s == Step::Fixed(rid))
-                });
-                self.search(model, freed, None);
+                let mut ids: Vec<EstimateId> = self
+                    .covered_by
+                    .get(rid.0 as usize)
+                    .copied()
+                    .flatten()
+                    .into_iter()
+                    .collect();
+                ids.extend(
+                    self.users
+                        .get(&Step::Fixed(rid))
+                        .into_iter()
+                        .flatten()
+                        .copied(),
+                );
+                let freed = self.drop_estimates(model, ids);
+                self.search(model, freed, None, None);
             }
             Change::ObservationAdded(oid) => {
                 if self.in_view(model, *oid) {
@@ -546,9 +665,13 @@ impl Estimator for CycleEstimator {
             Change::ObservationRemoved(oid, _) => {
                 let oid = *oid;
                 self.samples.clear(oid);
-                let freed = self
-                    .drop_where(model, |e| e.gseq.iter().any(|(s, _)| *s == Step::Observation(oid)));
-                self.search(model, freed, None);
+                let ids = self
+                    .users
+                    .get(&Step::Observation(oid))
+                    .cloned()
+                    .unwrap_or_default();
+                let freed = self.drop_estimates(model, ids);
+                self.search(model, freed, None, None);
             }
         }
     }
@@ -592,13 +715,27 @@ impl Estimator for CycleEstimator {
                 id,
                 from: model.frame_name(e.from).to_string(),
                 to: model.frame_name(e.to).to_string(),
-                logical: e.lseq.iter().map(|r| Self::relation_name(model, *r)).collect(),
-                geometric: e.gseq.iter().map(|(s, f)| self.describe_step(model, *s, *f)).collect(),
+                logical: e
+                    .lseq
+                    .iter()
+                    .map(|r| Self::relation_name(model, *r))
+                    .collect(),
+                geometric: e
+                    .gseq
+                    .iter()
+                    .map(|(s, f)| self.describe_step(model, *s, *f))
+                    .collect(),
                 relations: e.lseq.clone(),
                 fixed: e
                     .gseq
                     .iter()
-                    .filter_map(|(s, _)| if let Step::Fixed(r) = s { Some(*r) } else { None })
+                    .filter_map(|(s, _)| {
+                        if let Step::Fixed(r) = s {
+                            Some(*r)
+                        } else {
+                            None
+                        }
+                    })
                     .collect(),
                 sensors: e
                     .gseq
@@ -611,7 +748,13 @@ impl Estimator for CycleEstimator {
                 uses: e
                     .gseq
                     .iter()
-                    .filter_map(|(s, _)| if let Step::Estimate(x) = s { Some(*x) } else { None })
+                    .filter_map(|(s, _)| {
+                        if let Step::Estimate(x) = s {
+                            Some(*x)
+                        } else {
+                            None
+                        }
+                    })
                     .collect(),
             })
             .collect()
@@ -626,7 +769,11 @@ impl Estimator for CycleEstimator {
                 reason: self.reason_unresolved(model, rid),
             })
             .collect();
-        Explanation { system: self.system.clone(), estimates: self.estimates(model), unresolved }
+        Explanation {
+            system: self.system.clone(),
+            estimates: self.estimates(model),
+            unresolved,
+        }
     }
 }
 
@@ -638,7 +785,9 @@ struct UnionFind {
 
 impl UnionFind {
     fn new(n: usize) -> Self {
-        Self { parent: (0..n).collect() }
+        Self {
+            parent: (0..n).collect(),
+        }
     }
 
     fn find(&mut self, mut x: usize) -> usize {

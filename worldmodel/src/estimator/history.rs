@@ -49,11 +49,13 @@ impl Latest {
 /// values, normalized rotations, the observation's kind.
 pub(crate) fn validate(model: &Model, sample: &Sample) -> Result<ObservationId> {
     let id = model.observation_of(&sample.sensor)?;
-    let observation = model
-        .observation(id)
-        .ok_or_else(|| Error::UnknownSensor { sensor: sample.sensor.clone() })?;
+    let observation = model.observation(id).ok_or_else(|| Error::UnknownSensor {
+        sensor: sample.sensor.clone(),
+    })?;
     if !sample.stamp_secs.is_finite() || !sample.value.is_finite() {
-        return Err(Error::NonFinite { what: format!("sample of sensor `{}`", sample.sensor) });
+        return Err(Error::NonFinite {
+            what: format!("sample of sensor `{}`", sample.sensor),
+        });
     }
     let rotation = match &sample.value {
         Measurement::Pose(p) => Some(p.rotation),

@@ -31,6 +31,14 @@ pub(crate) fn shortest_path(
     let mut frontier_a = vec![a];
     let mut frontier_b = vec![b];
     let mut hops = Vec::new();
+    // A frame without any edge ends the search at once.
+    for end in [a, b] {
+        hops.clear();
+        neighbours(end, &mut hops);
+        if hops.is_empty() {
+            return None;
+        }
+    }
     while !frontier_a.is_empty() && !frontier_b.is_empty() {
         let expand_a = frontier_a.len() <= frontier_b.len();
         let (frontier, seen, other_seen) = if expand_a {
