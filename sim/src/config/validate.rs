@@ -1,0 +1,407 @@
+//! [`SimConfig::validate`]: typed errors naming the parameter.
+
+use std::collections::BTreeSet;
+
+use super::{PoseConfig, SimConfig, TimingConfig};
+use crate::{Error, Result};
+
+/// Number of arm joints of a youBot.
+const ARM_JOINTS: usize = 5;
+/// Refuse scans with more rays than this (a typo in `step_rad` would stall the simulation).
+const MAX_LASER_RAYS: f64 = 100_000.0;
+
+pub(super) fn validate(c: &SimConfig) -> Result<()> {
+    positive("sim.dt_secs", c.dt_secs)?;
+    non_negative("sim.gravity_mps2", c.gravity_mps2)?;
+    non_negative(
+        "sim.contact_recycle_distance_m",
+        c.contact_recycle_distance_m,
+    )?;
+    if c.solver_iterations == 0 {
+        return Err(Error::invalid(
+            "sim.solver_iterations",
+            "must be at least 1",
+        ));
+    }
+
+    // Frames and ids must be unique; collect them first, then check references.
+    let mut frames = Names::default();
+    frames.add("sim.frames.origin", &c.frames.origin)?;
+    frames.add("sim.frames.tracking_origin", &c.frames.tracking_origin)?;
+    pose(
+        "sim.frames.tracking_origin_in_origin",
+        &c.frames.tracking_origin_in_origin,
+    )?;
+    frames.add("sim.baton.frame", &c.baton.frame)?;
+    let mut systems = Names::default();
+    let mut sensors = Names::default();
+
+    if c.robots.is_empty() {
+        return Err(Error::invalid("sim.robots", "needs at least one robot"));
+    }
+    for (i, r) in c.robots.iter().enumerate() {
+        let p = format!("sim.robots[{i}]");
+        ids(&mut systems, &format!("{p}.system"), &r.system)?;
+        pose(&format!("{p}.start_in_origin"), &r.start_in_origin)?;
+        let f = &r.frames;
+        frames.add(&format!("{p}.frames.base"), &f.base)?;
+        frames.add(&format!("{p}.frames.start"), &f.start)?;
+        frames.add(&format!("{p}.frames.marker"), &f.marker)?;
+        frames.add(&format!("{p}.frames.laser"), &f.laser)?;
+        frames.add(&format!("{p}.frames.gripper"), &f.gripper)?;
+        if f.arm_links.len() != ARM_JOINTS {
+            return Err(Error::invalid(
+                format!("{p}.frames.arm_links"),
+                format!("needs {ARM_JOINTS} names, has {}", f.arm_links.len()),
+            ));
+        }
+        for (j, name) in f.arm_links.iter().enumerate() {
+            frames.add(&format!("{p}.frames.arm_links[{j}]"), name)?;
+        }
+        for (j, q) in r.initial_arm_rad.iter().enumerate() {
+            finite(&format!("{p}.initial_arm_rad[{j}]"), *q)?;
+        }
+        if let Some(w) = r.initial_gripper_m {
+            in_range(
+                &format!("{p}.initial_gripper_m"),
+                w,
+                0.0,
+                c.gripper_opening_m(),
+            )?;
+        }
+        if let Some(o) = &r.odometry {
+            let q = format!("{p}.odometry");
+            ids(&mut sensors, &format!("{q}.sensor"), &o.sensor)?;
+            timing(&format!("{q}.timing"), &o.timing)?;
+            non_negative(&format!("{q}.angle_noise_rad"), o.angle_noise_rad)?;
+            for (k, e) in o.radius_error.iter().enumerate() {
+                in_range(&format!("{q}.radius_error[{k}]"), *e, -0.5, 0.5)?;
+            }
+        }
+        if let Some(l) = &r.laser {
+            let q = format!("{p}.laser");
+            ids(&mut sensors, &format!("{q}.sensor"), &l.sensor)?;
+            timing(&format!("{q}.timing"), &l.timing)?;
+            in_range(
+                &format!("{q}.fov_rad"),
+                l.fov_rad,
+                0.0,
+                std::f64::consts::TAU,
+            )?;
+            positive(&format!("{q}.step_rad"), l.step_rad)?;
+            if l.fov_rad / l.step_rad > MAX_LASER_RAYS {
+                return Err(Error::invalid(
+                    format!("{q}.step_rad"),
+                    format!("more than {MAX_LASER_RAYS} rays per scan"),
+                ));
+            }
+            non_negative(&format!("{q}.min_range_m"), l.min_range_m)?;
+            positive(&format!("{q}.max_range_m"), l.max_range_m)?;
+            if l.max_range_m <= l.min_range_m {
+                return Err(Error::invalid(
+                    format!("{q}.max_range_m"),
+                    "must exceed min_range_m",
+                ));
+            }
+            non_negative(&format!("{q}.range_noise_m"), l.range_noise_m)?;
+        }
+        if let Some(a) = &r.arm_encoders {
+            let q = format!("{p}.arm_encoders");
+            if a.sensors.len() != ARM_JOINTS {
+                return Err(Error::invalid(
+                    format!("{q}.sensors"),
+                    format!("needs {ARM_JOINTS} ids, has {}", a.sensors.len()),
+                ));
+            }
+            for (j, s) in a.sensors.iter().enumerate() {
+                ids(&mut sensors, &format!("{q}.sensors[{j}]"), s)?;
+            }
+            timing(&format!("{q}.timing"), &a.timing)?;
+            non_negative(&format!("{q}.noise_rad"), a.noise_rad)?;
+        }
+        if let Some(k) = &r.compass {
+            let q = format!("{p}.compass");
+            ids(&mut sensors, &format!("{q}.sensor"), &k.sensor)?;
+            timing(&format!("{q}.timing"), &k.timing)?;
+            non_negative(&format!("{q}.noise_rad"), k.noise_rad)?;
+        }
+    }
+    for (i, r) in c.ranging.iter().enumerate() {
+        for (k, s) in r.senders.iter().enumerate() {
+            frames.add(&format!("sim.ranging[{i}].senders[{k}].frame"), &s.frame)?;
+        }
+    }
+
+    youbot(c)?;
+    baton(c)?;
+    ground(c)?;
+    pole_detection(c)?;
+
+    if let Some(v) = &c.vicon {
+        timing("sim.vicon.timing", &v.timing)?;
+        non_negative("sim.vicon.position_noise_m", v.position_noise_m)?;
+        non_negative("sim.vicon.rotation_noise_rad", v.rotation_noise_rad)?;
+        for (i, s) in v.receivers.iter().enumerate() {
+            systems.require_system(&format!("sim.vicon.receivers[{i}]"), s)?;
+        }
+        for (i, m) in v.markers.iter().enumerate() {
+            ids(
+                &mut sensors,
+                &format!("sim.vicon.markers[{i}].sensor"),
+                &m.sensor,
+            )?;
+            frames.require(&format!("sim.vicon.markers[{i}].frame"), &m.frame)?;
+        }
+    }
+    for (i, r) in c.ranging.iter().enumerate() {
+        let p = format!("sim.ranging[{i}]");
+        systems.require_system(&format!("{p}.system"), &r.system)?;
+        frames.require(&format!("{p}.frame"), &r.frame)?;
+        timing(&format!("{p}.timing"), &r.timing)?;
+        non_negative(&format!("{p}.noise_m"), r.noise_m)?;
+        for (k, s) in r.senders.iter().enumerate() {
+            ids(&mut sensors, &format!("{p}.senders[{k}].sensor"), &s.sensor)?;
+            for (d, v) in s.xyz.iter().enumerate() {
+                finite(&format!("{p}.senders[{k}].xyz[{d}]"), *v)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn youbot(c: &SimConfig) -> Result<()> {
+    let b = &c.youbot.base;
+    positive("sim.youbot.base.length_m", b.length_m)?;
+    positive("sim.youbot.base.width_m", b.width_m)?;
+    positive("sim.youbot.base.height_m", b.height_m)?;
+    non_negative("sim.youbot.base.clearance_m", b.clearance_m)?;
+    positive("sim.youbot.base.mass_kg", b.mass_kg)?;
+    positive("sim.youbot.base.max_speed_mps", b.max_speed_mps)?;
+    positive("sim.youbot.base.max_yaw_rate_radps", b.max_yaw_rate_radps)?;
+    let w = &c.youbot.wheels;
+    positive("sim.youbot.wheels.radius_m", w.radius_m)?;
+    positive("sim.youbot.wheels.half_wheelbase_m", w.half_wheelbase_m)?;
+    positive("sim.youbot.wheels.half_track_m", w.half_track_m)?;
+    positive("sim.youbot.wheels.max_speed_radps", w.max_speed_radps)?;
+    positive("sim.youbot.wheels.max_accel_radps2", w.max_accel_radps2)?;
+    positive("sim.youbot.wheels.traction_gain_nspm", w.traction_gain_nspm)?;
+    non_negative("sim.youbot.wheels.friction", w.friction)?;
+    // Traction forces are explicit: the slip velocity must decay, not oscillate, within a
+    // step. Along x all four wheels act with n·n = 1/2 each: 2·k·dt/m < 1.
+    let decay = 2.0 * w.traction_gain_nspm * c.dt_secs / b.mass_kg;
+    if decay >= 1.0 {
+        return Err(Error::invalid(
+            "sim.youbot.wheels.traction_gain_nspm",
+            format!("2·gain·dt/mass = {decay:.2} must stay below 1 (explicit traction forces)"),
+        ));
+    }
+    pose("sim.youbot.marker_in_base", &c.youbot.marker_in_base)?;
+    pose("sim.youbot.laser_in_base", &c.youbot.laser_in_base)?;
+
+    let a = &c.youbot.arm;
+    pose("sim.youbot.arm.base_in_base", &a.base_in_base)?;
+    pose("sim.youbot.arm.gripper_in_last", &a.gripper_in_last)?;
+    if a.joints.len() != ARM_JOINTS {
+        return Err(Error::invalid(
+            "sim.youbot.arm.joints",
+            format!("needs {ARM_JOINTS} joints, has {}", a.joints.len()),
+        ));
+    }
+    for (j, jc) in a.joints.iter().enumerate() {
+        let p = format!("sim.youbot.arm.joints[{j}]");
+        pose(&format!("{p}.origin"), &jc.origin)?;
+        let n = jc.axis.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !n.is_finite() || n < 1e-9 {
+            return Err(Error::invalid(
+                format!("{p}.axis"),
+                "must be a finite non-zero vector",
+            ));
+        }
+        finite(&format!("{p}.lower_rad"), jc.lower_rad)?;
+        finite(&format!("{p}.upper_rad"), jc.upper_rad)?;
+        if jc.upper_rad < jc.lower_rad {
+            return Err(Error::invalid(
+                format!("{p}.upper_rad"),
+                "is below lower_rad",
+            ));
+        }
+        positive(&format!("{p}.max_rate_radps"), jc.max_rate_radps)?;
+    }
+    for (i, r) in c.robots.iter().enumerate() {
+        for (j, (q, jc)) in r.initial_arm_rad.iter().zip(&a.joints).enumerate() {
+            in_range(
+                &format!("sim.robots[{i}].initial_arm_rad[{j}]"),
+                *q,
+                jc.lower_rad,
+                jc.upper_rad,
+            )?;
+        }
+    }
+    let g = &c.youbot.gripper;
+    positive("sim.youbot.gripper.stroke_m", g.stroke_m)?;
+    positive("sim.youbot.gripper.max_rate_mps", g.max_rate_mps)?;
+    for (k, h) in g.finger_half_extents_m.iter().enumerate() {
+        positive(
+            &format!("sim.youbot.gripper.finger_half_extents_m[{k}]"),
+            *h,
+        )?;
+    }
+    finite("sim.youbot.gripper.finger_centre_z_m", g.finger_centre_z_m)?;
+    non_negative("sim.youbot.gripper.friction", g.friction)?;
+    positive(
+        "sim.youbot.gripper.contact_distance_m",
+        g.contact_distance_m,
+    )?;
+    Ok(())
+}
+
+fn baton(c: &SimConfig) -> Result<()> {
+    let b = &c.baton;
+    positive("sim.baton.diameter_m", b.diameter_m)?;
+    positive("sim.baton.length_m", b.length_m)?;
+    positive("sim.baton.mass_kg", b.mass_kg)?;
+    non_negative("sim.baton.friction", b.friction)?;
+    in_range("sim.baton.restitution", b.restitution, 0.0, 1.0)?;
+    pose("sim.baton.pose_in_origin", &b.pose_in_origin)?;
+    positive("sim.baton.floor_tolerance_m", b.floor_tolerance_m)?;
+    let opening_m = c.gripper_opening_m();
+    if b.diameter_m >= opening_m {
+        return Err(Error::BatonWiderThanGripper {
+            parameter: "sim.baton.diameter_m".into(),
+            diameter_m: b.diameter_m,
+            opening_m,
+        });
+    }
+    Ok(())
+}
+
+fn ground(c: &SimConfig) -> Result<()> {
+    non_negative("sim.ground.friction", c.ground.friction)?;
+    positive("sim.ground.half_extent_m", c.ground.half_extent_m)
+}
+
+fn pole_detection(c: &SimConfig) -> Result<()> {
+    let p = &c.pole_detection;
+    positive("sim.pole_detection.search_radius_m", p.search_radius_m)?;
+    positive("sim.pole_detection.cluster_gap_m", p.cluster_gap_m)?;
+    non_negative("sim.pole_detection.width_tolerance_m", p.width_tolerance_m)?;
+    if p.min_points == 0 {
+        return Err(Error::invalid(
+            "sim.pole_detection.min_points",
+            "must be at least 1",
+        ));
+    }
+    Ok(())
+}
+
+/// A set of names, refusing repeats (frames) or unknown references.
+#[derive(Default)]
+struct Names(BTreeSet<String>);
+
+impl Names {
+    fn add(&mut self, parameter: &str, name: &str) -> Result<()> {
+        if name.trim().is_empty() {
+            return Err(Error::invalid(parameter, "must not be empty"));
+        }
+        if !self.0.insert(name.to_string()) {
+            return Err(Error::DuplicateFrame {
+                parameter: parameter.into(),
+                frame: name.into(),
+            });
+        }
+        Ok(())
+    }
+
+    fn require(&self, parameter: &str, name: &str) -> Result<()> {
+        if self.0.contains(name) {
+            Ok(())
+        } else {
+            Err(Error::UnknownFrame {
+                parameter: parameter.into(),
+                frame: name.into(),
+            })
+        }
+    }
+}
+
+/// Adds a system or sensor id (unique, non-empty); `require` on such a set names systems.
+fn ids(set: &mut Names, parameter: &str, id: &str) -> Result<()> {
+    set.add(parameter, id).map_err(|e| match e {
+        Error::DuplicateFrame { parameter, frame } => Error::DuplicateId {
+            parameter,
+            id: frame,
+        },
+        other => other,
+    })
+}
+
+impl Names {
+    fn require_system(&self, parameter: &str, system: &str) -> Result<()> {
+        self.require(parameter, system)
+            .map_err(|_| Error::UnknownSystem {
+                parameter: parameter.into(),
+                system: system.into(),
+            })
+    }
+}
+
+fn finite(parameter: &str, v: f64) -> Result<()> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::invalid(parameter, format!("{v} is not finite")))
+    }
+}
+
+fn positive(parameter: &str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::invalid(parameter, format!("{v} must be positive")))
+    }
+}
+
+fn non_negative(parameter: &str, v: f64) -> Result<()> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            parameter,
+            format!("{v} must not be negative"),
+        ))
+    }
+}
+
+fn in_range(parameter: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            parameter,
+            format!("{v} is outside [{lo}, {hi}]"),
+        ))
+    }
+}
+
+fn pose(parameter: &str, p: &PoseConfig) -> Result<()> {
+    if p.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::invalid(parameter, "has a non-finite component"))
+    }
+}
+
+fn timing(parameter: &str, t: &TimingConfig) -> Result<()> {
+    positive(&format!("{parameter}.rate_hz"), t.rate_hz)?;
+    non_negative(&format!("{parameter}.latency_secs"), t.latency_secs)?;
+    non_negative(&format!("{parameter}.jitter_secs"), t.jitter_secs)?;
+    for (i, [t0, t1]) in t.dropouts.iter().enumerate() {
+        let p = format!("{parameter}.dropouts[{i}]");
+        finite(&p, *t0)?;
+        finite(&p, *t1)?;
+        if t1 < t0 {
+            return Err(Error::invalid(p, "ends before it starts"));
+        }
+    }
+    Ok(())
+}

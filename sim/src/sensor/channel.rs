@@ -1,0 +1,181 @@
+//! When sensors measure and how their data reaches receivers: schedules, links, seeded
+//! noise, and the outbox of data in flight.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+use crate::TimingConfig;
+use crate::output::LaserScan;
+use worldmodel::Sample;
+
+/// Tolerance when comparing step times to due times, seconds.
+const TIME_EPS_SECS: f64 = 1e-9;
+
+/// Measures at a fixed rate: due at the first step at or after each period.
+#[derive(Clone, Debug)]
+pub(crate) struct Schedule {
+    period_secs: f64,
+    next_due_secs: f64,
+}
+
+impl Schedule {
+    pub(crate) fn new(rate_hz: f64) -> Self {
+        Self {
+            period_secs: 1.0 / rate_hz,
+            next_due_secs: 0.0,
+        }
+    }
+
+    /// Whether a measurement is due at `t_secs`; advances to the next period if so.
+    pub(crate) fn due(&mut self, t_secs: f64) -> bool {
+        if t_secs + TIME_EPS_SECS < self.next_due_secs {
+            return false;
+        }
+        while self.next_due_secs <= t_secs + TIME_EPS_SECS {
+            self.next_due_secs += self.period_secs;
+        }
+        true
+    }
+}
+
+/// Transport of readings: latency, jitter and dropout windows.
+#[derive(Clone, Debug)]
+pub(crate) struct Link {
+    latency_secs: f64,
+    jitter_secs: f64,
+    dropouts: Vec<[f64; 2]>,
+}
+
+impl Link {
+    pub(crate) fn new(t: &TimingConfig) -> Self {
+        Self {
+            latency_secs: t.latency_secs,
+            jitter_secs: t.jitter_secs,
+            dropouts: t.dropouts.clone(),
+        }
+    }
+
+    /// Whether a reading measured at `t_secs` is lost.
+    pub(crate) fn lost(&self, t_secs: f64) -> bool {
+        self.dropouts
+            .iter()
+            .any(|[a, b]| t_secs >= *a && t_secs <= *b)
+    }
+
+    /// Transport delay of one reading, seconds.
+    pub(crate) fn delay_secs(&self, rng: &mut StdRng) -> f64 {
+        if self.jitter_secs > 0.0 {
+            self.latency_secs + self.jitter_secs * rng.random::<f64>()
+        } else {
+            self.latency_secs
+        }
+    }
+}
+
+/// A sensor's own random generator, seeded from the world seed and the sensor id (so adding
+/// a sensor does not change the noise of the others).
+pub(crate) fn sensor_rng(seed: u64, sensor_id: &str) -> StdRng {
+    // FNV-1a: stable across runs and platforms, unlike the std hasher.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in sensor_id.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    StdRng::seed_from_u64(seed ^ h)
+}
+
+/// A zero-mean Gaussian draw with standard deviation `std_dev`.
+pub(crate) fn gaussian(rng: &mut StdRng, std_dev: f64) -> f64 {
+    if std_dev > 0.0 {
+        let z: f64 = rng.sample(StandardNormal);
+        z * std_dev
+    } else {
+        0.0
+    }
+}
+
+/// Data in flight.
+#[derive(Clone, Debug)]
+pub(crate) enum Payload {
+    Sample(Sample),
+    Scan(LaserScan),
+}
+
+#[derive(Clone, Debug)]
+struct Pending {
+    arrive_secs: f64,
+    seq: u64,
+    receiver: String,
+    payload: Payload,
+}
+
+/// Everything sent and not yet arrived.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Outbox {
+    pending: Vec<Pending>,
+    next_seq: u64,
+}
+
+impl Outbox {
+    pub(crate) fn send(&mut self, arrive_secs: f64, receiver: &str, payload: Payload) {
+        self.pending.push(Pending {
+            arrive_secs,
+            seq: self.next_seq,
+            receiver: receiver.to_string(),
+            payload,
+        });
+        self.next_seq += 1;
+    }
+
+    /// Removes and returns what has arrived by `t_secs`, by arrival time then send order.
+    pub(crate) fn arrived(&mut self, t_secs: f64) -> Vec<(String, Payload)> {
+        let mut due = Vec::new();
+        let mut i = 0;
+        while i < self.pending.len() {
+            if self.pending[i].arrive_secs <= t_secs + TIME_EPS_SECS {
+                due.push(self.pending.swap_remove(i));
+            } else {
+                i += 1;
+            }
+        }
+        due.sort_by(|a, b| {
+            a.arrive_secs
+                .total_cmp(&b.arrive_secs)
+                .then(a.seq.cmp(&b.seq))
+        });
+        due.into_iter().map(|p| (p.receiver, p.payload)).collect()
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may panic
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedule_fires_once_per_period_on_a_coarser_step() {
+        // 100 Hz on a 120 Hz step: 100 readings in [0, 1) s (due at 0, 0.01, ..., 0.99).
+        let mut s = Schedule::new(100.0);
+        let fired = (1..120).filter(|k| s.due(f64::from(*k) / 120.0)).count();
+        assert_eq!(fired, 100);
+    }
+
+    #[test]
+    fn outbox_delivers_in_arrival_order_and_only_when_due() {
+        let mut o = Outbox::default();
+        let s = |t| Payload::Sample(Sample::new(t, "x", worldmodel::Measurement::Distance(1.0)));
+        o.send(0.3, "a", s(0.0));
+        o.send(0.1, "a", s(0.05));
+        assert!(o.arrived(0.05).is_empty());
+        let got = o.arrived(0.35);
+        let stamps: Vec<f64> = got
+            .iter()
+            .filter_map(|(_, p)| match p {
+                Payload::Sample(s) => Some(s.stamp_secs),
+                Payload::Scan(_) => None,
+            })
+            .collect();
+        assert_eq!(stamps, vec![0.05, 0.0]);
+    }
+}

@@ -1,0 +1,182 @@
+//! The laser scanner (ray casts against the colliders) and pole detection (paper §6.1).
+
+use nalgebra::Vector3;
+use rand::rngs::StdRng;
+use rapier3d::prelude::{PhysicsWorld, QueryFilter, Ray, RigidBodyHandle};
+use worldmodel::Pose;
+
+use super::channel::{Link, Schedule, gaussian, sensor_rng};
+use crate::convert::vector_from_na;
+use crate::output::LaserScan;
+use crate::{LaserConfig, PoleDetectionConfig};
+
+/// A 2-D scanner mounted on a robot; rays ignore the robot's own base.
+#[derive(Clone, Debug)]
+pub(crate) struct Laser {
+    pub(crate) robot: usize,
+    pub(crate) receiver: String,
+    sensor: String,
+    angle_min_rad: f64,
+    step_rad: f64,
+    rays: usize,
+    min_range_m: f64,
+    max_range_m: f64,
+    range_noise_m: f64,
+    schedule: Schedule,
+    link: Link,
+    rng: StdRng,
+}
+
+impl Laser {
+    pub(crate) fn new(robot: usize, receiver: &str, c: &LaserConfig, seed: u64) -> Self {
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // validated: ≤ 100 000
+        let rays = (c.fov_rad / c.step_rad + 1e-6).floor() as usize + 1;
+        Self {
+            robot,
+            receiver: receiver.to_string(),
+            sensor: c.sensor.clone(),
+            angle_min_rad: -0.5 * c.fov_rad,
+            step_rad: c.step_rad,
+            rays,
+            min_range_m: c.min_range_m,
+            max_range_m: c.max_range_m,
+            range_noise_m: c.range_noise_m,
+            schedule: Schedule::new(c.timing.rate_hz),
+            link: Link::new(&c.timing),
+            rng: sensor_rng(seed, &c.sensor),
+        }
+    }
+
+    pub(crate) fn due(&mut self, t_secs: f64) -> bool {
+        self.schedule.due(t_secs) && !self.link.lost(t_secs)
+    }
+
+    /// Casts the rays from `origin_from_sensor`, ignoring `own_base`.
+    pub(crate) fn scan(
+        &mut self,
+        t_secs: f64,
+        physics: &PhysicsWorld,
+        origin_from_sensor: &Pose,
+        own_base: RigidBodyHandle,
+    ) -> (f64, LaserScan) {
+        let query =
+            physics.query_pipeline_with_filter(QueryFilter::default().exclude_rigid_body(own_base));
+        let origin = vector_from_na(&origin_from_sensor.translation.vector);
+        #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
+        let max_toi = self.max_range_m as f32;
+        let mut ranges_m = Vec::with_capacity(self.rays);
+        for i in 0..self.rays {
+            #[allow(clippy::cast_precision_loss)] // ≤ 100 000 rays
+            let a = self.angle_min_rad + i as f64 * self.step_rad;
+            let dir = origin_from_sensor.rotation * Vector3::new(a.cos(), a.sin(), 0.0);
+            let ray = Ray::new(origin, vector_from_na(&dir));
+            let range = query.cast_ray(&ray, max_toi, true).and_then(|(_, toi)| {
+                let r = f64::from(toi) + gaussian(&mut self.rng, self.range_noise_m);
+                (r >= self.min_range_m && r <= self.max_range_m).then_some(r)
+            });
+            ranges_m.push(range);
+        }
+        let scan = LaserScan {
+            stamp_secs: t_secs,
+            sensor: self.sensor.clone(),
+            receiver: self.receiver.clone(),
+            angle_min_rad: self.angle_min_rad,
+            angle_increment_rad: self.step_rad,
+            ranges_m,
+        };
+        (self.link.delay_secs(&mut self.rng), scan)
+    }
+}
+
+/// Finds the pole (baton) in a scan near where the application expects it (paper §6.1).
+///
+/// 1. Split the scan into clusters of consecutive hits whose neighbours are closer than
+///    `cluster_gap_m` (a ray without return also splits).
+/// 2. Keep clusters of at least `min_points` that lie *entirely* within `search_radius_m`
+///    of `expected_in_sensor` (x, y in the scan plane; z ignored), so a wall or a robot
+///    reaching into the search circle is not mistaken for the pole.
+/// 3. Accept a cluster whose width matches `diameter_m` within `width_tolerance_m`. The
+///    width is the cluster's end-to-end extent across the line of sight,
+///    `(θ_last − θ_first + step) · mean range` (the Euclidean chord between the end points
+///    would be dominated by the ~1 cm range noise at 3 cm diameter).
+/// 4. The pole axis lies behind the visible arc: the mean of points spread uniformly across
+///    the visible half-circle is `π/4 · r` in front of the axis, so the centre is the mean
+///    point moved `π/4 · r` farther along its bearing.
+///
+/// Returns the centre of the pole axis in the scan plane, in the Sensor frame (z = 0), or
+/// `None` when nothing matches (out of range, outside the search radius, occluded). Of
+/// several matches the one closest to the expectation wins.
+///
+/// # Example
+/// ```
+/// // A synthetic scan: a 3 cm pole 1 m ahead, rays every 0.36°.
+/// let step = 0.36_f64.to_radians();
+/// let ranges = (0..667)
+///     .map(|i| {
+///         let a = -333.0 * step + f64::from(i) * step;
+///         // Ray-circle intersection with the pole centred at (1.015, 0).
+///         let (c, r) = (1.015_f64, 0.015_f64);
+///         let b = c * a.cos();
+///         let disc = b * b - (c * c - r * r);
+///         (disc >= 0.0).then(|| b - disc.sqrt())
+///     })
+///     .collect();
+/// let scan = sim::LaserScan {
+///     stamp_secs: 0.0, sensor: "laser_a".into(), receiver: "youbot_a".into(),
+///     angle_min_rad: -333.0 * step, angle_increment_rad: step, ranges_m: ranges,
+/// };
+/// let params = sim::PoleDetectionConfig {
+///     search_radius_m: 0.5, cluster_gap_m: 0.05, width_tolerance_m: 0.015, min_points: 2,
+/// };
+/// let expected = nalgebra::Vector3::new(1.1, 0.05, 0.0);
+/// let centre = sim::detect_pole(&scan, &expected, 0.03, &params).unwrap();
+/// assert!((centre - nalgebra::Vector3::new(1.015, 0.0, 0.0)).norm() < 0.005);
+/// ```
+pub fn detect_pole(
+    scan: &LaserScan,
+    expected_in_sensor: &Vector3<f64>,
+    diameter_m: f64,
+    params: &PoleDetectionConfig,
+) -> Option<Vector3<f64>> {
+    let expected = Vector3::new(expected_in_sensor.x, expected_in_sensor.y, 0.0);
+    let mut clusters: Vec<Vec<(usize, Vector3<f64>)>> = Vec::new();
+    let mut current: Vec<(usize, Vector3<f64>)> = Vec::new();
+    for (i, p) in scan.points_in_sensor() {
+        let joins = current
+            .last()
+            .is_some_and(|(j, q)| *j + 1 == i && (p - q).norm() <= params.cluster_gap_m);
+        if !joins && !current.is_empty() {
+            clusters.push(std::mem::take(&mut current));
+        }
+        current.push((i, p));
+    }
+    if !current.is_empty() {
+        clusters.push(current);
+    }
+    let radius = 0.5 * diameter_m;
+    clusters
+        .iter()
+        .filter(|c| c.len() >= params.min_points)
+        .filter(|c| {
+            c.iter()
+                .all(|(_, p)| (p - expected).norm() <= params.search_radius_m)
+        })
+        .filter_map(|c| {
+            let (first, last) = (c.first()?.0, c.last()?.0);
+            #[allow(clippy::cast_precision_loss)] // cluster sizes are small
+            let n = c.len() as f64;
+            let mean = c.iter().fold(Vector3::zeros(), |s, (_, p)| s + p) / n;
+            let mean_range = c.iter().map(|(_, p)| p.norm()).sum::<f64>() / n;
+            #[allow(clippy::cast_precision_loss)] // ray indices ≤ 100 000
+            let span_rad =
+                (last - first) as f64 * scan.angle_increment_rad + scan.angle_increment_rad;
+            let width = span_rad * mean_range;
+            if (width - diameter_m).abs() > params.width_tolerance_m {
+                return None;
+            }
+            let bearing = mean.try_normalize(1e-12)?;
+            let centre = mean + bearing * (std::f64::consts::FRAC_PI_4 * radius);
+            Some(centre)
+        })
+        .min_by(|a, b| (a - expected).norm().total_cmp(&(b - expected).norm()))
+}

@@ -1,0 +1,558 @@
+//! Integration tests of the simulator: the "must show" list of issue 3.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests may panic
+
+use nalgebra::{Point3, Vector3};
+use sim::{Error, SimConfig, World};
+use worldmodel::{Measurement, Pose, yaw_of};
+
+const HANDOVER: &str = include_str!("../../assets/handover.toml");
+
+fn config() -> SimConfig {
+    SimConfig::from_toml_str(HANDOVER, "handover.toml").unwrap()
+}
+
+fn run_for(world: &mut World, secs: f64) {
+    let end = world.time_secs() + secs;
+    while world.time_secs() < end - 1e-9 {
+        world.step();
+    }
+}
+
+/// Moves the grasp point of `robot` along a straight line (in its base frame) to `to`,
+/// horizontal approach, at `speed_mps`, using the arm model's inverse kinematics.
+fn move_gripper(
+    world: &mut World,
+    robot: usize,
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+    speed_mps: f64,
+) {
+    let steps = ((to - from).norm() / (speed_mps * world.dt_secs()))
+        .ceil()
+        .max(1.0) as usize;
+    for k in 1..=steps {
+        let p = from + (to - from) * (k as f64 / steps as f64);
+        let q = world
+            .arm_model()
+            .horizontal_grasp_angles(&p)
+            .expect("reachable");
+        world.set_arm_targets(robot, q).unwrap();
+        world.step();
+    }
+    // Let the servos settle.
+    run_for(world, 0.3);
+}
+
+fn baton_point(world: &World, height_m: f64) -> Vector3<f64> {
+    let b = world.truth_pose("Baton").unwrap();
+    (b * Point3::new(0.0, 0.0, height_m)).coords
+}
+
+fn in_base(world: &World, base: &str, p_in_origin: &Vector3<f64>) -> Vector3<f64> {
+    let b = world.truth_pose(base).unwrap();
+    b.inverse_transform_point(&Point3::from(*p_in_origin))
+        .coords
+}
+
+/// Swings the arm of `robot` to a horizontal pose 8 cm short of the baton at
+/// `grasp_height_m` (from `rise_m` above it, if not zero), approaches along its base x,
+/// closes, and waits for the grasp.
+fn grasp_baton(world: &mut World, robot: usize, base: &str, grasp_height_m: f64, rise_m: f64) {
+    world.open_gripper(robot).unwrap();
+    let target = in_base(world, base, &baton_point(world, grasp_height_m));
+    let pre = Vector3::new(target.x - 0.08, target.y, target.z);
+    let safe = pre + Vector3::new(0.0, 0.0, rise_m);
+    let q = world.arm_model().horizontal_grasp_angles(&safe).unwrap();
+    world.set_arm_targets(robot, q).unwrap();
+    run_for(world, 2.5);
+    if rise_m > 0.0 {
+        move_gripper(world, robot, safe, pre, 0.1);
+    }
+    let target = in_base(world, base, &baton_point(world, grasp_height_m));
+    move_gripper(world, robot, pre, target, 0.05);
+    world.close_gripper(robot).unwrap();
+    let end = world.time_secs() + 2.0;
+    while world.time_secs() < end && !world.holders().contains(&robot) {
+        world.step();
+    }
+    assert!(
+        world.holders().contains(&robot),
+        "robot {robot} did not grasp"
+    );
+}
+
+fn gripper_from_baton(world: &World, gripper: &str) -> Pose {
+    world.truth_pose(gripper).unwrap().inverse() * world.truth_pose("Baton").unwrap()
+}
+
+#[test]
+fn base_drives_one_metre_forward_then_sideways_within_two_centimetres_and_odometry_drifts_as_derived()
+ {
+    let mut c = config();
+    c.baton.pose_in_origin.xyz = [3.0, -3.0, 0.0]; // out of the way
+    let radius_error = c.robots[0].odometry.as_ref().unwrap().radius_error;
+    let mut world = World::new(&c).unwrap();
+    let a = world.robot_index("youbot_a").unwrap();
+    let mut last_odometry = None;
+    let mut drive_leg = |world: &mut World, target: [f64; 2]| {
+        let end = world.time_secs() + 8.0;
+        while world.time_secs() < end {
+            let p = world.truth_pose("youBot A").unwrap();
+            let e = p.rotation.inverse()
+                * Vector3::new(
+                    target[0] - p.translation.x,
+                    target[1] - p.translation.y,
+                    0.0,
+                );
+            let mut v = e * 1.5;
+            if v.norm() > 0.4 {
+                v *= 0.4 / v.norm();
+            }
+            world
+                .set_base_twist(a, v.x, v.y, -2.0 * yaw_of(&p))
+                .unwrap();
+            for d in world.step().samples {
+                if d.sample.sensor == "odometry_a" {
+                    last_odometry = Some(d.sample);
+                }
+            }
+        }
+    };
+    drive_leg(&mut world, [1.0, 0.0]);
+    drive_leg(&mut world, [1.0, 1.0]);
+    let truth = world.truth_pose("youBot A").unwrap();
+    let error = (truth.translation.vector - Vector3::new(1.0, 1.0, 0.0)).norm();
+    assert!(error < 0.02, "ground truth ends {error} m from the target");
+
+    // Odometry drift. Expected figure, derived by hand from the radius errors ε_i: odometry
+    // scales each wheel's travel by (1 + ε_i); integrate the mecanum forward kinematics of
+    // the ideal wheel increments (forward leg: every wheel +1/r; sideways leg: σ_i/r with
+    // σ = [−1, 1, 1, −1]) in 10 000 small steps. Encoder noise (0.002 rad per reading)
+    // telescopes in the increments and adds only ~r·σ ≈ 0.1 mm; physical slip during
+    // acceleration cancels over a rest-to-rest leg. So the drift must match the prediction.
+    let e = radius_error;
+    let l = 0.228 + 0.158;
+    let (mut x, mut y, mut yaw) = (0.0_f64, 0.0_f64, 0.0_f64);
+    for leg in [[1.0, 1.0, 1.0, 1.0], [-1.0, 1.0, 1.0, -1.0]] {
+        let n = 10_000;
+        for _ in 0..n {
+            // Wheel travel (m) per small step, scaled by the radius error.
+            let d: Vec<f64> = (0..4).map(|i| leg[i] * (1.0 + e[i]) / n as f64).collect();
+            let dx = (d[0] + d[1] + d[2] + d[3]) / 4.0;
+            let dy = (-d[0] + d[1] + d[2] - d[3]) / 4.0;
+            let dyaw = (-d[0] + d[1] - d[2] + d[3]) / (4.0 * l);
+            let mid = yaw + 0.5 * dyaw;
+            x += dx * mid.cos() - dy * mid.sin();
+            y += dx * mid.sin() + dy * mid.cos();
+            yaw += dyaw;
+        }
+    }
+    let predicted = Vector3::new(x - 1.0, y - 1.0, 0.0);
+    let Measurement::Pose(odo) = last_odometry.unwrap().value else {
+        panic!("odometry is a pose")
+    };
+    let start = world.truth_pose("Start Position A").unwrap();
+    let truth_in_start = start.inverse() * truth;
+    let drift = odo.translation.vector - truth_in_start.translation.vector;
+    let drift = Vector3::new(drift.x, drift.y, 0.0);
+    println!(
+        "drive: end error {:.4} m; odometry drift {:.4} m (predicted {:.4} m), yaw drift {:.5} rad",
+        error,
+        drift.norm(),
+        predicted.norm(),
+        yaw_of(&odo) - yaw_of(&truth_in_start)
+    );
+    assert!(
+        predicted.norm() > 0.005,
+        "the configured radius errors must make it drift"
+    );
+    assert!(
+        (drift - predicted).norm() < 0.3 * predicted.norm() + 0.002,
+        "drift {drift:?} vs predicted {predicted:?}"
+    );
+}
+
+/// A world with A at the origin, the baton `baton_x` m ahead of A's laser, B parked at `b`.
+fn laser_world(baton_x: f64, b: [f64; 2]) -> World {
+    let mut c = config();
+    c.baton.pose_in_origin.xyz = [0.30 + baton_x, 0.0, 0.0];
+    c.robots[1].start_in_origin.xyz = [b[0], b[1], 0.0];
+    c.robots[1].start_in_origin.rpy = [0.0; 3];
+    World::new(&c).unwrap()
+}
+
+/// Pole detections over 1 s of scans, expecting the pole at `expected_in_origin`.
+fn detections(world: &mut World, expected_in_origin: Vector3<f64>) -> Vec<Option<Vector3<f64>>> {
+    let c = config();
+    let mut out = Vec::new();
+    let end = world.time_secs() + 1.0;
+    while world.time_secs() < end {
+        for scan in world.step().scans {
+            if scan.sensor != "laser_a" {
+                continue;
+            }
+            let sensor = world.truth_pose("Sensor A").unwrap();
+            let expected = sensor
+                .inverse_transform_point(&Point3::from(expected_in_origin))
+                .coords;
+            out.push(sim::detect_pole(
+                &scan,
+                &expected,
+                c.baton.diameter_m,
+                &c.pole_detection,
+            ));
+        }
+    }
+    assert!(out.len() >= 9, "10 Hz scanner");
+    out
+}
+
+#[test]
+fn pole_is_found_within_a_centimetre_at_one_metre_and_not_when_far_outside_range_or_occluded() {
+    // 1 m in front of the scanner, the application expects it 10 cm off.
+    let mut world = laser_world(1.0, [4.0, 3.0]);
+    let truth_in_sensor = |w: &World| {
+        let s = w.truth_pose("Sensor A").unwrap();
+        let b = baton_point(w, 0.1);
+        let p = s.inverse_transform_point(&Point3::from(b)).coords;
+        Vector3::new(p.x, p.y, 0.0)
+    };
+    let expected = baton_point(&world, 0.0) + Vector3::new(0.08, 0.06, 0.0);
+    let found = detections(&mut world, expected);
+    let truth = truth_in_sensor(&world);
+    let errors: Vec<f64> = found
+        .iter()
+        .map(|f| (f.expect("pole found") - truth).norm())
+        .collect();
+    let worst = errors.iter().copied().fold(0.0, f64::max);
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    println!(
+        "pole at 1 m: mean error {mean:.4} m, worst {worst:.4} m over {} scans",
+        errors.len()
+    );
+    assert!(worst < 0.01, "errors {errors:?}");
+
+    // 3 m away while the application expects it at 1 m: outside the search radius.
+    let mut world = laser_world(3.0, [4.0, 3.0]);
+    let expected = Vector3::new(1.3, 0.0, 0.0);
+    assert!(detections(&mut world, expected).iter().all(Option::is_none));
+
+    // Out of range (6 m > 5.6 m), expected where it is.
+    let mut world = laser_world(6.0, [4.0, 3.0]);
+    let expected = baton_point(&world, 0.0);
+    assert!(detections(&mut world, expected).iter().all(Option::is_none));
+
+    // Hidden behind B (parked between A and the pole); control: found without B.
+    let mut world = laser_world(1.7, [1.3, 0.0]);
+    let expected = baton_point(&world, 0.0);
+    assert!(detections(&mut world, expected).iter().all(Option::is_none));
+    let mut world = laser_world(1.7, [4.0, 3.0]);
+    assert!(detections(&mut world, expected).iter().all(Option::is_some));
+}
+
+#[test]
+fn grasped_baton_is_lifted_carried_without_slipping_then_released_and_falls() {
+    let mut c = config();
+    c.baton.pose_in_origin.xyz = [0.62, 0.0, 0.0];
+    let mut world = World::new(&c).unwrap();
+    let a = world.robot_index("youbot_a").unwrap();
+    run_for(&mut world, 0.5);
+    assert!(world.baton_on_floor() && world.holder().is_none());
+    grasp_baton(&mut world, a, "youBot A", 0.3, 0.15);
+    assert_eq!(world.holder(), Some(a));
+
+    // Lift 10 cm.
+    let g = in_base(
+        &world,
+        "youBot A",
+        &world.truth_pose("Gripper A").unwrap().translation.vector,
+    );
+    move_gripper(&mut world, a, g, g + Vector3::new(0.0, 0.0, 0.1), 0.05);
+    let lifted = world.truth_pose("Baton").unwrap().translation.z;
+    assert!((lifted - 0.1).abs() < 0.01, "baton bottom at {lifted} m");
+    assert!(!world.baton_on_floor());
+
+    // 10 s at 0.3 m/s.
+    let held = gripper_from_baton(&world, "Gripper A");
+    let start_x = world.truth_pose("youBot A").unwrap().translation.x;
+    world.set_base_twist(a, 0.3, 0.0, 0.0).unwrap();
+    let mut slip: f64 = 0.0;
+    let end = world.time_secs() + 10.0;
+    while world.time_secs() < end {
+        world.step();
+        let now = gripper_from_baton(&world, "Gripper A");
+        slip = slip.max((now.translation.vector - held.translation.vector).norm());
+    }
+    let travelled = world.truth_pose("youBot A").unwrap().translation.x - start_x;
+    println!("carry: travelled {travelled:.3} m, max slip {slip:.5} m");
+    assert!(travelled > 2.8, "travelled {travelled}");
+    assert!(slip < 0.005, "slip {slip}");
+    assert_eq!(world.holder(), Some(a));
+
+    // Stop, release: it falls to the floor.
+    world.set_base_twist(a, 0.0, 0.0, 0.0).unwrap();
+    run_for(&mut world, 1.0);
+    world.open_gripper(a).unwrap();
+    world.step();
+    assert!(world.holder().is_none());
+    run_for(&mut world, 0.1);
+    let vz = world.truth_twist("Baton").unwrap().linear.z;
+    assert!(vz < -0.3, "falling at {vz} m/s");
+    run_for(&mut world, 1.5);
+    assert!(
+        world.baton_on_floor(),
+        "lowest point on the floor after the fall"
+    );
+}
+
+#[test]
+fn handover_while_both_bases_move_leaves_the_baton_with_b() {
+    let mut c = config();
+    c.baton.pose_in_origin.xyz = [0.62, 0.0, 0.0];
+    c.robots[1].start_in_origin.xyz = [1.24, 0.0, 0.0];
+    let mut world = World::new(&c).unwrap();
+    let (a, b) = (
+        world.robot_index("youbot_a").unwrap(),
+        world.robot_index("youbot_b").unwrap(),
+    );
+    grasp_baton(&mut world, a, "youBot A", 0.3, 0.15);
+    let g = in_base(
+        &world,
+        "youBot A",
+        &world.truth_pose("Gripper A").unwrap().translation.vector,
+    );
+    move_gripper(&mut world, a, g, g + Vector3::new(0.0, 0.0, 0.1), 0.05);
+
+    // Both drive along +y of Origin at 0.2 m/s (B faces −x: its +y is Origin's −y).
+    world.set_base_twist(a, 0.0, 0.2, 0.0).unwrap();
+    world.set_base_twist(b, 0.0, -0.2, 0.0).unwrap();
+    run_for(&mut world, 1.0);
+    grasp_baton(&mut world, b, "youBot B", 0.38, 0.0);
+    assert_eq!(world.holders(), vec![a, b]);
+    assert_eq!(world.holder(), None, "both hold it");
+    world.open_gripper(a).unwrap();
+    run_for(&mut world, 0.5);
+    assert_eq!(world.holder(), Some(b));
+
+    // A stops and B drives on: the baton goes with B.
+    world.set_base_twist(a, 0.0, 0.0, 0.0).unwrap();
+    let held = gripper_from_baton(&world, "Gripper B");
+    let before = world.truth_pose("Baton").unwrap().translation.vector;
+    run_for(&mut world, 3.0);
+    let moved = world.truth_pose("Baton").unwrap().translation.vector - before;
+    let slip = (gripper_from_baton(&world, "Gripper B").translation.vector
+        - held.translation.vector)
+        .norm();
+    println!(
+        "handover: baton moved {:.3} m with B, slip {slip:.5} m",
+        moved.y
+    );
+    assert!(moved.y > 0.5, "baton moved {moved:?}");
+    assert!(slip < 0.005);
+    assert!(!world.baton_on_floor());
+}
+
+/// Bits of everything observable in a 10 s run.
+fn run_bits(seed: u64) -> Vec<u64> {
+    let mut c = config();
+    c.seed = seed;
+    let mut world = World::new(&c).unwrap();
+    world.set_base_twist(0, 0.3, 0.1, 0.2).unwrap();
+    world.set_base_twist(1, 0.4, -0.1, 0.0).unwrap();
+    world.set_arm_targets(0, [0.5, 0.3, 0.4, 0.2, 0.1]).unwrap();
+    let mut bits = Vec::new();
+    let names: Vec<String> = world.frame_names().map(String::from).collect();
+    while world.time_secs() < 10.0 {
+        let out = world.step();
+        for name in &names {
+            let p = world.truth_pose(name).unwrap();
+            bits.extend(p.translation.vector.iter().map(|v| v.to_bits()));
+            bits.extend(p.rotation.coords.iter().map(|v| v.to_bits()));
+        }
+        for d in out.samples {
+            bits.push(d.sample.stamp_secs.to_bits());
+            match d.sample.value {
+                Measurement::Pose(p) => bits.extend(p.to_homogeneous().iter().map(|v| v.to_bits())),
+                Measurement::State(s) => bits.extend(s.iter().map(|v| v.to_bits())),
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        for s in out.scans {
+            bits.extend(s.ranges_m.iter().map(|r| r.map_or(0, f64::to_bits)));
+        }
+    }
+    bits
+}
+
+#[test]
+fn same_seed_gives_bit_identical_truth_and_samples() {
+    let first = run_bits(7);
+    assert_eq!(first, run_bits(7));
+    assert_ne!(first, run_bits(8), "the seed must matter");
+}
+
+#[test]
+fn vicon_samples_arrive_late_with_their_measurement_time_and_not_in_dropouts() {
+    let mut c = config();
+    let v = c.vicon.as_mut().unwrap();
+    v.timing.dropouts = vec![[0.5, 0.7]];
+    let (latency, jitter) = (v.timing.latency_secs, v.timing.jitter_secs);
+    let mut world = World::new(&c).unwrap();
+    let tracking = world.truth_pose("Tracking Origin").unwrap();
+    let marker = tracking.inverse() * world.truth_pose("Marker B").unwrap();
+    let mut count = [0usize; 2];
+    while world.time_secs() < 2.0 {
+        let now = world.time_secs() + world.dt_secs();
+        for d in world.step().samples {
+            if d.sample.sensor != "vicon_b" {
+                continue;
+            }
+            let age = now - d.sample.stamp_secs;
+            assert!(
+                age >= latency - 1e-9 && age <= latency + jitter + world.dt_secs(),
+                "age {age}"
+            );
+            assert!(
+                !(0.5..=0.7).contains(&d.sample.stamp_secs),
+                "sample in a dropout"
+            );
+            let Measurement::Pose(p) = d.sample.value else {
+                panic!()
+            };
+            assert!((p.translation.vector - marker.translation.vector).norm() < 0.002);
+            count[usize::from(d.receiver == "youbot_b")] += 1;
+        }
+    }
+    // 100 Hz for 2 s minus 0.2 s of dropout and the last ≤ 0.15 s still in flight.
+    println!("vicon_b samples at youbot_a, youbot_b: {count:?}");
+    assert!(count.iter().all(|n| (160..=181).contains(n)), "{count:?}");
+}
+
+#[test]
+fn compass_ranging_and_joint_encoders_measure_truth_with_noise() {
+    let extra = r#"
+[sim.robots.compass]
+sensor = "compass_b"
+timing = { rate_hz = 20.0 }
+noise_rad = 0.01
+
+[[sim.ranging]]
+system = "youbot_a"
+frame = "youBot A"
+timing = { rate_hz = 10.0, latency_secs = 0.01 }
+noise_m = 0.02
+senders = [
+    { sensor = "ranging_1", frame = "Sender 1", xyz = [-3.0, -3.0, 0.0] },
+    { sensor = "ranging_2", frame = "Sender 2", xyz = [10.0, 10.0, 0.0] },
+]
+"#;
+    // The compass table belongs to the last robot (B) in document order.
+    let text = format!("{HANDOVER}\n{extra}");
+    let c = SimConfig::from_toml_str(&text, "extra.toml").unwrap();
+    let mut world = World::new(&c).unwrap();
+    let yaw_b = yaw_of(&world.truth_pose("youBot B").unwrap());
+    let base_a = world.truth_pose("youBot A").unwrap().translation.vector;
+    let (mut yaws, mut ranges, mut joints) = (Vec::new(), Vec::new(), Vec::new());
+    while world.time_secs() < 2.0 {
+        for d in world.step().samples {
+            match (d.sample.sensor.as_str(), d.sample.value) {
+                ("compass_b", Measurement::Yaw(y)) => {
+                    assert_eq!(d.receiver, "youbot_b");
+                    yaws.push(y);
+                }
+                ("ranging_1", Measurement::Distance(r)) => ranges.push(r),
+                ("arm_b_j3", Measurement::State(s)) => joints.push(s[0]),
+                _ => {}
+            }
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    // B faces −x: yaw ±π; compare on the circle.
+    assert!(yaws.len() >= 39);
+    assert!(yaws.iter().all(|y| (y - yaw_b).sin().abs() < 0.05));
+    let sender = Vector3::new(-3.0, -3.0, 0.0);
+    assert!(ranges.len() >= 19);
+    assert!((mean(&ranges) - (base_a - sender).norm()).abs() < 0.02);
+    assert!(
+        ranges
+            .iter()
+            .any(|r| (r - (base_a - sender).norm()).abs() > 1e-4),
+        "noisy"
+    );
+    assert!(joints.len() >= 99 && mean(&joints).abs() < 0.001);
+    assert!(world.truth_pose("Sender 2").is_some());
+}
+
+#[test]
+fn bad_parameters_give_typed_errors_naming_the_parameter() {
+    let mut c = config();
+    c.robots[0].odometry.as_mut().unwrap().timing.rate_hz = -1.0;
+    assert!(
+        matches!(c.validate(), Err(Error::InvalidParameter { parameter, .. })
+        if parameter == "sim.robots[0].odometry.timing.rate_hz")
+    );
+
+    let mut c = config();
+    c.robots[1].laser.as_mut().unwrap().range_noise_m = -0.01;
+    assert!(
+        matches!(World::new(&c), Err(Error::InvalidParameter { parameter, .. })
+        if parameter == "sim.robots[1].laser.range_noise_m")
+    );
+
+    let mut c = config();
+    c.vicon.as_mut().unwrap().markers[1].frame = "Marker C".into();
+    assert!(
+        matches!(c.validate(), Err(Error::UnknownFrame { parameter, frame })
+        if parameter == "sim.vicon.markers[1].frame" && frame == "Marker C")
+    );
+
+    let mut c = config();
+    c.vicon.as_mut().unwrap().receivers.push("youbot_z".into());
+    assert!(
+        matches!(c.validate(), Err(Error::UnknownSystem { system, .. }) if system == "youbot_z")
+    );
+
+    let mut c = config();
+    c.baton.diameter_m = 0.05;
+    assert!(
+        matches!(c.validate(), Err(Error::BatonWiderThanGripper { parameter, .. })
+        if parameter == "sim.baton.diameter_m")
+    );
+
+    let mut c = config();
+    c.robots[1].frames.base = "youBot A".into();
+    assert!(
+        matches!(c.validate(), Err(Error::DuplicateFrame { frame, .. }) if frame == "youBot A")
+    );
+
+    // TOML errors carry file:line:column and the key.
+    let text = HANDOVER.replace("gravity_mps2 = 9.81", "gravity_mps2 = 9.81\ngravty = 1.0");
+    let line = text.lines().position(|l| l.starts_with("gravty")).unwrap() + 1;
+    match SimConfig::from_toml_str(&text, "typo.toml") {
+        Err(Error::Toml {
+            file,
+            line: l,
+            column,
+            key,
+            ..
+        }) => {
+            assert_eq!(
+                (file.as_str(), l, column, key.as_str()),
+                ("typo.toml", line, 1, "gravty")
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    let text = HANDOVER.replace("rate_hz = 50.0 }\nangle", "rate_hz = \"fast\" }\nangle");
+    let err = SimConfig::from_toml_str(&text, "bad.toml").unwrap_err();
+    assert!(
+        matches!(&err, Error::Toml { key, .. } if key == "rate_hz"),
+        "{err}"
+    );
+    assert!(err.to_string().starts_with("bad.toml:"), "{err}");
+
+    // Other top-level tables belong to other crates.
+    let text =
+        format!("[model]\nframes = [\"Origin\"]\n\n{HANDOVER}\n[application]\nanything = 1\n");
+    assert!(SimConfig::from_toml_str(&text, "full.toml").is_ok());
+}
