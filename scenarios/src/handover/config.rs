@@ -1,0 +1,140 @@
+//! The `[application]` table of a handover scenario file.
+
+use serde::Deserialize;
+
+/// One robot as the application knows it: its system and the frames and sensor it uses.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    /// System id (the robot's own world view).
+    pub system: String,
+    /// Base frame (REP 105 `base_link`).
+    pub base: String,
+    /// Start position frame (REP 105 `odom`).
+    pub start: String,
+    /// Gripper frame: grasp point between the fingertips, z = approach, fingers along ±y.
+    pub gripper: String,
+    /// Laser scanner frame.
+    pub sensor: String,
+    /// Laser sensor id (its scans feed the pole detection).
+    pub laser: String,
+}
+
+/// Parameters of the handover application (paper §6.1). Distances in metres, times in
+/// seconds, speeds in m/s.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandoverConfig {
+    /// Simulated duration of a run.
+    pub duration_secs: f64,
+    /// Rate of the application's control loop.
+    pub control_rate_hz: f64,
+    /// The world frame.
+    pub origin: String,
+    /// The baton frame (bottom centre of the pole, z along it).
+    pub baton: String,
+    /// Baton diameter, for the pole detection.
+    pub baton_diameter_m: f64,
+    /// System that picks the baton up and gives it.
+    pub giver: String,
+    /// System that receives it.
+    pub receiver: String,
+    /// Horizontal distance from the arm base to the baton when picking it up.
+    pub pickup_reach_m: f64,
+    /// Height of the giver's grasp above the baton's bottom.
+    pub grasp_height_m: f64,
+    /// Height of the receiver's grasp above the baton's bottom.
+    pub receiver_grasp_height_m: f64,
+    /// How far the giver lifts the baton.
+    pub lift_m: f64,
+    /// How far to the giver's left (from its centre line) it carries the baton.
+    pub carry_lateral_m: f64,
+    /// How far before the grasp point the gripper waits before moving in.
+    pub pregrasp_offset_m: f64,
+    /// How far a gripper backs off after letting go.
+    pub retract_m: f64,
+    /// Base speed limit while approaching the baton.
+    pub approach_speed_mps: f64,
+    /// Base speed while passing each other.
+    pub cruise_speed_mps: f64,
+    /// Distance of the arm bases along the path at which the receiver reaches in.
+    pub engage_distance_m: f64,
+    /// How far the receiver's laser may place the baton from the handover point (its view)
+    /// for the receiver to aim at it instead of the handover point.
+    pub handover_gate_m: f64,
+    /// How close the receiver's gripper must be to its aim (its view) to close.
+    pub insert_tolerance_m: f64,
+    /// Distance of the arm bases after the handover at which the arms stop.
+    pub depart_distance_m: f64,
+    /// Finger gap commanded to open.
+    pub gripper_open_m: f64,
+    /// Finger gap commanded to close.
+    pub gripper_closed_m: f64,
+    /// Time from the close command to the topology change (grasp assumed done).
+    pub close_wait_secs: f64,
+    /// Time from the giver's open command to its topology change.
+    pub release_wait_secs: f64,
+    /// Proportional gain of the base position controller.
+    pub position_gain_per_s: f64,
+    /// Proportional gain of the base heading controller.
+    pub yaw_gain_per_s: f64,
+    /// The robots.
+    pub robots: Vec<RobotSpec>,
+}
+
+#[derive(Deserialize)]
+struct Document {
+    application: HandoverConfig,
+}
+
+impl HandoverConfig {
+    /// Parses the `[application]` table of a scenario file; errors name file:line:column.
+    pub fn from_toml_str(text: &str, file: &str) -> anyhow::Result<Self> {
+        let document: Document = toml::from_str(text).map_err(|e| {
+            let offset = e.span().map_or(0, |s| s.start);
+            let before = &text[..offset.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before
+                .rfind('\n')
+                .map_or(before.len(), |nl| before.len() - nl - 1)
+                + 1;
+            anyhow::anyhow!("{file}:{line}:{column}: {}", e.message().trim())
+        })?;
+        let config = document.application;
+        config.validate(file)?;
+        Ok(config)
+    }
+
+    fn validate(&self, file: &str) -> anyhow::Result<()> {
+        let positive = [
+            ("duration_secs", self.duration_secs),
+            ("control_rate_hz", self.control_rate_hz),
+            ("baton_diameter_m", self.baton_diameter_m),
+            ("approach_speed_mps", self.approach_speed_mps),
+            ("cruise_speed_mps", self.cruise_speed_mps),
+            ("position_gain_per_s", self.position_gain_per_s),
+            ("yaw_gain_per_s", self.yaw_gain_per_s),
+        ];
+        for (key, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                anyhow::bail!("{file}: application.{key} must be a positive number, not {value}");
+            }
+        }
+        for system in [&self.giver, &self.receiver] {
+            if !self.robots.iter().any(|r| &r.system == system) {
+                anyhow::bail!(
+                    "{file}: application: system `{system}` is not in application.robots"
+                );
+            }
+        }
+        if self.giver == self.receiver {
+            anyhow::bail!("{file}: application.giver and application.receiver must differ");
+        }
+        Ok(())
+    }
+
+    /// The robot of a system.
+    pub fn robot(&self, system: &str) -> Option<&RobotSpec> {
+        self.robots.iter().find(|r| r.system == system)
+    }
+}

@@ -1,0 +1,351 @@
+//! Metrics of a run (`--json`): outcome, timing and the position error of every estimate
+//! against ground truth, per world view and frame.
+//!
+//! Maps are `BTreeMap`s so the JSON lists views and frames in a fixed (sorted) order and the
+//! same run gives the same file, wall-clock fields aside.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// Position-error statistics of one view's estimate of one frame, in metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ErrorStats {
+    /// Mean of the position errors, metres.
+    pub mean_m: f64,
+    /// Largest position error, metres.
+    pub max_m: f64,
+    /// How many errors were averaged.
+    pub samples: u64,
+}
+
+/// Errors per view, then per frame: `errors[view][frame]`.
+pub type ErrorsByView = BTreeMap<String, BTreeMap<String, ErrorStats>>;
+
+/// The metrics of one run, written by `--json` (these keys exactly).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    /// The scenario's name.
+    pub scenario: String,
+    /// The seed the run used.
+    pub seed: u64,
+    /// Whether the run as a whole succeeded (for the handover: the baton ended in B's gripper
+    /// and never touched the floor after the pick-up).
+    pub success: bool,
+    /// Whether the baton was handed over to B's gripper.
+    pub handover_success: bool,
+    /// Whether the baton lay on the floor when the run ended.
+    pub baton_on_floor_at_end: bool,
+    /// Simulated time, seconds.
+    pub sim_secs: f64,
+    /// Wall-clock time the run took, seconds.
+    pub wall_secs: f64,
+    /// `sim_secs / wall_secs` (see [`real_time_factor`]).
+    pub real_time_factor: f64,
+    /// Position error of each view's estimate of each frame against ground truth.
+    pub errors: ErrorsByView,
+}
+
+impl RunMetrics {
+    /// These metrics with the wall-clock fields (`wall_secs`, `real_time_factor`) set to zero,
+    /// for comparing two runs of the same seed.
+    pub fn without_wall_clock(&self) -> Self {
+        Self {
+            wall_secs: 0.0,
+            real_time_factor: 0.0,
+            ..self.clone()
+        }
+    }
+}
+
+/// `sim_secs / wall_secs`, or infinity when no wall-clock time passed (serialised as `null`).
+pub fn real_time_factor(sim_secs: f64, wall_secs: f64) -> f64 {
+    if wall_secs > 0.0 {
+        sim_secs / wall_secs
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// The metrics of `--runs N`: the first run's scenario and seed, how many runs, the share
+/// that succeeded, and every run's metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MultiRunMetrics {
+    /// The scenario's name (of the first run).
+    pub scenario: String,
+    /// The seed of the first run; run `i` used `seed + i`.
+    pub seed: u64,
+    /// How many runs.
+    pub runs: usize,
+    /// Successful runs divided by runs, in `[0, 1]`.
+    pub success_rate: f64,
+    /// The metrics of each run, in seed order.
+    pub run_metrics: Vec<RunMetrics>,
+}
+
+impl MultiRunMetrics {
+    /// Summarises `runs` (in seed order); `None` when there are none.
+    pub fn from_runs(runs: Vec<RunMetrics>) -> Option<Self> {
+        let first = runs.first()?;
+        let successes = runs.iter().filter(|run| run.success).count();
+        Some(Self {
+            scenario: first.scenario.clone(),
+            seed: first.seed,
+            runs: runs.len(),
+            success_rate: successes as f64 / runs.len() as f64,
+            run_metrics: runs,
+        })
+    }
+
+    /// Whether every run succeeded.
+    pub fn all_succeeded(&self) -> bool {
+        self.run_metrics.iter().all(|run| run.success)
+    }
+}
+
+/// Running sums of position errors per (view, frame), turned into [`ErrorStats`] at the end.
+///
+/// ```
+/// use scenarios::ErrorAccumulator;
+///
+/// let mut errors = ErrorAccumulator::default();
+/// errors.add("A", "Baton", 0.01);
+/// errors.add("A", "Baton", 0.03);
+/// let stats = &errors.stats()["A"]["Baton"];
+/// assert!((stats.mean_m - 0.02).abs() < 1e-12);
+/// assert_eq!(stats.max_m, 0.03);
+/// assert_eq!(stats.samples, 2);
+/// ```
+#[derive(Debug, Clone, Default)]
+pub struct ErrorAccumulator {
+    sums: BTreeMap<String, BTreeMap<String, Sum>>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Sum {
+    total_m: f64,
+    max_m: f64,
+    samples: u64,
+}
+
+impl ErrorAccumulator {
+    /// An accumulator with no samples.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one position error (metres, a distance, so normally `>= 0`) of `view`'s estimate of
+    /// `frame`. A NaN error makes that frame's mean and max NaN (`null` in JSON), so a broken
+    /// estimate shows instead of being skipped.
+    pub fn add(&mut self, view: &str, frame: &str, error_m: f64) {
+        let sum = self
+            .sums
+            .entry(view.to_owned())
+            .or_default()
+            .entry(frame.to_owned())
+            .or_default();
+        sum.total_m += error_m;
+        sum.max_m = if error_m.is_nan() || sum.max_m.is_nan() {
+            f64::NAN
+        } else {
+            sum.max_m.max(error_m)
+        };
+        sum.samples += 1;
+    }
+
+    /// Adds the distance between an estimated and a true position (same frame, metres).
+    pub fn add_position(
+        &mut self,
+        view: &str,
+        frame: &str,
+        p_estimated: &nalgebra::Point3<f64>,
+        p_true: &nalgebra::Point3<f64>,
+    ) {
+        self.add(view, frame, nalgebra::distance(p_estimated, p_true));
+    }
+
+    /// The statistics so far, per view and frame.
+    pub fn stats(&self) -> ErrorsByView {
+        self.sums
+            .iter()
+            .map(|(view, frames)| {
+                let frames = frames
+                    .iter()
+                    .map(|(frame, sum)| {
+                        let stats = ErrorStats {
+                            mean_m: sum.total_m / sum.samples as f64,
+                            max_m: sum.max_m,
+                            samples: sum.samples,
+                        };
+                        (frame.clone(), stats)
+                    })
+                    .collect();
+                (view.clone(), frames)
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(seed: u64, success: bool) -> RunMetrics {
+        RunMetrics {
+            scenario: "handover".to_owned(),
+            seed,
+            success,
+            handover_success: success,
+            baton_on_floor_at_end: !success,
+            sim_secs: 30.0,
+            wall_secs: 1.5,
+            real_time_factor: real_time_factor(30.0, 1.5),
+            errors: ErrorsByView::new(),
+        }
+    }
+
+    #[test]
+    fn mean_and_max_per_view_and_frame() {
+        let mut errors = ErrorAccumulator::new();
+        // A/Baton: 0.1, 0.4, 0.25 -> mean 0.75 / 3 = 0.25, max 0.4
+        errors.add("A", "Baton", 0.1);
+        errors.add("A", "Baton", 0.4);
+        errors.add("A", "Baton", 0.25);
+        // A/youBot B: 2.0 -> mean 2.0, max 2.0
+        errors.add("A", "youBot B", 2.0);
+        // B/Baton: 0.0, 1.0 -> mean 0.5, max 1.0
+        errors.add("B", "Baton", 0.0);
+        errors.add("B", "Baton", 1.0);
+        let stats = errors.stats();
+        let a_baton = stats["A"]["Baton"];
+        assert!((a_baton.mean_m - 0.25).abs() < 1e-15);
+        assert_eq!(a_baton.max_m, 0.4);
+        assert_eq!(a_baton.samples, 3);
+        assert_eq!(
+            stats["A"]["youBot B"],
+            ErrorStats {
+                mean_m: 2.0,
+                max_m: 2.0,
+                samples: 1
+            }
+        );
+        assert_eq!(
+            stats["B"]["Baton"],
+            ErrorStats {
+                mean_m: 0.5,
+                max_m: 1.0,
+                samples: 2
+            }
+        );
+        assert_eq!(stats.len(), 2);
+        assert_eq!(stats["A"].len(), 2);
+    }
+
+    #[test]
+    fn position_error_is_euclidean_distance() {
+        let mut errors = ErrorAccumulator::new();
+        // 3-4-5 triangle: distance 0.5 m.
+        errors.add_position(
+            "A",
+            "Baton",
+            &nalgebra::Point3::new(1.0, 2.0, 0.0),
+            &nalgebra::Point3::new(1.3, 2.4, 0.0),
+        );
+        let stats = errors.stats();
+        assert!((stats["A"]["Baton"].mean_m - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nan_error_shows_in_mean_and_max() {
+        let mut errors = ErrorAccumulator::new();
+        errors.add("A", "Baton", 0.1);
+        errors.add("A", "Baton", f64::NAN);
+        errors.add("A", "Baton", 0.2);
+        let stats = errors.stats()["A"]["Baton"];
+        assert!(stats.mean_m.is_nan());
+        assert!(stats.max_m.is_nan());
+        assert_eq!(stats.samples, 3);
+    }
+
+    #[test]
+    fn json_has_exactly_the_required_keys() {
+        let mut metrics = run(7, true);
+        let mut errors = ErrorAccumulator::new();
+        errors.add("A", "Baton", 0.5);
+        metrics.errors = errors.stats();
+        let json = serde_json::to_value(&metrics).unwrap();
+        let keys: Vec<&str> = json
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        let mut expected = vec![
+            "scenario",
+            "seed",
+            "success",
+            "handover_success",
+            "baton_on_floor_at_end",
+            "sim_secs",
+            "wall_secs",
+            "real_time_factor",
+            "errors",
+        ];
+        expected.sort_unstable();
+        let mut keys_sorted = keys.clone();
+        keys_sorted.sort_unstable();
+        assert_eq!(keys_sorted, expected);
+        assert_eq!(json["real_time_factor"], 20.0);
+        assert_eq!(
+            json["errors"]["A"]["Baton"],
+            serde_json::json!({"mean_m": 0.5, "max_m": 0.5, "samples": 1})
+        );
+    }
+
+    #[test]
+    fn multi_run_success_rate_and_first_seed() {
+        let multi = MultiRunMetrics::from_runs(vec![
+            run(3, true),
+            run(4, false),
+            run(5, true),
+            run(6, true),
+        ])
+        .unwrap();
+        assert_eq!(multi.runs, 4);
+        assert_eq!(multi.seed, 3);
+        assert_eq!(multi.scenario, "handover");
+        assert_eq!(multi.success_rate, 0.75);
+        assert!(!multi.all_succeeded());
+        let json = serde_json::to_value(&multi).unwrap();
+        let mut keys: Vec<&str> = json
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        keys.sort_unstable();
+        assert_eq!(
+            keys,
+            ["run_metrics", "runs", "scenario", "seed", "success_rate"]
+        );
+        assert_eq!(json["run_metrics"].as_array().unwrap().len(), 4);
+        assert!(MultiRunMetrics::from_runs(Vec::new()).is_none());
+    }
+
+    #[test]
+    fn without_wall_clock_zeroes_only_wall_clock_fields() {
+        let a = run(7, true);
+        let mut b = run(7, true);
+        b.wall_secs = 3.0;
+        b.real_time_factor = 10.0;
+        assert_ne!(a, b);
+        assert_eq!(a.without_wall_clock(), b.without_wall_clock());
+        assert_eq!(a.without_wall_clock().sim_secs, 30.0);
+    }
+
+    #[test]
+    fn real_time_factor_of_zero_wall_time_is_infinite() {
+        assert_eq!(real_time_factor(10.0, 2.0), 5.0);
+        assert!(real_time_factor(10.0, 0.0).is_infinite());
+    }
+}
