@@ -96,14 +96,12 @@ pub struct FramesConfig {
     pub tracking_origin_in_origin: PoseConfig,
 }
 
-/// The floor: a fixed box whose top face is z = 0 of Origin.
+/// The floor: the half-space z ≤ 0 of Origin.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GroundConfig {
-    /// Friction coefficient (the youBot chassis itself slides frictionless).
+    /// Friction coefficient between floor and baton (the bases do not touch the floor).
     pub friction: f64,
-    /// Half side of the square floor, m.
-    pub half_extent_m: f64,
 }
 
 /// The baton: a dynamic cylinder. Its frame has its origin at the bottom centre of the pole

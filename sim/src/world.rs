@@ -4,7 +4,9 @@ mod grasp;
 mod truth;
 
 use nalgebra::Vector3;
-use rapier3d::prelude::{ColliderBuilder, IntegrationParameters, PhysicsWorld, RigidBodyBuilder};
+use rapier3d::prelude::{
+    ColliderBuilder, IntegrationParameters, PhysicsWorld, RigidBodyBuilder, SharedShape,
+};
 use worldmodel::{Pose, Twist};
 
 use crate::baton::Baton;
@@ -22,8 +24,9 @@ use crate::youbot::{Robot, YoubotModel};
 use crate::{ArmModel, Error, Result, SimConfig};
 use truth::{FrameRef, FrameTable, TruthView};
 
-/// Collision groups: bases collide with the floor, each other and the baton; fingers only
-/// with the baton (kinematic fingers would otherwise shove their own base).
+/// Collision groups: bases collide with each other and the baton (they float above the
+/// floor, held in its plane by locked axes); fingers only with the baton (kinematic fingers
+/// would otherwise shove their own base); the baton with everything.
 pub(crate) mod groups {
     use rapier3d::prelude::{Group, InteractionGroups, InteractionTestMode};
 
@@ -36,10 +39,10 @@ pub(crate) mod groups {
         InteractionGroups::new(member, filter, InteractionTestMode::And)
     }
     pub(crate) fn ground() -> InteractionGroups {
-        g(GROUND, BASE.union(BATON))
+        g(GROUND, BATON)
     }
     pub(crate) fn base() -> InteractionGroups {
-        g(BASE, GROUND.union(BASE).union(BATON))
+        g(BASE, BASE.union(BATON))
     }
     pub(crate) fn finger() -> InteractionGroups {
         g(FINGER, BATON)
@@ -106,11 +109,12 @@ impl World {
             },
             ..PhysicsWorld::default()
         };
+        // The floor is a half-space (z ≤ 0): its contact with the baton's cylinder uses
+        // parry's cheap plane-vs-polygonal-feature path instead of GJK/EPA against a box.
         #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
-        let h = config.ground.half_extent_m as f32;
         physics.insert(
-            RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(0.0, 0.0, -0.05)),
-            ColliderBuilder::cuboid(h, h, 0.05)
+            RigidBodyBuilder::fixed(),
+            ColliderBuilder::new(SharedShape::halfspace(rapier3d::math::Vector::Z))
                 .friction(config.ground.friction as f32)
                 .collision_groups(groups::ground()),
         );
@@ -280,12 +284,10 @@ impl World {
         self.measure();
         let t = self.time_secs();
         let mut out = StepOutput::default();
-        for (receiver, payload) in self.outbox.arrived(t) {
-            match payload {
-                Payload::Sample(sample) => out.samples.push(Delivery { receiver, sample }),
-                Payload::Scan(scan) => out.scans.push(scan),
-            }
-        }
+        self.outbox.arrived(t, |receiver, payload| match payload {
+            Payload::Sample(sample) => out.samples.push(Delivery { receiver, sample }),
+            Payload::Scan(scan) => out.scans.push(scan),
+        });
         out
     }
 
@@ -332,11 +334,13 @@ impl World {
             && v.due(t)
         {
             let tracking_from_origin = self.origin_from_tracking.inverse();
-            let markers = v.markers.clone();
-            for (sensor, frame) in &markers {
+            for m in 0..v.markers.len() {
+                let Some((_, frame)) = v.markers.get(m) else {
+                    continue;
+                };
                 if let Some(p) = view.frames.get(frame).and_then(|f| view.pose_of(f)) {
-                    for (receiver, delay, s) in v.measure(t, sensor, &(tracking_from_origin * p)) {
-                        outbox.send(t + delay, &receiver, Payload::Sample(s));
+                    for (receiver, delay, s) in v.measure(t, m, &(tracking_from_origin * p)) {
+                        outbox.send(t + delay, receiver, Payload::Sample(s));
                     }
                 }
             }

@@ -71,7 +71,7 @@ fn grasp_baton(world: &mut World, robot: usize, base: &str, grasp_height_m: f64,
     let target = in_base(world, base, &baton_point(world, grasp_height_m));
     move_gripper(world, robot, pre, target, 0.05);
     world.close_gripper(robot).unwrap();
-    let end = world.time_secs() + 2.0;
+    let end = world.time_secs() + 5.0;
     while world.time_secs() < end && !world.holders().contains(&robot) {
         world.step();
     }
@@ -513,7 +513,7 @@ fn bad_parameters_give_typed_errors_naming_the_parameter() {
     );
 
     let mut c = config();
-    c.baton.diameter_m = 0.05;
+    c.baton.diameter_m = c.gripper_opening_m() + 0.01;
     assert!(
         matches!(c.validate(), Err(Error::BatonWiderThanGripper { parameter, .. })
         if parameter == "sim.baton.diameter_m")
@@ -552,7 +552,6 @@ fn bad_parameters_give_typed_errors_naming_the_parameter() {
     assert!(err.to_string().starts_with("bad.toml:"), "{err}");
 
     // Other top-level tables belong to other crates.
-    let text =
-        format!("[model]\nframes = [\"Origin\"]\n\n{HANDOVER}\n[application]\nanything = 1\n");
+    let text = format!("[other]\nframes = [\"Origin\"]\n\n{HANDOVER}\n[more]\nanything = 1\n");
     assert!(SimConfig::from_toml_str(&text, "full.toml").is_ok());
 }

@@ -276,8 +276,7 @@ fn baton(c: &SimConfig) -> Result<()> {
 }
 
 fn ground(c: &SimConfig) -> Result<()> {
-    non_negative("sim.ground.friction", c.ground.friction)?;
-    positive("sim.ground.half_extent_m", c.ground.half_extent_m)
+    non_negative("sim.ground.friction", c.ground.friction)
 }
 
 fn pole_detection(c: &SimConfig) -> Result<()> {

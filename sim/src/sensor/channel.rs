@@ -106,14 +106,38 @@ pub(crate) enum Payload {
 struct Pending {
     arrive_secs: f64,
     seq: u64,
-    receiver: String,
-    payload: Payload,
+    /// Boxed: the heap moves entries around, and a sample is ~150 bytes.
+    item: Box<(String, Payload)>,
 }
+
+// Min-heap order: earliest arrival first, then send order.
+impl Ord for Pending {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other
+            .arrive_secs
+            .total_cmp(&self.arrive_secs)
+            .then(other.seq.cmp(&self.seq))
+    }
+}
+
+impl PartialOrd for Pending {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl PartialEq for Pending {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == std::cmp::Ordering::Equal
+    }
+}
+
+impl Eq for Pending {}
 
 /// Everything sent and not yet arrived.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Outbox {
-    pending: Vec<Pending>,
+    pending: std::collections::BinaryHeap<Pending>,
     next_seq: u64,
 }
 
@@ -122,29 +146,24 @@ impl Outbox {
         self.pending.push(Pending {
             arrive_secs,
             seq: self.next_seq,
-            receiver: receiver.to_string(),
-            payload,
+            item: Box::new((receiver.to_string(), payload)),
         });
         self.next_seq += 1;
     }
 
-    /// Removes and returns what has arrived by `t_secs`, by arrival time then send order.
-    pub(crate) fn arrived(&mut self, t_secs: f64) -> Vec<(String, Payload)> {
-        let mut due = Vec::new();
-        let mut i = 0;
-        while i < self.pending.len() {
-            if self.pending[i].arrive_secs <= t_secs + TIME_EPS_SECS {
-                due.push(self.pending.swap_remove(i));
-            } else {
-                i += 1;
+    /// Removes and hands to `deliver` what has arrived by `t_secs`, by arrival time then
+    /// send order.
+    pub(crate) fn arrived(&mut self, t_secs: f64, mut deliver: impl FnMut(String, Payload)) {
+        while self
+            .pending
+            .peek()
+            .is_some_and(|p| p.arrive_secs <= t_secs + TIME_EPS_SECS)
+        {
+            if let Some(p) = self.pending.pop() {
+                let (receiver, payload) = *p.item;
+                deliver(receiver, payload);
             }
         }
-        due.sort_by(|a, b| {
-            a.arrive_secs
-                .total_cmp(&b.arrive_secs)
-                .then(a.seq.cmp(&b.seq))
-        });
-        due.into_iter().map(|p| (p.receiver, p.payload)).collect()
     }
 }
 
@@ -167,15 +186,17 @@ mod tests {
         let s = |t| Payload::Sample(Sample::new(t, "x", worldmodel::Measurement::Distance(1.0)));
         o.send(0.3, "a", s(0.0));
         o.send(0.1, "a", s(0.05));
-        assert!(o.arrived(0.05).is_empty());
-        let got = o.arrived(0.35);
-        let stamps: Vec<f64> = got
-            .iter()
-            .filter_map(|(_, p)| match p {
-                Payload::Sample(s) => Some(s.stamp_secs),
-                Payload::Scan(_) => None,
-            })
-            .collect();
+        let stamps_until = |o: &mut Outbox, t: f64| {
+            let mut stamps = Vec::new();
+            o.arrived(t, |_, p| {
+                if let Payload::Sample(s) = p {
+                    stamps.push(s.stamp_secs);
+                }
+            });
+            stamps
+        };
+        assert!(stamps_until(&mut o, 0.05).is_empty());
+        let stamps = stamps_until(&mut o, 0.35);
         assert_eq!(stamps, vec![0.05, 0.0]);
     }
 }

@@ -2,15 +2,16 @@
 
 use nalgebra::Vector3;
 use rand::rngs::StdRng;
-use rapier3d::prelude::{PhysicsWorld, QueryFilter, Ray, RigidBodyHandle};
+use rapier3d::prelude::{Collider, PhysicsWorld, Ray, RigidBodyHandle};
 use worldmodel::Pose;
 
 use super::channel::{Link, Schedule, gaussian, sensor_rng};
-use crate::convert::vector_from_na;
+use crate::convert::{vector_from_na, vector_to_na};
 use crate::output::LaserScan;
 use crate::{LaserConfig, PoleDetectionConfig};
 
-/// A 2-D scanner mounted on a robot; rays ignore the robot's own base.
+/// A 2-D scanner mounted on a robot; rays ignore the robot's own base. Rays are cast with
+/// parry's exact shape ray casts against the colliders of the Rapier world.
 #[derive(Clone, Debug)]
 pub(crate) struct Laser {
     pub(crate) robot: usize,
@@ -51,7 +52,13 @@ impl Laser {
         self.schedule.due(t_secs) && !self.link.lost(t_secs)
     }
 
-    /// Casts the rays from `origin_from_sensor`, ignoring `own_base`.
+    /// Casts the rays from `origin_from_sensor` against every collider except those of
+    /// `own_base`.
+    ///
+    /// Exact, but culled: a collider is only tried by the rays inside the angular interval
+    /// that its bounding sphere covers in the scan plane, and not at all when the scan plane
+    /// misses its bounding box or it lies beyond the maximum range. In an open room most
+    /// rays therefore cost nothing.
     pub(crate) fn scan(
         &mut self,
         t_secs: f64,
@@ -59,22 +66,48 @@ impl Laser {
         origin_from_sensor: &Pose,
         own_base: RigidBodyHandle,
     ) -> (f64, LaserScan) {
-        let query =
-            physics.query_pipeline_with_filter(QueryFilter::default().exclude_rigid_body(own_base));
+        let candidates = candidates(physics, origin_from_sensor, own_base, self.max_range_m);
+        // Ray index ranges each candidate covers.
+        let last = self.rays.saturating_sub(1);
+        let spans: Vec<(usize, usize, &Collider)> = candidates
+            .iter()
+            .flat_map(|c| {
+                self.index_spans(c)
+                    .into_iter()
+                    .flatten()
+                    .map(move |(a, b)| (a, b, c.collider))
+            })
+            .collect();
         let origin = vector_from_na(&origin_from_sensor.translation.vector);
         #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
         let max_toi = self.max_range_m as f32;
-        let mut ranges_m = Vec::with_capacity(self.rays);
-        for i in 0..self.rays {
+        let mut ranges_m = vec![None; self.rays];
+        for (i, range) in ranges_m.iter_mut().enumerate().take(last + 1) {
+            let mut hits = spans
+                .iter()
+                .filter(|(a, b, _)| *a <= i && i <= *b)
+                .peekable();
+            if hits.peek().is_none() {
+                continue;
+            }
             #[allow(clippy::cast_precision_loss)] // ≤ 100 000 rays
             let a = self.angle_min_rad + i as f64 * self.step_rad;
             let dir = origin_from_sensor.rotation * Vector3::new(a.cos(), a.sin(), 0.0);
             let ray = Ray::new(origin, vector_from_na(&dir));
-            let range = query.cast_ray(&ray, max_toi, true).and_then(|(_, toi)| {
+            let mut nearest: Option<f32> = None;
+            for (_, _, collider) in hits {
+                let limit = nearest.unwrap_or(max_toi);
+                if let Some(toi) = collider
+                    .shape()
+                    .cast_ray(collider.position(), &ray, limit, true)
+                {
+                    nearest = Some(toi);
+                }
+            }
+            *range = nearest.and_then(|toi| {
                 let r = f64::from(toi) + gaussian(&mut self.rng, self.range_noise_m);
                 (r >= self.min_range_m && r <= self.max_range_m).then_some(r)
             });
-            ranges_m.push(range);
         }
         let scan = LaserScan {
             stamp_secs: t_secs,
@@ -86,6 +119,93 @@ impl Laser {
         };
         (self.link.delay_secs(&mut self.rng), scan)
     }
+}
+
+impl Laser {
+    /// The ray index ranges `[first, last]` within the angular interval of a candidate
+    /// (trying the interval shifted by ±2π as well).
+    fn index_spans(&self, c: &Candidate<'_>) -> [Option<(usize, usize)>; 3] {
+        #[allow(clippy::cast_precision_loss)] // ≤ 100 000 rays
+        let last = self.rays.saturating_sub(1) as f64;
+        let Some(half) = c.half_width_rad else {
+            return [Some((0, self.rays.saturating_sub(1))), None, None];
+        };
+        [-1.0, 0.0, 1.0].map(|k: f64| {
+            let lo = (c.centre_rad - half + k * std::f64::consts::TAU - self.angle_min_rad)
+                / self.step_rad;
+            let hi = (c.centre_rad + half + k * std::f64::consts::TAU - self.angle_min_rad)
+                / self.step_rad;
+            let (lo, hi) = (lo.ceil().max(0.0), hi.floor().min(last));
+            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // within [0, last]
+            (lo <= hi).then_some((lo as usize, hi as usize))
+        })
+    }
+}
+
+/// A collider some rays may hit, with the angles (about the sensor z) they lie in.
+struct Candidate<'a> {
+    collider: &'a Collider,
+    centre_rad: f64,
+    /// Half width of the interval; `None` = every angle (the sensor is inside the sphere).
+    half_width_rad: Option<f64>,
+}
+
+fn candidates<'a>(
+    physics: &'a PhysicsWorld,
+    origin_from_sensor: &Pose,
+    own_base: RigidBodyHandle,
+    max_range_m: f64,
+) -> Vec<Candidate<'a>> {
+    let sensor_from_origin = origin_from_sensor.inverse();
+    let mut out = Vec::new();
+    for (_, collider) in physics.colliders.iter() {
+        if collider.parent() == Some(own_base) || collider.is_sensor() || !collider.is_enabled() {
+            continue;
+        }
+        if let Some(half_space) = collider.shape().as_halfspace() {
+            // The scan disc (radius max_range_m) misses the half-space when its lowest point
+            // along the outward normal stays outside.
+            let n = collider.position().rotation * half_space.normal;
+            let n = vector_to_na(n);
+            let p = vector_to_na(collider.position().translation);
+            let scan_normal = origin_from_sensor.rotation * Vector3::z();
+            let along = n.dot(&scan_normal);
+            let lowest = n.dot(&(origin_from_sensor.translation.vector - p))
+                - max_range_m * (1.0 - along * along).max(0.0).sqrt();
+            if lowest > 0.0 {
+                continue;
+            }
+            out.push(Candidate {
+                collider,
+                centre_rad: 0.0,
+                half_width_rad: None,
+            });
+            continue;
+        }
+        let aabb = collider.compute_aabb();
+        // Heights of the box corners above the scan plane: all on one side = no hit.
+        let heights = aabb
+            .vertices()
+            .map(|v| (sensor_from_origin * nalgebra::Point3::from(vector_to_na(v))).z);
+        if heights.iter().all(|h| *h > 0.0) || heights.iter().all(|h| *h < 0.0) {
+            continue;
+        }
+        let centre = sensor_from_origin * nalgebra::Point3::from(vector_to_na(aabb.center()));
+        let radius = f64::from(aabb.half_extents().length());
+        let radius_in_plane = (radius * radius - centre.z * centre.z).max(0.0).sqrt();
+        let distance = centre.x.hypot(centre.y);
+        if distance - radius_in_plane > max_range_m {
+            continue;
+        }
+        let half_width_rad =
+            (distance > radius_in_plane).then(|| (radius_in_plane / distance).asin() + 1e-6);
+        out.push(Candidate {
+            collider,
+            centre_rad: centre.y.atan2(centre.x),
+            half_width_rad,
+        });
+    }
+    out
 }
 
 /// Finds the pole (baton) in a scan near where the application expects it (paper §6.1).

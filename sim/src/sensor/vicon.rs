@@ -48,9 +48,10 @@ impl Vicon {
     pub(crate) fn measure(
         &mut self,
         t_secs: f64,
-        sensor: &str,
+        marker: usize,
         tracking_from_marker: &Pose,
-    ) -> Vec<(String, f64, Sample)> {
+    ) -> Vec<(&str, f64, Sample)> {
+        let sensor = self.markers.get(marker).map_or("", |m| m.0.as_str());
         let mut noise = |s: f64| {
             Vector3::new(
                 gaussian(&mut self.rng, s),
@@ -69,7 +70,7 @@ impl Vicon {
             .iter()
             .map(|r| {
                 (
-                    r.clone(),
+                    r.as_str(),
                     self.link.delay_secs(&mut self.rng),
                     sample.clone(),
                 )
