@@ -33,9 +33,9 @@ impl Baton {
             .friction(c.friction as f32)
             .restitution(c.restitution as f32)
             .collision_groups(groups::baton());
-        let body = RigidBodyBuilder::dynamic()
-            .pose(pose_from_na(&c.pose_in_origin.to_pose()))
-            .can_sleep(false);
+        // It may sleep while it stands untouched (a kinematic finger or a base touching it
+        // wakes it up).
+        let body = RigidBodyBuilder::dynamic().pose(pose_from_na(&c.pose_in_origin.to_pose()));
         let (body, collider) = physics.insert(body, collider);
         Baton {
             body,

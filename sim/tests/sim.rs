@@ -555,3 +555,48 @@ fn bad_parameters_give_typed_errors_naming_the_parameter() {
     let text = format!("[other]\nframes = [\"Origin\"]\n\n{HANDOVER}\n[more]\nanything = 1\n");
     assert!(SimConfig::from_toml_str(&text, "full.toml").is_ok());
 }
+
+#[test]
+fn truth_twists_match_finite_differences_of_truth_poses() {
+    let mut world = World::new(&config()).unwrap();
+    world.set_base_twist(0, 0.3, 0.2, 0.5).unwrap();
+    world
+        .set_arm_targets(0, [1.0, 0.8, 0.9, -0.6, 1.2])
+        .unwrap();
+    world.open_gripper(0).unwrap();
+    run_for(&mut world, 0.4); // base at speed, every joint moving at its rate limit until 1 s
+    let dt = world.dt_secs();
+    let mut checked = 0;
+    for frame in [
+        "youBot A",
+        "Sensor A",
+        "Arm A Joint 2",
+        "Arm A Joint 4",
+        "Gripper A",
+        "Start Position A",
+    ] {
+        let (p0, w0) = (
+            world.truth_pose(frame).unwrap(),
+            world.truth_twist(frame).unwrap(),
+        );
+        world.step();
+        let (p1, w1) = (
+            world.truth_pose(frame).unwrap(),
+            world.truth_twist(frame).unwrap(),
+        );
+        let v_fd = (p1.translation.vector - p0.translation.vector) / dt;
+        let w_fd = (p1.rotation * p0.rotation.inverse()).scaled_axis() / dt;
+        let v = (w0.linear + w1.linear) / 2.0;
+        let w = (w0.angular + w1.angular) / 2.0;
+        assert!(
+            (v - v_fd).norm() < 0.02 * v_fd.norm() + 0.005,
+            "{frame}: v {v:?} vs {v_fd:?}"
+        );
+        assert!(
+            (w - w_fd).norm() < 0.02 * w_fd.norm() + 0.005,
+            "{frame}: w {w:?} vs {w_fd:?}"
+        );
+        checked += usize::from(v_fd.norm() > 0.1);
+    }
+    assert!(checked >= 5, "the frames must actually move");
+}

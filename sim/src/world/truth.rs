@@ -119,6 +119,23 @@ impl TruthView<'_> {
         }
     }
 
+    /// Twist (in Origin) of a point `p_in_origin` moved by robot `i`'s base and its arm
+    /// joints `0..=last_joint`: the base's rigid-body twist plus each joint's rate about its
+    /// axis (axes and origins from the base pose the arm was placed from).
+    fn arm_twist(&self, i: usize, last_joint: usize, p_in_origin: &Vector3<f64>) -> Option<Twist> {
+        let r = self.robots.get(i)?;
+        let base = r.origin_from_base_placed;
+        let mut twist = self.body_twist_at(r.base_body, p_in_origin)?;
+        let axes = self.model.arm.axes_in_base(&r.arm.angles_rad);
+        for (k, (axis, origin)) in axes.iter().enumerate().take(last_joint + 1) {
+            let w = base.rotation * axis * r.arm.rates_radps[k];
+            let lever = p_in_origin - (base * nalgebra::Point3::from(*origin)).coords;
+            twist.angular += w;
+            twist.linear += w.cross(&lever);
+        }
+        Some(twist)
+    }
+
     /// Twist of a frame relative to Origin, expressed in Origin, at the frame's origin.
     pub(crate) fn twist_of(&self, f: FrameRef) -> Option<Twist> {
         let at = |h: RigidBodyHandle| {
@@ -130,21 +147,11 @@ impl TruthView<'_> {
             FrameRef::Base(i) | FrameRef::Marker(i) | FrameRef::Laser(i) => {
                 at(self.robots.get(i)?.base_body)
             }
-            FrameRef::Gripper(i) => at(self.robots.get(i)?.palm_body),
             FrameRef::Baton => at(self.baton.body),
-            FrameRef::Joint(i, j) => {
-                let r = self.robots.get(i)?;
-                let base = r.origin_from_base_placed;
+            FrameRef::Joint(i, j) => self.arm_twist(i, j, &self.pose_of(f)?.translation.vector),
+            FrameRef::Gripper(i) => {
                 let p = self.pose_of(f)?.translation.vector;
-                let mut twist = self.body_twist_at(r.base_body, &p)?;
-                let axes = self.model.arm.axes_in_base(&r.arm.angles_rad);
-                for (k, (axis, origin)) in axes.iter().enumerate().take(j + 1) {
-                    let w = base.rotation * axis * r.arm.rates_radps[k];
-                    let lever = p - (base * nalgebra::Point3::from(*origin)).coords;
-                    twist.angular += w;
-                    twist.linear += w.cross(&lever);
-                }
-                Some(twist)
+                self.arm_twist(i, ARM_JOINT_COUNT - 1, &p)
             }
         }
     }
