@@ -33,7 +33,8 @@ impl Odometry {
             mecanum,
             angle_noise_rad: c.angle_noise_rad,
             radius_scale: c.radius_error.map(|e| 1.0 + e),
-            last_reading_rad: None,
+            // The wheel angles start at zero: the first step's motion counts too.
+            last_reading_rad: Some([0.0; 4]),
             x: 0.0,
             y: 0.0,
             yaw: 0.0,
