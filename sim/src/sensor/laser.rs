@@ -300,3 +300,87 @@ pub fn detect_pole(
         })
         .min_by(|a, b| (a - expected).norm().total_cmp(&(b - expected).norm()))
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may panic
+mod tests {
+    use super::*;
+
+    const STEP: f64 = 0.006_283_185_307_179_587; // 0.36°
+
+    fn params() -> PoleDetectionConfig {
+        PoleDetectionConfig {
+            search_radius_m: 0.5,
+            cluster_gap_m: 0.03,
+            width_tolerance_m: 0.015,
+            min_points: 2,
+        }
+    }
+
+    /// A noise-free scan of circles (centre x, y, radius) and a wall x = `wall_x`.
+    fn scan(circles: &[(f64, f64, f64)], wall_x: Option<f64>) -> LaserScan {
+        let ranges_m = (0..667)
+            .map(|i| {
+                let a = -333.0 * STEP + f64::from(i) * STEP;
+                let (dx, dy) = (a.cos(), a.sin());
+                let mut best: Option<f64> = None;
+                for (cx, cy, r) in circles {
+                    let b = cx * dx + cy * dy;
+                    let disc = b * b - (cx * cx + cy * cy - r * r);
+                    if disc >= 0.0 && b - disc.sqrt() > 0.0 {
+                        let t = b - disc.sqrt();
+                        best = Some(best.map_or(t, |x| x.min(t)));
+                    }
+                }
+                if let Some(w) = wall_x
+                    && dx > 1e-9
+                {
+                    let t = w / dx;
+                    best = Some(best.map_or(t, |x| x.min(t)));
+                }
+                best.filter(|t| *t <= 5.6)
+            })
+            .collect();
+        LaserScan {
+            stamp_secs: 0.0,
+            sensor: "laser".into(),
+            receiver: "robot".into(),
+            angle_min_rad: -333.0 * STEP,
+            angle_increment_rad: STEP,
+            ranges_m,
+        }
+    }
+
+    #[test]
+    fn pole_centre_is_behind_the_arc_by_about_the_radius() {
+        for (x, y) in [(1.0, 0.0), (0.7, 0.4), (2.0, -0.5)] {
+            let s = scan(&[(x, y, 0.015)], None);
+            let c = detect_pole(&s, &Vector3::new(x + 0.1, y, 0.0), 0.03, &params()).unwrap();
+            assert!(
+                (c - Vector3::new(x, y, 0.0)).norm() < 0.004,
+                "({x}, {y}): {c:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn thick_posts_walls_and_poles_reaching_out_of_the_circle_are_refused() {
+        let p = params();
+        // A 10 cm post is too wide.
+        let s = scan(&[(1.0, 0.0, 0.05)], None);
+        assert!(detect_pole(&s, &Vector3::new(1.0, 0.0, 0.0), 0.03, &p).is_none());
+        // A wall through the search circle is one long cluster leaving it.
+        let s = scan(&[], Some(1.0));
+        assert!(detect_pole(&s, &Vector3::new(1.0, 0.0, 0.0), 0.03, &p).is_none());
+        // A pole 2 cm in front of a wall merges with it (closer than the cluster gap) and
+        // is refused; 30 cm in front of it, it is found.
+        let s = scan(&[(1.0, 0.0, 0.015)], Some(1.02));
+        assert!(detect_pole(&s, &Vector3::new(1.0, 0.0, 0.0), 0.03, &p).is_none());
+        let s = scan(&[(1.0, 0.0, 0.015)], Some(1.3));
+        assert!(detect_pole(&s, &Vector3::new(1.0, 0.0, 0.0), 0.03, &p).is_some());
+        // Two poles: the one closer to the expectation wins.
+        let s = scan(&[(1.0, 0.2, 0.015), (1.0, -0.2, 0.015)], None);
+        let c = detect_pole(&s, &Vector3::new(1.0, -0.15, 0.0), 0.03, &p).unwrap();
+        assert!(c.y < -0.1);
+    }
+}
