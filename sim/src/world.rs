@@ -418,7 +418,7 @@ impl World {
     /// # Errors
     /// [`Error::UnknownRobot`].
     pub fn gripper_width(&self, robot: usize) -> Result<f64> {
-        Ok(self.robot(robot)?.gripper.width_m)
+        Ok(self.robot(robot)?.gripper.width_m())
     }
 
     /// The arm model (forward kinematics, grasp inverse kinematics) of the robots.

@@ -46,15 +46,12 @@ impl YoubotModel {
         }
     }
 
-    /// `gripper_from_finger` of finger 0 (+y side) or 1 (−y side) at opening `width_m`.
-    pub(crate) fn gripper_from_finger(&self, finger: usize, width_m: f64) -> Pose {
+    /// `gripper_from_finger` of finger 0 (+y side) or 1 (−y side) whose pad is `offset_m`
+    /// from the grasp point.
+    pub(crate) fn gripper_from_finger(&self, finger: usize, offset_m: f64) -> Pose {
         let side = if finger == 0 { 1.0 } else { -1.0 };
         let hy = self.gripper.finger_half_extents_m[1];
-        translation(
-            0.0,
-            side * (0.5 * width_m + hy),
-            self.gripper.finger_centre_z_m,
-        )
+        translation(0.0, side * (offset_m + hy), self.gripper.finger_centre_z_m)
     }
 }
 
@@ -117,7 +114,7 @@ impl Robot {
         );
         let g = &model.gripper;
         let mut finger = |i: usize| {
-            let pose = origin_from_palm * model.gripper_from_finger(i, gripper.width_m);
+            let pose = origin_from_palm * model.gripper_from_finger(i, gripper.offsets_m[i]);
             #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
             let collider = ColliderBuilder::cuboid(
                 g.finger_half_extents_m[0] as f32,
@@ -148,7 +145,8 @@ impl Robot {
         }
     }
 
-    /// Before a physics step: motors, traction, arm servos, fingers, and the kinematic
+    /// Before a physics step: motors, traction, arm servos, fingers (each stalling on the
+    /// baton it touches), and the kinematic
     /// targets of palm and fingers from the base pose predicted for the end of the step.
     pub(crate) fn prepare_step(
         &mut self,
@@ -158,8 +156,8 @@ impl Robot {
     ) {
         self.drive.update_motors(dt_secs);
         self.arm.servo(&model.arm, dt_secs);
-        let stalled = self.grasp.is_some() || (self.touching[0] && self.touching[1]);
-        self.gripper.update(dt_secs, stalled);
+        self.gripper
+            .update(dt_secs, self.touching, self.grasp.is_some());
         #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
         let dt = dt_secs as f32;
         let predicted = match physics.bodies.get_mut(self.base_body) {
@@ -178,7 +176,8 @@ impl Robot {
             palm.set_next_kinematic_position(pose_from_na(&origin_from_palm));
         }
         for (i, handle) in self.finger_bodies.iter().enumerate() {
-            let pose = origin_from_palm * model.gripper_from_finger(i, self.gripper.width_m);
+            let offset = self.gripper.offsets_m.get(i).copied().unwrap_or_default();
+            let pose = origin_from_palm * model.gripper_from_finger(i, offset);
             if let Some(f) = physics.bodies.get_mut(*handle) {
                 f.set_next_kinematic_position(pose_from_na(&pose));
             }

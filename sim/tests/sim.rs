@@ -58,8 +58,22 @@ fn in_base(world: &World, base: &str, p_in_origin: &Vector3<f64>) -> Vector3<f64
 /// `grasp_height_m` (from `rise_m` above it, if not zero), approaches along its base x,
 /// closes, and waits for the grasp.
 fn grasp_baton(world: &mut World, robot: usize, base: &str, grasp_height_m: f64, rise_m: f64) {
+    grasp_baton_off_centre(world, robot, base, grasp_height_m, rise_m, 0.0);
+}
+
+/// [`grasp_baton`] with the grasp point `lateral_m` beside the baton axis (base y), as an
+/// imprecise estimate would put it.
+fn grasp_baton_off_centre(
+    world: &mut World,
+    robot: usize,
+    base: &str,
+    grasp_height_m: f64,
+    rise_m: f64,
+    lateral_m: f64,
+) {
     world.open_gripper(robot).unwrap();
-    let target = in_base(world, base, &baton_point(world, grasp_height_m));
+    let off = Vector3::new(0.0, lateral_m, 0.0);
+    let target = in_base(world, base, &baton_point(world, grasp_height_m)) + off;
     let pre = Vector3::new(target.x - 0.08, target.y, target.z);
     let safe = pre + Vector3::new(0.0, 0.0, rise_m);
     let q = world.arm_model().horizontal_grasp_angles(&safe).unwrap();
@@ -68,7 +82,7 @@ fn grasp_baton(world: &mut World, robot: usize, base: &str, grasp_height_m: f64,
     if rise_m > 0.0 {
         move_gripper(world, robot, safe, pre, 0.1);
     }
-    let target = in_base(world, base, &baton_point(world, grasp_height_m));
+    let target = in_base(world, base, &baton_point(world, grasp_height_m)) + off;
     move_gripper(world, robot, pre, target, 0.05);
     world.close_gripper(robot).unwrap();
     let end = world.time_secs() + 5.0;
@@ -327,7 +341,17 @@ fn handover_while_both_bases_move_leaves_the_baton_with_b() {
     world.set_base_twist(a, 0.0, 0.2, 0.0).unwrap();
     world.set_base_twist(b, 0.0, -0.2, 0.0).unwrap();
     run_for(&mut world, 1.0);
-    grasp_baton(&mut world, b, "youBot B", 0.38, 0.0);
+    // B's grasp point is 1 cm beside the axis: its first finger stalls on the baton, the
+    // other closes; A's hold is not disturbed.
+    let in_a = gripper_from_baton(&world, "Gripper A");
+    grasp_baton_off_centre(&mut world, b, "youBot B", 0.38, 0.0, 0.01);
+    let pushed = (gripper_from_baton(&world, "Gripper A").translation.vector
+        - in_a.translation.vector)
+        .norm();
+    assert!(
+        pushed < 0.002,
+        "B's grasp moved the baton in A's gripper by {pushed} m"
+    );
     assert_eq!(world.holders(), vec![a, b]);
     assert_eq!(world.holder(), None, "both hold it");
     world.open_gripper(a).unwrap();
