@@ -3,12 +3,13 @@
 mod pose;
 mod robot;
 mod sensor;
+mod timing;
 mod toml_error;
 mod validate;
 
 use serde::Deserialize;
 
-pub use pose::{PoseConfig, TimingConfig};
+pub use pose::PoseConfig;
 pub use robot::{
     ArmConfig, BaseConfig, GripperConfig, JointConfig, RobotConfig, RobotFrames, WheelConfig,
     YoubotConfig,
@@ -17,6 +18,7 @@ pub use sensor::{
     ArmEncoderConfig, CompassConfig, LaserConfig, OdometryConfig, PoleDetectionConfig,
     RangingConfig, SenderConfig, ViconConfig, ViconMarkerConfig,
 };
+pub use timing::TimingConfig;
 
 use crate::{Error, Result};
 

@@ -2,7 +2,7 @@
 
 use serde::Deserialize;
 
-use super::pose::TimingConfig;
+use super::timing::TimingConfig;
 
 /// Wheel encoders and the odometry integrated from them (`[sim.robots.odometry]`).
 ///
