@@ -76,6 +76,12 @@ pub struct Robot {
     lane: Option<(f64, Vector2<f64>)>,
     /// Grasp point in the base frame, kept from the close command.
     grasp_in_base: Option<Vector3<f64>>,
+    /// The smoothed handover point this robot holds the baton at (giver), in Origin.
+    hold_point: Option<Vector3<f64>>,
+    /// The receiver's last aim from its laser (base frame) and when it was taken.
+    last_aim: Option<(Vector3<f64>, f64)>,
+    /// Finger gap at the last control step (the gripper's encoder), m.
+    last_width_m: Option<f64>,
     /// Joint limits (lower, upper), rad, from the robot's specification.
     limits_rad: Vec<(f64, f64)>,
 }
@@ -106,6 +112,9 @@ impl Robot {
             last_detection_secs: None,
             lane: None,
             grasp_in_base: None,
+            last_width_m: None,
+            hold_point: None,
+            last_aim: None,
             limits_rad,
         })
     }
@@ -288,6 +297,13 @@ pub fn tick(
         robots[r].base_pose(world, app),
     ) else {
         // A view does not know where its robot is yet (no Vicon so far): wait.
+        if std::env::var_os("HANDOVER_TRACE").is_some() {
+            for robot in robots.iter() {
+                if let Err(e) = world.pose(&robot.spec.system, &app.origin, &robot.spec.base) {
+                    eprintln!("{t:.2} {e}");
+                }
+            }
+        }
         for robot in robots.iter() {
             sim.set_base_twist(robot.sim_index, 0.0, 0.0, 0.0)?;
         }
@@ -367,7 +383,12 @@ pub fn tick(
         }
         Phase::Close(start) => {
             hold(sim, &robots[g])?;
-            if since(start) > app.close_wait_secs && holds(sim, &robots[g], app)? {
+            let state = grip(sim, &mut robots[g], app)?;
+            if state == Grip::Missed {
+                // Open and go round again from the pre-grasp point.
+                sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
+                *phase = Phase::Reach(t);
+            } else if since(start) > app.close_wait_secs && state == Grip::Holding {
                 let kind =
                     grasp_placement(world, &giver_system, &robots[g].spec.gripper, &app.baton);
                 world.remove_relation(&app.origin, &app.baton)?;
@@ -435,8 +456,17 @@ pub fn tick(
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
             let carry_z_in_base = robots[g].grasp_in_base.context("no grasp point")?.z + app.lift_m;
             // The giver keeps the baton at the handover point (its view).
-            let h_g = handover_point(world, app, &mounts, &robots[g].spec.system)
+            let h_raw = handover_point(world, app, &mounts, &robots[g].spec.system)
                 .context("giver lost the other robot")?;
+            // The point is still in Origin, but the view's estimate of it jitters with the
+            // Vicon latency: smooth it (first order, time constant 0.5 s).
+            let alpha = (1.0 / (app.control_rate_hz * 0.5)).min(1.0);
+            let smoothed = match robots[g].hold_point {
+                Some(previous) => previous + (h_raw - previous) * alpha,
+                None => h_raw,
+            };
+            robots[g].hold_point = Some(smoothed);
+            let h_g = smoothed;
             let mut target_g = robots[g].in_base(&base_g, &h_g);
             target_g.z = carry_z_in_base;
             if let Phase::Retract(s) = phase {
@@ -448,7 +478,7 @@ pub fn tick(
             // The receiver aims at the baton as its own laser sees it when that is fresh,
             // else at the handover point of its view.
             let receiver_system = robots[r].spec.system.clone();
-            let fresh = robots[r].last_detection_secs.is_some_and(|s| t - s < 0.25);
+            let fresh = robots[r].last_detection_secs.is_some_and(|s| t - s < 1.0);
             let h_r = handover_point(world, app, &mounts, &receiver_system)
                 .context("receiver lost the other robot")?;
             let h_in_r = robots[r].in_base(&base_r, &h_r);
@@ -463,7 +493,20 @@ pub fn tick(
                 .filter(|_| fresh)
                 .map(|p| p.translation.vector - own_motion)
                 .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
-            let mut aim = baton_in_r.unwrap_or(h_in_r);
+            // Without a fresh detection, or once closing, keep the last aim, moved by the
+            // receiver's own motion since (the baton stays put in Origin).
+            let closing = !matches!(phase, Phase::Engage(_) | Phase::ReceiverInsert(_));
+            let kept = robots[r].last_aim.map(|(p, since_secs)| {
+                p - Vector3::new(app.cruise_speed_mps * (t - since_secs), 0.0, 0.0)
+            });
+            let mut aim = match (closing, baton_in_r, kept) {
+                (true, _, Some(k)) | (false, None, Some(k)) => k,
+                (_, Some(b), _) => b,
+                (_, None, None) => h_in_r,
+            };
+            if !closing && baton_in_r.is_some() {
+                robots[r].last_aim = Some((aim, t));
+            }
             aim.z = carry_z_in_base - app.grasp_height_m + app.receiver_grasp_height_m;
             let target_r = if matches!(phase, Phase::Engage(_)) {
                 aim - robots[r].approach_dir(&aim) * app.pregrasp_offset_m
@@ -471,21 +514,6 @@ pub fn tick(
                 aim
             };
             robots[r].reach(sim, &target_r)?;
-            if std::env::var_os("HANDOVER_TRACE").is_some() {
-                let truth = |frame: &str| sim.truth_pose(frame).map(|p| p.translation.vector);
-                let tb = sim
-                    .truth_pose(&robots[r].spec.base)
-                    .zip(truth(&app.baton))
-                    .map(|(b, x)| (b.inverse() * nalgebra::Point3::from(x)).coords);
-                eprintln!(
-                    "{t:.2} target_r {:?} gripper_r {:?} baton_truth_in_r {:?} fresh {fresh} target_g {:?} gripper_g {:?}",
-                    target_r.as_slice(),
-                    robots[r].gripper_in_base(world).map(|v| [v.x, v.y, v.z]),
-                    tb.map(|v| [v.x, v.y, v.z]),
-                    target_g.as_slice(),
-                    robots[g].gripper_in_base(world).map(|v| [v.x, v.y, v.z])
-                );
-            }
             match phase.clone() {
                 Phase::Engage(s) if since(s) > 0.6 => *phase = Phase::ReceiverInsert(t),
                 Phase::ReceiverInsert(s) => {
@@ -497,23 +525,29 @@ pub fn tick(
                         *phase = Phase::ReceiverClose(t);
                     }
                 }
-                Phase::ReceiverClose(s)
-                    if since(s) > app.close_wait_secs && holds(sim, &robots[r], app)? =>
-                {
-                    let kind = grasp_placement(
-                        world,
-                        &receiver_system,
-                        &robots[r].spec.gripper,
-                        &app.baton,
-                    );
-                    world.add_relation(&robots[r].spec.gripper, &app.baton, kind)?;
-                    changes.push(format!(
-                        "handover: added placement {} -> {}",
-                        robots[r].spec.gripper, app.baton
-                    ));
-                    sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
-                    *phase = Phase::Release(t);
-                }
+                Phase::ReceiverClose(s) => match grip(sim, &mut robots[r], app)? {
+                    Grip::Missed => {
+                        // Open and reach in again.
+                        sim.set_gripper(robots[r].sim_index, app.gripper_open_m)?;
+                        *phase = Phase::Engage(t);
+                    }
+                    Grip::Holding if since(s) > app.close_wait_secs => {
+                        let kind = grasp_placement(
+                            world,
+                            &receiver_system,
+                            &robots[r].spec.gripper,
+                            &app.baton,
+                        );
+                        world.add_relation(&robots[r].spec.gripper, &app.baton, kind)?;
+                        changes.push(format!(
+                            "handover: added placement {} -> {}",
+                            robots[r].spec.gripper, app.baton
+                        ));
+                        sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
+                        *phase = Phase::Release(t);
+                    }
+                    _ => {}
+                },
                 Phase::Release(s) if since(s) > app.release_wait_secs => {
                     world.remove_relation(&robots[g].spec.gripper, &app.baton)?;
                     changes.push(format!(
@@ -534,11 +568,28 @@ pub fn tick(
     Ok(changes)
 }
 
-/// Whether a closing gripper holds the baton, by its finger encoder: the fingers have
-/// stopped on something about as wide as the baton (a real gripper reports this too).
-fn holds(sim: &sim::World, robot: &Robot, app: &HandoverConfig) -> anyhow::Result<bool> {
+/// What a closing gripper's finger encoder says.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Grip {
+    /// Still moving.
+    Closing,
+    /// Stopped with a gap about the baton's diameter: both fingers stand on it.
+    Holding,
+    /// Stopped with another gap: a finger missed.
+    Missed,
+}
+
+/// Reads the gripper's finger gap (its encoder, as a real gripper reports it) and compares
+/// it with the last control step's.
+fn grip(sim: &sim::World, robot: &mut Robot, app: &HandoverConfig) -> anyhow::Result<Grip> {
     let width = sim.gripper_width(robot.sim_index)?;
-    Ok(width > 0.5 * app.baton_diameter_m && width < app.baton_diameter_m + 0.01)
+    let stopped = robot.last_width_m.is_some_and(|w| (w - width).abs() < 1e-5);
+    robot.last_width_m = Some(width);
+    Ok(match stopped {
+        false => Grip::Closing,
+        true if (width - app.baton_diameter_m).abs() < 0.004 => Grip::Holding,
+        true => Grip::Missed,
+    })
 }
 
 /// Keeps a base where it is.
