@@ -17,6 +17,9 @@ pub const DEFAULT_HANDOVER_SCENARIO: &str =
 /// exist relative to the current directory.
 const WORKSPACE_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
+/// The largest `--runs`.
+const MAX_RUNS: u64 = 1_000_000;
+
 /// Applications on the world model, headless by default, with optional Rerun recording.
 #[derive(Debug, Parser)]
 #[command(name = "scenarios", version, about)]
@@ -47,7 +50,7 @@ pub struct HandoverArgs {
 
     /// Run this many times with seeds seed, seed+1, ..., seed+N-1.
     #[arg(long, value_name = "N", default_value_t = 1,
-          value_parser = clap::value_parser!(u64).range(1..))]
+          value_parser = clap::value_parser!(u64).range(1..=MAX_RUNS))]
     pub runs: u64,
 
     /// Simulated duration in seconds; default: the scenario file's duration.

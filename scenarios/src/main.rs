@@ -34,7 +34,10 @@ fn main() -> ExitCode {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(EXIT_RUN_FAILED),
         Err(err) => {
-            eprintln!("error: {err:?}");
+            eprintln!("error: {err}");
+            for cause in err.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
             ExitCode::from(EXIT_ERROR)
         }
     }

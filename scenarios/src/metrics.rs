@@ -187,6 +187,7 @@ impl ErrorAccumulator {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests")]
 mod tests {
     use super::*;
 

@@ -288,9 +288,9 @@ impl Recorder {
     /// was made (a chunk that could not be built, a flush that failed or timed out). An `.rrd`
     /// file is complete, footer included, when this returns; dropping the recorder closes it
     /// too, but without reporting errors.
-    pub fn finish(mut self) -> anyhow::Result<()> {
+    pub fn finish(self) -> anyhow::Result<()> {
         #[cfg(feature = "rerun")]
-        if let Some(mut stream) = self.stream.take() {
+        if let Some(mut stream) = self.stream {
             stream.flush();
             let error = stream.take_error();
             drop(stream);
