@@ -7,6 +7,11 @@ use std::time::Duration;
 
 use anyhow::Context as _;
 use nalgebra::Isometry3;
+use rerun::blueprint::components::PlayState;
+use rerun::blueprint::{
+    Blueprint, GraphView, Horizontal, Spatial3DView, TextLogView, TimePanel, TimeSeriesView,
+    Vertical,
+};
 use rerun::external::re_log_types::{LogMsg, SetStoreInfo};
 use rerun::external::re_tuid::Tuid;
 use rerun::log::{Chunk, ChunkId, RowId};
@@ -98,6 +103,7 @@ impl Stream {
         let recording = RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_id(recording_id)
             .enabled(true)
+            .with_default_blueprint(default_blueprint())
             .spawn()
             .context("cannot spawn the Rerun viewer (is `rerun` on PATH? pip install 'rerun-sdk==0.36.3')")?;
         Ok(Self::new(recording, recording_id))
@@ -336,6 +342,36 @@ impl Drop for Stream {
     fn drop(&mut self) {
         self.send_pending();
     }
+}
+
+/// The viewer layout sent with `--spawn`: the 3D world beside the model graph, all position
+/// errors in one plot and the topology log, following the latest time. Not written to files:
+/// the blueprint's ids are random, which would make recordings of the same run differ.
+fn default_blueprint() -> Blueprint {
+    Blueprint::new(
+        Horizontal::new([
+            Spatial3DView::new("world").with_origin("world").into(),
+            Vertical::new([
+                GraphView::new("logical model")
+                    .with_origin("model/graph")
+                    .into(),
+                TimeSeriesView::new("position errors (m)")
+                    .with_origin("errors")
+                    .into(),
+                TextLogView::new("topology changes")
+                    .with_origin("log/topology")
+                    .into(),
+            ])
+            .with_row_shares([2.0, 2.0, 1.0])
+            .into(),
+        ])
+        .with_column_shares([3.0, 2.0]),
+    )
+    .with_time_panel(
+        TimePanel::new()
+            .with_timeline(SIM_TIMELINE)
+            .with_play_state(PlayState::Following),
+    )
 }
 
 fn to_f32(v: [f64; 3]) -> [f32; 3] {
