@@ -149,7 +149,7 @@ pub fn run_handover(
             }
             record::scan(recorder, t, &sim, r, scan, detection.as_ref(), &world);
         }
-        if step % control_every == 0 {
+        if step.is_multiple_of(control_every) {
             let before = std::mem::discriminant(&phase);
             let changes = control::tick(
                 &app,
@@ -188,7 +188,7 @@ pub fn run_handover(
         if outcome.lifted && sim.baton_on_floor() {
             outcome.floor_after_pickup = true;
         }
-        if step % record_every == 0 {
+        if step.is_multiple_of(record_every) {
             record::tick(recorder, t, &sim, &world, &app, &frames);
         }
     }

@@ -136,6 +136,28 @@ pub enum Error {
         /// The view.
         system: String,
     },
+    /// The latest sample of a sensor is older than its observation's `max_age_secs`.
+    #[error(
+        "the latest sample of sensor `{sensor}` in view `{system}` is {age_secs:.3} s old (at most {max_age_secs} s)"
+    )]
+    StaleData {
+        /// The sensor.
+        sensor: String,
+        /// The view.
+        system: String,
+        /// Age of its latest sample relative to the view's newest sample.
+        age_secs: f64,
+        /// The observation's limit.
+        max_age_secs: f64,
+    },
+    /// A parameter out of its range.
+    #[error("invalid {what}: {reason}")]
+    InvalidParameter {
+        /// Which parameter.
+        what: String,
+        /// Why.
+        reason: String,
+    },
     /// A logical relation that the view's estimator cannot estimate.
     #[error("relation `{from}` -> `{to}` cannot be estimated in view `{system}`: {reason}")]
     NotEstimable {

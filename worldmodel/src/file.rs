@@ -20,6 +20,7 @@
 //! to = "Marker"
 //! noise = [0.0005, 0.0005, 0.0005, 0.001, 0.001, 0.001]  # std devs, SI units
 //! systems = ["youbot"]              # systems that receive the data
+//! max_age_secs = 0.5                # optional: older data make estimates unavailable
 //! ```
 //! Other top-level tables (a scenario's `[sim]`, `[application]`) are ignored. Errors name
 //! the file, line and column and the key at fault.
@@ -103,6 +104,7 @@ struct ObservationSpec {
     to: String,
     noise: Vec<f64>,
     systems: Vec<String>,
+    max_age_secs: Option<f64>,
 }
 
 /// Line and column (1-based) of a byte offset.
@@ -242,9 +244,19 @@ pub fn parse_model(text: &str, file: &str) -> Result<Model> {
     for observation in &spec.observations {
         let span = observation.span();
         let o = observation.get_ref();
-        let systems: Vec<&str> = o.systems.iter().map(String::as_str).collect();
-        model
-            .observe(&o.sensor, o.kind, &o.from, &o.to, o.noise.clone(), &systems)
+        let observation = model.frame(&o.from).and_then(|from| {
+            Ok(crate::Observation {
+                sensor: o.sensor.clone(),
+                from,
+                to: model.frame(&o.to)?,
+                kind: o.kind,
+                noise_std: o.noise.clone(),
+                systems: o.systems.clone(),
+                max_age_secs: o.max_age_secs,
+            })
+        });
+        observation
+            .and_then(|ob| model.add_observation(ob))
             .map_err(|e| {
                 at(
                     text,

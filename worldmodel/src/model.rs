@@ -274,6 +274,15 @@ impl Model {
                 what: format!("noise of sensor `{sensor}`"),
             });
         }
+        if observation
+            .max_age_secs
+            .is_some_and(|a| !(a.is_finite() && a > 0.0))
+        {
+            return Err(Error::InvalidParameter {
+                what: format!("max_age_secs of sensor `{sensor}`"),
+                reason: "must be a positive number of seconds".to_string(),
+            });
+        }
         if observation.noise_std.len() != expected
             || observation.noise_std.iter().any(|s| *s <= 0.0)
         {
@@ -314,6 +323,7 @@ impl Model {
             kind,
             noise_std,
             systems: systems.iter().map(|s| s.to_string()).collect(),
+            max_age_secs: None,
         };
         self.add_observation(observation)
     }

@@ -96,6 +96,11 @@ pub struct Observation {
     pub noise_std: Vec<f64>,
     /// Systems that receive the sensor's data (the owner first).
     pub systems: Vec<String>,
+    /// How old (relative to the newest sample the view has of any sensor) its latest sample
+    /// may be for estimates to use it; `None`: any age (the paper's cycle estimator assumes
+    /// data are always present). Like tf2 refusing to extrapolate, an estimate whose data are
+    /// older is unavailable ([`crate::Error::StaleData`]) rather than wrong.
+    pub max_age_secs: Option<f64>,
 }
 
 impl Observation {

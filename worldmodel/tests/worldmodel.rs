@@ -968,3 +968,63 @@ mod properties {
         }
     }
 }
+
+mod stale_data {
+    use super::*;
+
+    #[test]
+    fn an_estimate_on_data_older_than_max_age_is_unavailable_not_wrong() {
+        let text = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/youbot_world.toml"),
+        )
+        .unwrap();
+        let edited = text.replace(
+            "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]",
+            "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]\nmax_age_secs = 0.5",
+        );
+        assert_ne!(edited, text, "the laser observation must take max_age_secs");
+        let mut world = World::from_model(parse_model(&edited, "aged.toml").unwrap());
+        feed_paper_samples(&mut world, 0.0);
+        assert!(world.pose("youbot", "Origin", "Baton").is_ok());
+        // 0.6 s later odometry moved on, the laser said nothing: its sample is 0.6 s old.
+        let odometry = Sample::new(
+            0.6,
+            "odometry",
+            Measurement::Pose(planar_pose(1.0, 0.0, 0.0)),
+        );
+        world.push_sample("youbot", odometry).unwrap();
+        let err = world.pose("youbot", "Origin", "Baton").unwrap_err();
+        let Error::StaleData {
+            sensor,
+            age_secs,
+            max_age_secs,
+            ..
+        } = err
+        else {
+            panic!("{err}")
+        };
+        assert_eq!((sensor.as_str(), max_age_secs), ("laser", 0.5));
+        assert!((age_secs - 0.6).abs() < 1e-12);
+        // Estimates that do not use the laser are unaffected.
+        assert!(world.pose("youbot", "Origin", "youBot").is_ok());
+        let laser = Sample::new(
+            0.6,
+            "laser",
+            Measurement::Position(Vector3::new(1.2, 0.0, 0.0)),
+        );
+        world.push_sample("youbot", laser).unwrap();
+        assert_pose(
+            &world.pose("youbot", "Origin", "Baton").unwrap(),
+            2.0,
+            3.5,
+            0.0,
+            FRAC_PI_2,
+        );
+        // A non-positive limit is refused when the file is read.
+        let bad = edited.replace("max_age_secs = 0.5", "max_age_secs = -1.0");
+        assert!(matches!(
+            parse_model(&bad, "bad.toml"),
+            Err(Error::ModelFile { .. })
+        ));
+    }
+}

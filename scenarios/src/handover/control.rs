@@ -120,7 +120,8 @@ impl Robot {
     }
 
     /// Where the pole detection should search, in the Sensor frame: the baton as this view
-    /// estimates it; else the prior of its placement on the floor; else the handover point.
+    /// estimates it; else the prior of a placement that holds it, through that placement's
+    /// parent frame; else the handover point.
     pub fn expected_baton_in_sensor(
         &self,
         world: &World,
@@ -131,20 +132,29 @@ impl Robot {
         if let Ok(p) = world.pose(system, &self.spec.sensor, &app.baton) {
             return Some(p.translation.vector);
         }
-        let sensor_from_origin = world.pose(system, &self.spec.sensor, &app.origin).ok()?;
         let model = world.model();
-        let on_floor = model
-            .relation_between_names(&app.origin, &app.baton)
-            .ok()
-            .and_then(|id| model.relation(id))
-            .and_then(|r| match &r.kind {
-                RelationKind::Placement {
-                    prior: Some(prior), ..
-                } => Some(prior.translation.vector),
-                _ => None,
-            });
-        let in_origin = on_floor.or(handover_point)?;
-        Some(sensor_from_origin * nalgebra::Point3::from(in_origin)).map(|p| p.coords)
+        let baton = model.frame(&app.baton).ok()?;
+        let from_prior = model.relations_at(baton).iter().find_map(|&id| {
+            let r = model.relation(id)?;
+            let RelationKind::Placement {
+                prior: Some(prior), ..
+            } = &r.kind
+            else {
+                return None;
+            };
+            let parent = model.frame_name(r.other(baton));
+            let sensor_from_parent = world.pose(system, &self.spec.sensor, parent).ok()?;
+            let parent_from_baton = if r.to == baton {
+                *prior
+            } else {
+                prior.inverse()
+            };
+            Some((sensor_from_parent * parent_from_baton).translation.vector)
+        });
+        from_prior.or_else(|| {
+            let sensor_from_origin = world.pose(system, &self.spec.sensor, &app.origin).ok()?;
+            handover_point.map(|h| (sensor_from_origin * nalgebra::Point3::from(h)).coords)
+        })
     }
 
     fn base_pose(&self, world: &World, app: &HandoverConfig) -> Option<Pose> {

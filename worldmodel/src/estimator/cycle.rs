@@ -65,9 +65,9 @@ impl CycleEstimator {
     }
 
     fn in_view(&self, model: &Model, id: ObservationId) -> bool {
-        model.observation(id).is_some_and(|o| {
-            o.kind.gives_full_pose() && o.systems.contains(&self.system)
-        })
+        model
+            .observation(id)
+            .is_some_and(|o| o.kind.gives_full_pose() && o.systems.contains(&self.system))
     }
 
     fn estimate(&self, id: EstimateId) -> Option<&Estimate> {
@@ -451,6 +451,19 @@ impl CycleEstimator {
                 }
             })
         };
+        if let (Some(max_age_secs), Some(now)) =
+            (observation.max_age_secs, self.samples.newest_secs())
+        {
+            let age_secs = now - latest.stamp_secs;
+            if age_secs > max_age_secs {
+                return Err(Error::StaleData {
+                    sensor: observation.sensor.clone(),
+                    system: self.system.clone(),
+                    age_secs,
+                    max_age_secs,
+                });
+            }
+        }
         let pose = pose_of(latest)?;
         let twist = match previous {
             Some(prev) if latest.stamp_secs > prev.stamp_secs => {

@@ -6,6 +6,8 @@ use crate::{Error, Measurement, Model, ObservationId, Result, Sample};
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Latest {
     slots: Vec<(Option<Sample>, Option<Sample>)>,
+    /// The newest time stamp of any sample taken: the view's clock.
+    newest_secs: Option<f64>,
 }
 
 impl Latest {
@@ -27,7 +29,16 @@ impl Latest {
         }
         slot.1 = slot.0.take();
         slot.0 = Some(sample.clone());
+        self.newest_secs = Some(
+            self.newest_secs
+                .map_or(sample.stamp_secs, |n| n.max(sample.stamp_secs)),
+        );
         Ok(())
+    }
+
+    /// The newest time stamp of any sample taken.
+    pub(crate) fn newest_secs(&self) -> Option<f64> {
+        self.newest_secs
     }
 
     /// The newest sample and the one before it.

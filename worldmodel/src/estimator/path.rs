@@ -14,6 +14,47 @@ pub(crate) struct Hop {
     pub forward: bool,
 }
 
+/// Frames reached by one side of the search, with the hop that reached each: a short list
+/// while small (pose queries through a few frames stay allocation-light), a map beyond.
+#[derive(Default)]
+struct Visited {
+    small: Vec<(FrameId, Option<(FrameId, Hop)>)>,
+    large: HashMap<FrameId, Option<(FrameId, Hop)>>,
+}
+
+impl Visited {
+    const SMALL: usize = 32;
+
+    fn new(start: FrameId) -> Self {
+        let mut v = Self::default();
+        v.small.push((start, None));
+        v
+    }
+
+    fn get(&self, frame: &FrameId) -> Option<&Option<(FrameId, Hop)>> {
+        if self.large.is_empty() {
+            self.small.iter().find(|(f, _)| f == frame).map(|(_, h)| h)
+        } else {
+            self.large.get(frame)
+        }
+    }
+
+    fn contains_key(&self, frame: &FrameId) -> bool {
+        self.get(frame).is_some()
+    }
+
+    fn insert(&mut self, frame: FrameId, hop: Option<(FrameId, Hop)>) {
+        if self.large.is_empty() && self.small.len() < Self::SMALL {
+            self.small.push((frame, hop));
+            return;
+        }
+        if self.large.is_empty() {
+            self.large.extend(self.small.drain(..));
+        }
+        self.large.insert(frame, hop);
+    }
+}
+
 /// The fewest-hop path `a → b`, as `(step, forward)` pairs, over the edges `neighbours`
 /// lists. Stops as soon as either side runs out of frames, so a search from a frame in a
 /// small component costs only that component.
@@ -26,8 +67,8 @@ pub(crate) fn shortest_path(
         return Some(Vec::new());
     }
     // For each visited frame: the hop that reached it, as seen from the frame it came from.
-    let mut from_a: HashMap<FrameId, Option<(FrameId, Hop)>> = HashMap::from([(a, None)]);
-    let mut from_b: HashMap<FrameId, Option<(FrameId, Hop)>> = HashMap::from([(b, None)]);
+    let mut from_a = Visited::new(a);
+    let mut from_b = Visited::new(b);
     let mut frontier_a = vec![a];
     let mut frontier_b = vec![b];
     let mut hops = Vec::new();
@@ -71,11 +112,7 @@ pub(crate) fn shortest_path(
     None
 }
 
-fn join(
-    middle: FrameId,
-    from_a: &HashMap<FrameId, Option<(FrameId, Hop)>>,
-    from_b: &HashMap<FrameId, Option<(FrameId, Hop)>>,
-) -> Vec<(Step, bool)> {
+fn join(middle: FrameId, from_a: &Visited, from_b: &Visited) -> Vec<(Step, bool)> {
     let mut first = Vec::new();
     let mut cur = middle;
     while let Some(Some((prev, hop))) = from_a.get(&cur) {
