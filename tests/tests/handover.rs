@@ -74,3 +74,55 @@ fn malformed_scenario_names_file_line_and_column() {
     );
     assert!(text.contains("glue"), "{text}");
 }
+
+/// The handover's recording decodes (`rerun rrd verify`) and holds ground truth, both views'
+/// estimates, the laser, the model graph, the error plots and the topology log. Needs the
+/// `rerun` CLI (`pip install 'rerun-sdk==0.36.3'`); `SKIP_RERUN_CLI=1` skips the decoding.
+#[test]
+fn handover_recording_decodes_and_holds_the_expected_entities() {
+    let path = std::env::temp_dir().join("handover_recording_test.rrd");
+    let mut recorder = Recorder::to_file(&path, "handover-test").unwrap();
+    let options = HandoverOptions {
+        scenario: shipped(),
+        seed: Some(3),
+        duration_secs: Some(30.0),
+    };
+    let m = run_handover(&options, &mut recorder).unwrap();
+    recorder.finish().unwrap();
+    assert!(m.success, "{m:?}");
+    if std::env::var_os("SKIP_RERUN_CLI").is_some() {
+        return;
+    }
+    let rerun = |args: &[&str]| {
+        let out = std::process::Command::new("rerun")
+            .args(args)
+            .output()
+            .expect("the rerun CLI is needed: pip install 'rerun-sdk==0.36.3' (or set SKIP_RERUN_CLI=1)");
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    };
+    let file = path.to_string_lossy().into_owned();
+    let verify = rerun(&["rrd", "verify", &file]);
+    assert!(verify.contains("1 file verified"), "{verify}");
+    let print = rerun(&["rrd", "print", "-vvv", &file]);
+    for entity in [
+        "/world/truth/youBot_A",
+        "/world/truth/Baton",
+        "/world/youbot_a/youBot_A",
+        "/world/youbot_b/youBot_A",
+        "/world/youbot_a/laser/points",
+        "/world/youbot_b/laser/detection",
+        "/model/graph",
+        "/errors/youbot_a/youBot_A",
+        "/log/topology",
+    ] {
+        assert!(print.contains(entity), "no {entity} in the recording");
+    }
+    assert!(
+        print.contains("grasp: removed placement Origin -> Baton"),
+        "topology log missing"
+    );
+}

@@ -37,10 +37,22 @@ pub fn static_scene(recorder: &mut Recorder, sim_config: &sim::SimConfig, app: &
         .collect();
     for (prefix, c) in &prefixes {
         for r in &app.robots {
-            recorder.log_box(&format!("{prefix}/{}/body", entity(&r.base)), half, *c);
+            // The base frame is on the floor: lift the box to its height (relative transform).
+            let body = format!("{prefix}/{}/body", entity(&r.base));
+            recorder.log_pose(
+                &body,
+                &Pose::translation(0.0, 0.0, base.clearance_m + half[2]),
+            );
+            recorder.log_box(&body, half, *c);
         }
+        // The baton frame is at its bottom: centre the cylinder on the pole.
+        let body = format!("{prefix}/{}/body", entity(&app.baton));
+        recorder.log_pose(
+            &body,
+            &Pose::translation(0.0, 0.0, sim_config.baton.length_m / 2.0),
+        );
         recorder.log_cylinder(
-            &format!("{prefix}/{}/body", entity(&app.baton)),
+            &body,
             sim_config.baton.diameter_m / 2.0,
             sim_config.baton.length_m,
             *c,
