@@ -265,8 +265,15 @@ impl CycleEstimator {
             }
             out
         };
-        let before = side(r.from, r.to);
-        let after = side(r.to, r.from);
+        // An end frame without any geometric relation or observation cannot close a cycle.
+        let mut hops = Vec::new();
+        let mut joinable = |(f, _): &(FrameId, Vec<RelationId>)| {
+            hops.clear();
+            self.hops(model, *f, true, &mut hops);
+            !hops.is_empty()
+        };
+        let before: Vec<_> = side(r.from, r.to).into_iter().filter(&mut joinable).collect();
+        let after: Vec<_> = side(r.to, r.from).into_iter().filter(&mut joinable).collect();
         let mut levels: Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>> = Vec::new();
         for (u, to_u) in &before {
             for (v, to_v) in &after {
