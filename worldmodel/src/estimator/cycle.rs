@@ -272,8 +272,14 @@ impl CycleEstimator {
             self.hops(model, *f, true, &mut hops);
             !hops.is_empty()
         };
-        let before: Vec<_> = side(r.from, r.to).into_iter().filter(&mut joinable).collect();
-        let after: Vec<_> = side(r.to, r.from).into_iter().filter(&mut joinable).collect();
+        let before: Vec<_> = side(r.from, r.to)
+            .into_iter()
+            .filter(&mut joinable)
+            .collect();
+        let after: Vec<_> = side(r.to, r.from)
+            .into_iter()
+            .filter(&mut joinable)
+            .collect();
         let mut levels: Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>> = Vec::new();
         for (u, to_u) in &before {
             for (v, to_v) in &after {
