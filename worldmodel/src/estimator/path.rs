@@ -128,3 +128,47 @@ fn join(middle: FrameId, from_a: &Visited, from_b: &Visited) -> Vec<(Step, bool)
     }
     first
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A chain 0 - 1 - ... - n-1 of fixed steps, forward from lower to higher index.
+    fn chain(n: u32) -> impl FnMut(FrameId, &mut Vec<Hop>) {
+        move |f: FrameId, out: &mut Vec<Hop>| {
+            if f.0 >= n {
+                return;
+            }
+            let step = |i: u32| Step::Fixed(crate::RelationId(i));
+            if f.0 > 0 {
+                out.push(Hop {
+                    step: step(f.0 - 1),
+                    other: FrameId(f.0 - 1),
+                    forward: false,
+                });
+            }
+            if f.0 + 1 < n {
+                out.push(Hop {
+                    step: step(f.0),
+                    other: FrameId(f.0 + 1),
+                    forward: true,
+                });
+            }
+        }
+    }
+
+    #[test]
+    fn long_chains_switch_to_the_map_and_keep_the_order() {
+        // 100 frames: more than Visited::SMALL on each side.
+        let path = shortest_path(FrameId(0), FrameId(99), chain(100)).unwrap_or_default();
+        assert_eq!(path.len(), 99);
+        for (i, (step, forward)) in path.iter().enumerate() {
+            assert_eq!(*step, Step::Fixed(crate::RelationId(i as u32)));
+            assert!(*forward);
+        }
+        let back = shortest_path(FrameId(99), FrameId(3), chain(100)).unwrap_or_default();
+        assert_eq!(back.len(), 96);
+        assert!(back.iter().all(|(_, forward)| !*forward));
+        assert!(shortest_path(FrameId(0), FrameId(150), chain(100)).is_none());
+    }
+}
