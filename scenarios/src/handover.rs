@@ -17,7 +17,6 @@ mod record;
 use std::time::Instant;
 
 use anyhow::Context;
-use nalgebra::Vector3;
 use worldmodel::{Error as ModelError, Measurement, Sample, World};
 
 pub use config::{HandoverConfig, RobotSpec};
@@ -96,10 +95,6 @@ pub fn run_handover(
         .position(|r| r.spec.system == app.receiver)
         .context("receiver")?;
     let frames = tracked_frames(&app);
-    let mounts: Vec<(String, Vector3<f64>)> = robots
-        .iter()
-        .map(|r| (r.spec.base.clone(), r.chain.mount_point()))
-        .collect();
     let mut errors = ErrorAccumulator::new();
     let mut phase = Phase::Approach {
         settled_since: None,
@@ -121,20 +116,20 @@ pub fn run_handover(
                 Ok(()) => {}
                 // Vicon over WiFi arrives out of order at times: the cycle estimator keeps
                 // only the newest sample of a sensor.
-                Err(ModelError::StaleSample { .. }) => outcome.stale_samples += 1,
+                Err(ModelError::StaleSample { .. }) => {}
                 Err(e) => return Err(e).context("a simulated sample was refused"),
             }
         }
         for scan in &out.scans {
             let system = scan.receiver.clone();
-            let mid = control::handover_point(&world, &app, &mounts, &system);
+            let mid = control::handover_point(&world, &app, &robots, &system);
             let Some(r) = robots
                 .iter_mut()
                 .find(|r| r.spec.system == system && r.spec.laser == scan.sensor)
             else {
                 continue;
             };
-            let expected = r.expected_baton_in_sensor(&world, &app, mid);
+            let expected = r.expected_baton_in(&world, &app, &r.spec.sensor, mid);
             let detection = expected.and_then(|e| {
                 sim::detect_pole(scan, &e, app.baton_diameter_m, &sim_config.pole_detection)
             });
@@ -143,7 +138,7 @@ pub fn run_handover(
                     Sample::new(scan.stamp_secs, &scan.sensor, Measurement::Position(centre));
                 match world.push_sample(&scan.receiver, sample) {
                     Ok(()) => r.last_detection_secs = Some(scan.stamp_secs),
-                    Err(ModelError::StaleSample { .. }) => outcome.stale_samples += 1,
+                    Err(ModelError::StaleSample { .. }) => {}
                     Err(e) => return Err(e).context("a pole detection was refused"),
                 }
             }

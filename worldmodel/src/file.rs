@@ -107,8 +107,13 @@ struct ObservationSpec {
     max_age_secs: Option<f64>,
 }
 
-/// Line and column (1-based) of a byte offset.
-fn line_column(text: &str, offset: usize) -> (usize, usize) {
+/// Line and column (1-based) of a byte offset in `text`, for error messages about a file.
+///
+/// # Example
+/// ```
+/// assert_eq!(worldmodel::line_column("a = 1\nb = x", 10), (2, 5));
+/// ```
+pub fn line_column(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
     let column = before

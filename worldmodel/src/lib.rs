@@ -26,7 +26,7 @@ pub use error::{Error, Result};
 pub use estimator::{
     CycleEstimator, EstimateId, EstimateInfo, Estimator, Explanation, Step, Unresolved,
 };
-pub use file::{load_model_file, parse_model};
+pub use file::{line_column, load_model_file, parse_model};
 pub use math::{
     Pose, QUATERNION_NORM_TOLERANCE, Twist, planar_pose, pose_is_finite, try_rotation_from_xyzw,
     yaw_of,

@@ -91,13 +91,7 @@ impl HandoverConfig {
     /// Parses the `[application]` table of a scenario file; errors name file:line:column.
     pub fn from_toml_str(text: &str, file: &str) -> anyhow::Result<Self> {
         let document: Document = toml::from_str(text).map_err(|e| {
-            let offset = e.span().map_or(0, |s| s.start);
-            let before = &text[..offset.min(text.len())];
-            let line = before.matches('\n').count() + 1;
-            let column = before
-                .rfind('\n')
-                .map_or(before.len(), |nl| before.len() - nl - 1)
-                + 1;
+            let (line, column) = worldmodel::line_column(text, e.span().map_or(0, |s| s.start));
             anyhow::anyhow!("{file}:{line}:{column}: {}", e.message().trim())
         })?;
         let config = document.application;

@@ -55,8 +55,6 @@ pub struct Outcome {
     pub handed_over: bool,
     /// The robots were apart again after the handover.
     pub apart: bool,
-    /// Samples refused as not newer than their sensor's latest.
-    pub stale_samples: u64,
 }
 
 /// One robot as the application drives it.
@@ -119,17 +117,18 @@ impl Robot {
         })
     }
 
-    /// Where the pole detection should search, in the Sensor frame: the baton as this view
-    /// estimates it; else the prior of a placement that holds it, through that placement's
-    /// parent frame; else the handover point.
-    pub fn expected_baton_in_sensor(
+    /// Where this view expects the baton, in `frame`: its estimate; else the prior of a
+    /// placement that holds it, through that placement's parent frame; else the handover
+    /// point. The pole detection searches there (in the Sensor frame).
+    pub fn expected_baton_in(
         &self,
         world: &World,
         app: &HandoverConfig,
+        frame: &str,
         handover_point: Option<Vector3<f64>>,
     ) -> Option<Vector3<f64>> {
         let system = &self.spec.system;
-        if let Ok(p) = world.pose(system, &self.spec.sensor, &app.baton) {
+        if let Ok(p) = world.pose(system, frame, &app.baton) {
             return Some(p.translation.vector);
         }
         let model = world.model();
@@ -143,18 +142,29 @@ impl Robot {
                 return None;
             };
             let parent = model.frame_name(r.other(baton));
-            let sensor_from_parent = world.pose(system, &self.spec.sensor, parent).ok()?;
+            let frame_from_parent = world.pose(system, frame, parent).ok()?;
             let parent_from_baton = if r.to == baton {
                 *prior
             } else {
                 prior.inverse()
             };
-            Some((sensor_from_parent * parent_from_baton).translation.vector)
+            Some((frame_from_parent * parent_from_baton).translation.vector)
         });
         from_prior.or_else(|| {
-            let sensor_from_origin = world.pose(system, &self.spec.sensor, &app.origin).ok()?;
-            handover_point.map(|h| (sensor_from_origin * nalgebra::Point3::from(h)).coords)
+            let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
+            handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
         })
+    }
+
+    /// The arm mount of this robot in Origin, per `system`'s view.
+    fn mount_in_origin(
+        &self,
+        world: &World,
+        app: &HandoverConfig,
+        system: &str,
+    ) -> Option<Vector3<f64>> {
+        let origin_from_base = world.pose(system, &app.origin, &self.spec.base).ok()?;
+        Some((origin_from_base * nalgebra::Point3::from(self.chain.mount_point())).coords)
     }
 
     fn base_pose(&self, world: &World, app: &HandoverConfig) -> Option<Pose> {
@@ -270,15 +280,14 @@ fn wrap(a: f64) -> f64 {
 pub fn handover_point(
     world: &World,
     app: &HandoverConfig,
-    mounts: &[(String, Vector3<f64>)],
+    robots: &[Robot],
     system: &str,
 ) -> Option<Vector3<f64>> {
     let mut sum = Vector3::zeros();
-    for (base, mount) in mounts {
-        let pose = world.pose(system, &app.origin, base).ok()?;
-        sum += (pose * nalgebra::Point3::from(*mount)).coords;
+    for robot in robots {
+        sum += robot.mount_in_origin(world, app, system)?;
     }
-    Some(sum / mounts.len().max(1) as f64)
+    Some(sum / robots.len().max(1) as f64)
 }
 
 fn grasp_placement(world: &World, system: &str, gripper: &str, baton: &str) -> RelationKind {
@@ -319,10 +328,6 @@ pub fn tick(
         }
         return Ok(changes);
     };
-    let mounts: Vec<(String, Vector3<f64>)> = robots
-        .iter()
-        .map(|x| (x.spec.base.clone(), x.chain.mount_point()))
-        .collect();
     let since = |start: f64| t - start;
     let giver_system = robots[g].spec.system.clone();
     let baton_in_giver_base = world
@@ -333,20 +338,8 @@ pub fn tick(
         Phase::Approach { settled_since } => {
             sim.set_base_twist(robots[r].sim_index, 0.0, 0.0, 0.0)?;
             // Where the giver's view expects the baton: the estimate, else the prior.
-            let baton = world
-                .pose(&giver_system, &app.origin, &app.baton)
-                .ok()
-                .map(|p| p.translation.vector)
-                .or_else(|| {
-                    robots[g]
-                        .expected_baton_in_sensor(world, app, None)
-                        .and_then(|s| {
-                            world
-                                .pose(&giver_system, &app.origin, &robots[g].spec.sensor)
-                                .ok()
-                                .map(|o| (o * nalgebra::Point3::from(s)).coords)
-                        })
-                })
+            let baton = robots[g]
+                .expected_baton_in(world, app, &app.origin, None)
                 .context("the giver's view has no idea where the baton is")?;
             let yaw = yaw_of(&base_g);
             let mount = robots[g].chain.mount_point();
@@ -441,8 +434,8 @@ pub fn tick(
             robots[g].cruise(sim, app, &base_g, app.cruise_speed_mps)?;
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
             if *phase == Phase::Depart {
-                let gap = mount_gap(world, &robots[r].spec.system, &mounts, app);
-                if gap.is_some_and(|(along, _)| along.abs() > app.depart_distance_m) {
+                let gap = mount_gap(world, &robots[r].spec.system, robots, app);
+                if gap.is_some_and(|along| along.abs() > app.depart_distance_m) {
                     outcome.apart = true;
                 }
             }
@@ -451,8 +444,8 @@ pub fn tick(
                 robots[g].reach(sim, &target)?;
                 let ready = receiver_ready_point(&robots[r], app, carrying.z);
                 robots[r].reach(sim, &ready)?;
-                let gap = mount_gap(world, &robots[r].spec.system, &mounts, app);
-                if gap.is_some_and(|(along, _)| along.abs() < app.engage_distance_m) {
+                let gap = mount_gap(world, &robots[r].spec.system, robots, app);
+                if gap.is_some_and(|along| along.abs() < app.engage_distance_m) {
                     *phase = Phase::Engage(t);
                 }
             }
@@ -466,7 +459,7 @@ pub fn tick(
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
             let carry_z_in_base = robots[g].grasp_in_base.context("no grasp point")?.z + app.lift_m;
             // The giver keeps the baton at the handover point (its view).
-            let h_raw = handover_point(world, app, &mounts, &robots[g].spec.system)
+            let h_raw = handover_point(world, app, robots, &robots[g].spec.system)
                 .context("giver lost the other robot")?;
             // The point is still in Origin, but the view's estimate of it jitters with the
             // Vicon latency: smooth it (first order, time constant 0.5 s).
@@ -489,7 +482,7 @@ pub fn tick(
             // else at the handover point of its view.
             let receiver_system = robots[r].spec.system.clone();
             let fresh = robots[r].last_detection_secs.is_some_and(|s| t - s < 1.0);
-            let h_r = handover_point(world, app, &mounts, &receiver_system)
+            let h_r = handover_point(world, app, robots, &receiver_system)
                 .context("receiver lost the other robot")?;
             let h_in_r = robots[r].in_base(&base_r, &h_r);
             // The laser sample is up to a scan period old and the cycle estimator takes it as
@@ -637,19 +630,12 @@ fn receiver_ready_point(robot: &Robot, app: &HandoverConfig, giver_carry_z: f64)
     Vector3::new(mount.x, app.carry_lateral_m - app.pregrasp_offset_m, z)
 }
 
-/// Distance of the two arm mounts along and across the viewer's heading, per its view.
-fn mount_gap(
-    world: &World,
-    system: &str,
-    mounts: &[(String, Vector3<f64>)],
-    app: &HandoverConfig,
-) -> Option<(f64, f64)> {
-    let [(a, ma), (b, mb)] = mounts else {
+/// Distance of the two arm mounts along the heading of the first, per `system`'s view.
+fn mount_gap(world: &World, system: &str, robots: &[Robot], app: &HandoverConfig) -> Option<f64> {
+    let [a, b] = robots else {
         return None;
     };
-    let pa = world.pose(system, &app.origin, a).ok()?;
-    let pb = world.pose(system, &app.origin, b).ok()?;
-    let d = (pb * nalgebra::Point3::from(*mb)).coords - (pa * nalgebra::Point3::from(*ma)).coords;
-    let along = Rotation2::new(-yaw_of(&pa)) * d.xy();
-    Some((along.x, along.y))
+    let heading = yaw_of(&world.pose(system, &app.origin, &a.spec.base).ok()?);
+    let d = b.mount_in_origin(world, app, system)? - a.mount_in_origin(world, app, system)?;
+    Some((Rotation2::new(-heading) * d.xy()).x)
 }
