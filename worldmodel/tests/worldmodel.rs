@@ -1968,6 +1968,79 @@ mod time_aware {
         world.push_sample("youbot", odometry(0.905)).unwrap();
     }
 
+    /// Regression (handover on the time-aware estimator: B's estimate of Baton→youBot A had
+    /// a 2.5–3.5 m/s twist): an observer `B` (odometry at 100 Hz) brakes to a stop at
+    /// 0.95 s while its 10 Hz laser tracks a baton rolling at 0.2 m/s along Origin's x. The
+    /// estimate's twist used to compose the laser's mean velocity over its last 0.1 s (when
+    /// B still moved) with B's velocity at the snapshot time (at rest): a relative velocity
+    /// nothing had, −0.5 m/s off, which the extrapolation to the present turned into a
+    /// 2.5 cm offset. Hand computation: the baton is at 2 + 0.2 t, its twist 0.2 m/s.
+    #[test]
+    fn a_braking_observer_gives_a_tracked_object_no_false_twist() {
+        let mut world = World::new();
+        world
+            .add_system_with("b", EstimatorKind::TimeAware)
+            .unwrap();
+        for f in ["Origin", "B", "Baton"] {
+            world.add_frame(f).unwrap();
+        }
+        let omni = || RelationKind::Dynamic {
+            motion: worldmodel::MotionModel::OmniBase,
+        };
+        world.add_relation("Origin", "B", omni()).unwrap();
+        world.add_relation("Origin", "Baton", omni()).unwrap();
+        world
+            .observe(
+                "odo",
+                ObservationKind::Pose,
+                "Origin",
+                "B",
+                vec![0.01; 6],
+                &["b"],
+            )
+            .unwrap();
+        world
+            .observe(
+                "laser",
+                ObservationKind::Position,
+                "B",
+                "Baton",
+                vec![0.01; 3],
+                &["b"],
+            )
+            .unwrap();
+        let b_x = |t: f64| t.min(0.95);
+        let baton_x = |t: f64| 2.0 + 0.2 * t;
+        for k in 0..=105u32 {
+            let t = f64::from(k) * 0.01;
+            let odo = Measurement::Pose(planar_pose(b_x(t), 0.0, 0.0));
+            world.push_sample("b", Sample::new(t, "odo", odo)).unwrap();
+            if k.is_multiple_of(10) {
+                let seen = Measurement::Position(Vector3::new(baton_x(t) - b_x(t), 0.0, 0.0));
+                world
+                    .push_sample("b", Sample::new(t, "laser", seen))
+                    .unwrap();
+            }
+        }
+        // Present time 1.05 s; the newest consistent snapshot is the laser's at 1.0 s.
+        let (pose, twist) = world.pose_and_twist("b", "Origin", "Baton").unwrap();
+        assert!(
+            (twist.linear - Vector3::new(0.2, 0.0, 0.0)).norm() < 1e-9,
+            "false twist {:?}",
+            twist.linear
+        );
+        assert!(twist.angular.norm() < 1e-9, "{:?}", twist.angular);
+        assert!(
+            (pose.translation.vector - Vector3::new(baton_x(1.05), 0.0, 0.0)).norm() < 1e-9,
+            "{pose}"
+        );
+        // At the snapshot time itself, the same twist.
+        let (_, twist) = world
+            .pose_and_twist_at("b", "Origin", "Baton", 1.0)
+            .unwrap();
+        assert!((twist.linear - Vector3::new(0.2, 0.0, 0.0)).norm() < 1e-9);
+    }
+
     #[test]
     fn ten_minutes_at_100_hz_hold_a_bounded_number_of_samples() {
         let world = youbot_world();

@@ -258,6 +258,24 @@ impl History {
         }
     }
 
+    /// The time span of the segment whose finite difference gives the sensor's twist at
+    /// `t` (see [`History::value_at`]); zero when there is none.
+    pub(crate) fn segment_secs(&self, id: ObservationId, t: f64) -> f64 {
+        let Some(h) = self.samples(id) else {
+            return 0.0;
+        };
+        let Some(j) = Self::last_at_or_before(h, t) else {
+            return 0.0;
+        };
+        let a = h[j].stamp_secs;
+        let before = j.checked_sub(1).and_then(|i| h.get(i));
+        match (a == t, before, h.get(j + 1)) {
+            (true, Some(prev), _) => a - prev.stamp_secs,
+            (_, _, Some(next)) => next.stamp_secs - a,
+            _ => 0.0,
+        }
+    }
+
     /// The pose and twist of the sensor at a covered time `t`: interpolated between the
     /// bracketing samples (linear for the position, slerp for the rotation); the twist is the
     /// finite difference of the segment `t` lies on (at a sample: the segment ending there,

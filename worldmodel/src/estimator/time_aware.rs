@@ -94,6 +94,15 @@ struct Held {
     twist: Twist,
 }
 
+/// How an estimate's twist is obtained (see `TimeAwareEstimator::evaluate`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Rates {
+    /// From two consistent snapshots (what queries and the extrapolation use).
+    Consistent,
+    /// Composed from the steps' own twists (enough where only the pose is wanted).
+    Composed,
+}
+
 /// A topology valid from `start_secs` until the next epoch's start.
 #[derive(Clone, Debug)]
 struct Epoch {
@@ -332,10 +341,11 @@ impl TimeAwareEstimator {
         structure: &Structure,
         step: Step,
         t: f64,
+        rates: Rates,
     ) -> Result<(Pose, Twist)> {
         match step {
             Step::Fixed(rid) => Structure::fixed_value(model, rid),
-            Step::Estimate(eid) => self.estimate_at(model, structure, eid, t),
+            Step::Estimate(eid) => self.estimate_at(model, structure, eid, t, rates),
             Step::Observation(oid) => {
                 self.history
                     .value_at(oid, t)
@@ -352,16 +362,51 @@ impl TimeAwareEstimator {
     }
 
     /// An estimate's value at its consistent time `t_c ≤ t` (not yet brought to `t`).
+    ///
+    /// Its twist, when its gseq has more than one time-varying step, is the finite
+    /// difference of two consistent snapshots, at `t_c − span` and `t_c`, `span` being the
+    /// longest segment any input's twist spans at `t_c`: composing each sensor's own finite
+    /// difference would add a sparse sensor's mean velocity over its last segment (a 10 Hz
+    /// laser: the last 0.1 s) to the others' velocities at `t_c`, a relative velocity that
+    /// nothing has (an observer braking while it tracks an object at rest gives the object
+    /// its braking speed), which the extrapolation to the query time then turns into an
+    /// offset. With [`Rates::Composed`] (the steps of the earlier snapshot, which need their
+    /// poses only) the twist is composed.
     fn evaluate(
         &self,
         model: &Model,
         structure: &Structure,
         e: &super::structure::Estimate,
         t: f64,
+        rates: Rates,
     ) -> Result<Held> {
         let t_c = self.consistent_time(model, &e.inputs, t)?;
-        let composed = Structure::compose(&e.gseq, |s| self.step_at(model, structure, s, t_c))?;
-        let (pose, twist) = Structure::finish(model, e, composed)?;
+        let composed =
+            Structure::compose(&e.gseq, |s| self.step_at(model, structure, s, t_c, rates))?;
+        let (pose, mut twist) = Structure::finish(model, e, composed)?;
+        let moving_steps = e
+            .gseq
+            .iter()
+            .filter(|(s, _)| !matches!(s, Step::Fixed(_)))
+            .count();
+        if rates == Rates::Consistent && e.dynamic && moving_steps > 1 {
+            let span_secs = e
+                .inputs
+                .iter()
+                .map(|&oid| self.history.segment_secs(oid, t_c))
+                .fold(0.0, f64::max);
+            if span_secs > 0.0 {
+                let t_before = t_c - span_secs;
+                // No earlier snapshot (its data left the window): the composed twist.
+                if let Ok((before, _)) = Structure::compose(&e.gseq, |s| {
+                    self.step_at(model, structure, s, t_before, Rates::Composed)
+                })
+                .and_then(|c| Structure::finish(model, e, c))
+                {
+                    twist = super::cycle::finite_difference(&before, &pose, span_secs);
+                }
+            }
+        }
         Ok(Held {
             t_c_secs: t_c,
             pose,
@@ -375,6 +420,7 @@ impl TimeAwareEstimator {
         structure: &Structure,
         id: EstimateId,
         t: f64,
+        rates: Rates,
     ) -> Result<(Pose, Twist)> {
         let e = structure
             .estimate(id)
@@ -386,7 +432,7 @@ impl TimeAwareEstimator {
             return Structure::finish(model, e, (Pose::identity(), Twist::zero()));
         }
         self.check_age(model, &e.inputs, t)?;
-        let held = match self.evaluate(model, structure, e, t) {
+        let held = match self.evaluate(model, structure, e, t, rates) {
             Ok(held) => held,
             // The snapshot's data may have left the window (a sensor that stopped while
             // others went on): the value taken when they were last complete.
@@ -431,7 +477,7 @@ impl TimeAwareEstimator {
             if e.prior || !e.inputs.contains(&oid) {
                 continue;
             }
-            if let Ok(h) = self.evaluate(model, &self.structure, e, now) {
+            if let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent) {
                 updates.push((id, h));
             }
         }
@@ -537,7 +583,7 @@ impl Estimator for TimeAwareEstimator {
     fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)> {
         let t = self.history.newest_secs().unwrap_or(0.0);
         self.structure.query(model, from, to, |s| {
-            self.step_at(model, &self.structure, s, t)
+            self.step_at(model, &self.structure, s, t, Rates::Consistent)
         })
     }
 
@@ -551,7 +597,7 @@ impl Estimator for TimeAwareEstimator {
         self.check_query_time(t_secs)?;
         let (model, structure) = self.epoch_at(model, t_secs)?;
         structure.query(model, from, to, |s| {
-            self.step_at(model, structure, s, t_secs)
+            self.step_at(model, structure, s, t_secs, Rates::Consistent)
         })
     }
 
