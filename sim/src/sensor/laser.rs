@@ -23,6 +23,8 @@ pub(crate) struct Laser {
     min_range_m: f64,
     max_range_m: f64,
     range_noise_m: f64,
+    /// `(cos, sin)` of each ray's angle about the sensor z, computed once.
+    directions: Vec<(f64, f64)>,
     schedule: Schedule,
     link: Link,
     rng: StdRng,
@@ -32,16 +34,25 @@ impl Laser {
     pub(crate) fn new(robot: usize, receiver: &str, c: &LaserConfig, seed: u64) -> Self {
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // validated: ≤ 100 000
         let rays = (c.fov_rad / c.step_rad + 1e-6).floor() as usize + 1;
+        let angle_min_rad = -0.5 * c.fov_rad;
+        let directions = (0..rays)
+            .map(|i| {
+                #[allow(clippy::cast_precision_loss)] // ≤ 100 000 rays
+                let a = angle_min_rad + i as f64 * c.step_rad;
+                (a.cos(), a.sin())
+            })
+            .collect();
         Self {
             robot,
             receiver: receiver.to_string(),
             sensor: c.sensor.clone(),
-            angle_min_rad: -0.5 * c.fov_rad,
+            angle_min_rad,
             step_rad: c.step_rad,
             rays,
             min_range_m: c.min_range_m,
             max_range_m: c.max_range_m,
             range_noise_m: c.range_noise_m,
+            directions,
             schedule: Schedule::new(c.timing.rate_hz),
             link: Link::new(&c.timing),
             rng: sensor_rng(seed, &c.sensor),
@@ -90,17 +101,13 @@ impl Laser {
             if hits.peek().is_none() {
                 continue;
             }
-            #[allow(clippy::cast_precision_loss)] // ≤ 100 000 rays
-            let a = self.angle_min_rad + i as f64 * self.step_rad;
-            let dir = origin_from_sensor.rotation * Vector3::new(a.cos(), a.sin(), 0.0);
+            let (cos, sin) = self.directions.get(i).copied().unwrap_or((1.0, 0.0));
+            let dir = origin_from_sensor.rotation * Vector3::new(cos, sin, 0.0);
             let ray = Ray::new(origin, vector_from_na(&dir));
             let mut nearest: Option<f32> = None;
             for (_, _, collider) in hits {
                 let limit = nearest.unwrap_or(max_toi);
-                if let Some(toi) = collider
-                    .shape()
-                    .cast_ray(collider.position(), &ray, limit, true)
-                {
+                if let Some(toi) = cast_ray(collider, &ray, limit) {
                     nearest = Some(toi);
                 }
             }
@@ -127,14 +134,12 @@ impl Laser {
     fn index_spans(&self, c: &Candidate<'_>) -> [Option<(usize, usize)>; 3] {
         #[allow(clippy::cast_precision_loss)] // ≤ 100 000 rays
         let last = self.rays.saturating_sub(1) as f64;
-        let Some(half) = c.half_width_rad else {
+        let Some((from_rad, to_rad)) = c.interval_rad else {
             return [Some((0, self.rays.saturating_sub(1))), None, None];
         };
         [-1.0, 0.0, 1.0].map(|k: f64| {
-            let lo = (c.centre_rad - half + k * std::f64::consts::TAU - self.angle_min_rad)
-                / self.step_rad;
-            let hi = (c.centre_rad + half + k * std::f64::consts::TAU - self.angle_min_rad)
-                / self.step_rad;
+            let lo = (from_rad + k * std::f64::consts::TAU - self.angle_min_rad) / self.step_rad;
+            let hi = (to_rad + k * std::f64::consts::TAU - self.angle_min_rad) / self.step_rad;
             let (lo, hi) = (lo.ceil().max(0.0), hi.floor().min(last));
             #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)] // within [0, last]
             (lo <= hi).then_some((lo as usize, hi as usize))
@@ -142,12 +147,74 @@ impl Laser {
     }
 }
 
+/// Time of impact of `ray` on `collider` within `max_toi` (solid: 0 from inside).
+///
+/// A cylinder (the baton) is intersected in closed form: its side `x² + z² = r²` for
+/// `|y| ≤ h` and its caps `y = ±h` for `x² + z² ≤ r²` in its local frame. That is the exact
+/// answer parry's general support-map ray cast (GJK) approaches iteratively, at a small
+/// fraction of its cost. Every other shape goes to parry.
+fn cast_ray(collider: &Collider, ray: &Ray, max_toi: f32) -> Option<f32> {
+    let Some(cylinder) = collider.shape().as_cylinder() else {
+        return collider
+            .shape()
+            .cast_ray(collider.position(), ray, max_toi, true);
+    };
+    let local = ray.inverse_transform_by(collider.position());
+    let (o, d) = (vector_to_na(local.origin), vector_to_na(local.dir));
+    let (h, r) = (f64::from(cylinder.half_height), f64::from(cylinder.radius));
+    let radial = |t: f64| {
+        let (x, z) = (o.x + t * d.x, o.z + t * d.z);
+        x * x + z * z
+    };
+    if radial(0.0) <= r * r && o.y.abs() <= h {
+        return Some(0.0);
+    }
+    let mut nearest: Option<f64> = None;
+    let mut consider = |t: f64| {
+        if t >= 0.0 && nearest.is_none_or(|n| t < n) {
+            nearest = Some(t);
+        }
+    };
+    // The side, entered from outside: the smaller root of |o + t·d|² = r² in x, z.
+    let a = d.x * d.x + d.z * d.z;
+    if a > 0.0 {
+        let b = o.x * d.x + o.z * d.z;
+        let c = o.x * o.x + o.z * o.z - r * r;
+        let disc = b * b - a * c;
+        if disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / a;
+            if (o.y + t * d.y).abs() <= h {
+                consider(t);
+            }
+        }
+    }
+    // The caps.
+    if d.y != 0.0 {
+        for cap in [-h, h] {
+            let t = (cap - o.y) / d.y;
+            if radial(t) <= r * r {
+                consider(t);
+            }
+        }
+    }
+    #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
+    nearest.map(|t| t as f32).filter(|t| *t <= max_toi)
+}
+
 /// A collider some rays may hit, with the angles (about the sensor z) they lie in.
 struct Candidate<'a> {
     collider: &'a Collider,
-    centre_rad: f64,
-    /// Half width of the interval; `None` = every angle (the sensor is inside the sphere).
-    half_width_rad: Option<f64>,
+    /// `[from, to]` angles of the rays that may hit it, rad (`from ≤ to`, `to − from < 2π`);
+    /// `None` = every angle (the sensor is inside its bounds).
+    interval_rad: Option<(f64, f64)>,
+}
+
+/// Margin added on both sides of a candidate's angular interval, rad.
+const INTERVAL_MARGIN_RAD: f64 = 1e-6;
+
+/// `a` wrapped into `[−π, π)`.
+fn wrap_rad(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 fn candidates<'a>(
@@ -177,17 +244,17 @@ fn candidates<'a>(
             }
             out.push(Candidate {
                 collider,
-                centre_rad: 0.0,
-                half_width_rad: None,
+                interval_rad: None,
             });
             continue;
         }
         let aabb = collider.compute_aabb();
-        // Heights of the box corners above the scan plane: all on one side = no hit.
-        let heights = aabb
+        // The box corners in the sensor frame.
+        let corners = aabb
             .vertices()
-            .map(|v| (sensor_from_origin * nalgebra::Point3::from(vector_to_na(v))).z);
-        if heights.iter().all(|h| *h > 0.0) || heights.iter().all(|h| *h < 0.0) {
+            .map(|v| sensor_from_origin * nalgebra::Point3::from(vector_to_na(v)));
+        // Heights above the scan plane: all on one side = no hit.
+        if corners.iter().all(|c| c.z > 0.0) || corners.iter().all(|c| c.z < 0.0) {
             continue;
         }
         let centre = sensor_from_origin * nalgebra::Point3::from(vector_to_na(aabb.center()));
@@ -197,15 +264,39 @@ fn candidates<'a>(
         if distance - radius_in_plane > max_range_m {
             continue;
         }
-        let half_width_rad =
-            (distance > radius_in_plane).then(|| (radius_in_plane / distance).asin() + 1e-6);
         out.push(Candidate {
             collider,
-            centre_rad: centre.y.atan2(centre.x),
-            half_width_rad,
+            interval_rad: angular_interval(&corners, &centre),
         });
     }
     out
+}
+
+/// The angles about the sensor z of the rays that may hit a box, from its corners and centre
+/// in the sensor frame; `None` when the sensor is inside the box's shadow on the scan plane.
+///
+/// A ray in the scan plane hits only points of the plane, and a point of the box in the plane
+/// is its own projection onto the plane, which lies in the convex hull of the projected
+/// corners. So the rays that can hit the box point into that hull: from outside it, within the
+/// angles its corners span. If the corners span π or more around the direction of the centre
+/// (inside the hull), the sensor may be inside the hull and every angle is kept.
+fn angular_interval(
+    corners: &[nalgebra::Point3<f64>; 8],
+    centre: &nalgebra::Point3<f64>,
+) -> Option<(f64, f64)> {
+    let centre_rad = centre.y.atan2(centre.x);
+    let (mut lo, mut hi) = (0.0_f64, 0.0_f64);
+    for c in corners {
+        let d = wrap_rad(c.y.atan2(c.x) - centre_rad);
+        lo = lo.min(d);
+        hi = hi.max(d);
+    }
+    (hi - lo < std::f64::consts::PI).then(|| {
+        (
+            centre_rad + lo - INTERVAL_MARGIN_RAD,
+            centre_rad + hi + INTERVAL_MARGIN_RAD,
+        )
+    })
 }
 
 /// Finds the pole (baton) in a scan near where the application expects it (paper §6.1).
@@ -349,6 +440,62 @@ mod tests {
             angle_increment_rad: STEP,
             ranges_m,
         }
+    }
+
+    #[test]
+    fn closed_form_cylinder_cast_agrees_with_parrys_gjk() {
+        use rapier3d::prelude::{ColliderBuilder, Ray};
+        // A 0.5 m cylinder of radius 0.015 m, axis tilted, like a baton in a gripper.
+        let collider = ColliderBuilder::cylinder(0.25, 0.015)
+            .translation(rapier3d::math::Vector::new(1.0, 0.2, 0.3))
+            .rotation(rapier3d::math::Vector::new(0.4, 0.1, 0.2))
+            .build();
+        let (mut hits, mut misses) = (0, 0);
+        for i in 0..400 {
+            let a = -0.3 + 0.6 * f64::from(i) / 400.0;
+            for (z, pitch) in [(0.1, 0.0), (0.3, 0.02), (0.55, -0.3), (0.0, 0.6)] {
+                let dir = Vector3::new(a.cos(), a.sin(), pitch).normalize();
+                let ray = Ray::new(
+                    vector_from_na(&Vector3::new(0.0, 0.0, z)),
+                    vector_from_na(&dir),
+                );
+                let exact = cast_ray(&collider, &ray, 5.6);
+                let gjk = collider
+                    .shape()
+                    .cast_ray(collider.position(), &ray, 5.6, true);
+                match (exact, gjk) {
+                    (Some(e), Some(g)) => {
+                        let on = |t: f32| {
+                            let l = collider.position().inverse_transform_point(ray.point_at(t));
+                            (l.x.hypot(l.z) - 0.015).abs().min((l.y.abs() - 0.25).abs())
+                        };
+                        // Both on the surface (GJK to its tolerance), the closed form closer.
+                        assert!(on(e) < 1e-5 && on(e) <= on(g) + 1e-6, "ray {i}: {e} vs {g}");
+                        assert!((e - g).abs() < 1e-3, "ray {i}: {e} vs {g}");
+                        hits += 1;
+                    }
+                    (None, None) => misses += 1,
+                    // Grazing rays may fall either way within GJK's tolerance.
+                    (e, g) => {
+                        let t = e.or(g).unwrap();
+                        let p = ray.point_at(t);
+                        let local = collider.position().inverse_transform_point(p);
+                        let radial = local.x.hypot(local.z);
+                        assert!(
+                            (radial - 0.015).abs() < 1e-4 || (local.y.abs() - 0.25).abs() < 1e-4,
+                            "ray {i}: {e:?} vs {g:?}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(hits > 20 && misses > 100, "hits {hits}, misses {misses}");
+        // From inside (solid): time of impact 0.
+        let inside = Ray::new(
+            rapier3d::math::Vector::new(1.0, 0.2, 0.3),
+            rapier3d::math::Vector::X,
+        );
+        assert_eq!(cast_ray(&collider, &inside, 5.6), Some(0.0));
     }
 
     #[test]
