@@ -112,6 +112,14 @@ impl World {
                 num_solver_iterations: config.solver_iterations,
                 contact_recycling: config.contact_recycle_distance_m > 0.0,
                 normalized_contact_recycle_distance: config.contact_recycle_distance_m as f32,
+                // No continuous collision detection. Rapier's automatic CCD sweeps fast
+                // dynamic bodies against fixed colliders; here the only fixed collider is the
+                // floor, a half-space, which no body can tunnel through (any penetration is a
+                // contact), and the dynamic bodies move far less than their own thickness in
+                // a step (bases ≤ 0.8 m/s: 7 mm against a 3 cm baton; a baton falling from
+                // its carry height ≈ 3 m/s: 2.5 cm). The sweeps (AABB of the cylinder from
+                // its support map every step) would cost without changing any contact.
+                max_ccd_substeps: 0,
                 ..IntegrationParameters::default()
             },
             ..PhysicsWorld::default()
@@ -319,7 +327,10 @@ impl World {
         let t = self.time_secs();
         let mut out = StepOutput::default();
         self.outbox.arrived(t, |receiver, payload| match payload {
-            Payload::Sample(sample) => out.samples.push(Delivery { receiver, sample }),
+            Payload::Sample(sample) => out.samples.push(Delivery {
+                receiver: receiver.to_string(),
+                sample,
+            }),
             Payload::Scan(scan) => out.scans.push(scan),
         });
         out

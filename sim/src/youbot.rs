@@ -56,6 +56,14 @@ impl YoubotModel {
     }
 }
 
+/// Forward kinematics of the arm at `angles_rad`.
+#[derive(Clone, Debug)]
+struct ArmFk {
+    angles_rad: [f64; arm::ARM_JOINT_COUNT],
+    base_from_joints: [Pose; arm::ARM_JOINT_COUNT],
+    base_from_gripper: Pose,
+}
+
 /// One robot in the world.
 #[derive(Clone, Debug)]
 pub(crate) struct Robot {
@@ -78,6 +86,9 @@ pub(crate) struct Robot {
     pub(crate) touching: [bool; 2],
     /// Base pose (in Origin) the arm was placed from in the last step.
     pub(crate) origin_from_base_placed: Pose,
+    /// The arm's forward kinematics (joint frames, gripper in the base) for the angles it was
+    /// last computed at: most steps the arm stands still and it is reused as it is.
+    arm_fk: Option<ArmFk>,
 }
 
 impl Robot {
@@ -200,6 +211,7 @@ impl Robot {
             grasp_force_n: 0.0,
             touching: [false; 2],
             origin_from_base_placed: origin_from_start,
+            arm_fk: None,
         }
     }
 
@@ -229,10 +241,18 @@ impl Robot {
             None => self.origin_from_base_placed,
         };
         self.origin_from_base_placed = predicted;
-        let origin_from_palm = predicted * model.arm.base_from_gripper(&self.arm.angles_rad);
+        let angles = self.arm.angles_rad;
+        let fk = match self.arm_fk.take() {
+            Some(fk) if fk.angles_rad == angles => fk,
+            _ => ArmFk {
+                angles_rad: angles,
+                base_from_joints: model.arm.base_from_joints(&angles),
+                base_from_gripper: model.arm.base_from_gripper(&angles),
+            },
+        };
+        let origin_from_palm = predicted * fk.base_from_gripper;
         if !self.link_bodies.is_empty() {
-            let joints = model.arm.base_from_joints(&self.arm.angles_rad);
-            for (handle, base_from_joint) in self.link_bodies.iter().zip(joints) {
+            for (handle, base_from_joint) in self.link_bodies.iter().zip(fk.base_from_joints) {
                 if let Some(link) = physics.bodies.get_mut(*handle) {
                     link.set_next_kinematic_position(pose_from_na(&(predicted * base_from_joint)));
                 }
@@ -248,5 +268,6 @@ impl Robot {
                 f.set_next_kinematic_position(pose_from_na(&pose));
             }
         }
+        self.arm_fk = Some(fk);
     }
 }

@@ -102,12 +102,12 @@ pub(crate) enum Payload {
     Scan(LaserScan),
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 struct Pending {
     arrive_secs: f64,
     seq: u64,
-    /// Boxed: the heap moves entries around, and a sample is ~150 bytes.
-    item: Box<(String, Payload)>,
+    /// Index into [`Outbox::slots`] (the heap moves only this small key around).
+    slot: usize,
 }
 
 // Min-heap order: earliest arrival first, then send order.
@@ -134,34 +134,61 @@ impl PartialEq for Pending {
 
 impl Eq for Pending {}
 
-/// Everything sent and not yet arrived.
+/// Everything sent and not yet arrived. The payloads wait in reused slots and the receivers
+/// are interned, so sending allocates nothing once the slots have grown to the data in flight.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Outbox {
     pending: std::collections::BinaryHeap<Pending>,
+    /// Payloads in flight with their receiver (index into `receivers`); `None` = free.
+    slots: Vec<Option<(usize, Payload)>>,
+    free: Vec<usize>,
+    receivers: Vec<String>,
     next_seq: u64,
 }
 
 impl Outbox {
     pub(crate) fn send(&mut self, arrive_secs: f64, receiver: &str, payload: Payload) {
+        let r = match self.receivers.iter().position(|name| name == receiver) {
+            Some(r) => r,
+            None => {
+                self.receivers.push(receiver.to_string());
+                self.receivers.len() - 1
+            }
+        };
+        let slot = match self.free.pop() {
+            Some(slot) => {
+                if let Some(s) = self.slots.get_mut(slot) {
+                    *s = Some((r, payload));
+                }
+                slot
+            }
+            None => {
+                self.slots.push(Some((r, payload)));
+                self.slots.len() - 1
+            }
+        };
         self.pending.push(Pending {
             arrive_secs,
             seq: self.next_seq,
-            item: Box::new((receiver.to_string(), payload)),
+            slot,
         });
         self.next_seq += 1;
     }
 
     /// Removes and hands to `deliver` what has arrived by `t_secs`, by arrival time then
     /// send order.
-    pub(crate) fn arrived(&mut self, t_secs: f64, mut deliver: impl FnMut(String, Payload)) {
+    pub(crate) fn arrived(&mut self, t_secs: f64, mut deliver: impl FnMut(&str, Payload)) {
         while self
             .pending
             .peek()
             .is_some_and(|p| p.arrive_secs <= t_secs + TIME_EPS_SECS)
         {
-            if let Some(p) = self.pending.pop() {
-                let (receiver, payload) = *p.item;
-                deliver(receiver, payload);
+            let Some(p) = self.pending.pop() else {
+                break;
+            };
+            if let Some((r, payload)) = self.slots.get_mut(p.slot).and_then(Option::take) {
+                self.free.push(p.slot);
+                deliver(self.receivers.get(r).map_or("", String::as_str), payload);
             }
         }
     }
