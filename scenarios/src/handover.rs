@@ -20,9 +20,9 @@ use anyhow::Context;
 use worldmodel::{Error as ModelError, Measurement, Sample, World};
 
 pub use config::{HandoverConfig, RobotSpec};
-use control::{Phase, Robot};
+use control::{Machine, Robot};
 
-use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics};
+use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
 
 /// Frames whose estimates are compared with ground truth, per view.
 fn tracked_frames(app: &HandoverConfig) -> Vec<String> {
@@ -94,7 +94,7 @@ pub struct HandoverRun {
     frames: Vec<String>,
     errors: ErrorAccumulator,
     drift: ErrorAccumulator,
-    phase: Phase,
+    phase: Machine,
     outcome: control::Outcome,
     control_every: u64,
     record_every: u64,
@@ -134,11 +134,11 @@ impl HandoverRun {
             .collect::<anyhow::Result<Vec<_>>>()?;
         let giver = robots
             .iter()
-            .position(|r| r.spec.system == app.giver)
+            .position(|r| r.spec.name == app.giver)
             .context("giver")?;
         let receiver = robots
             .iter()
-            .position(|r| r.spec.system == app.receiver)
+            .position(|r| r.spec.name == app.receiver)
             .context("receiver")?;
         let control_every = (1.0 / (app.control_rate_hz * sim.dt_secs()))
             .round()
@@ -158,9 +158,7 @@ impl HandoverRun {
             roles: (giver, receiver),
             errors: ErrorAccumulator::new(),
             drift: ErrorAccumulator::new(),
-            phase: Phase::Approach {
-                settled_since: None,
-            },
+            phase: Machine::default(),
             outcome: control::Outcome::default(),
             control_every,
             record_every,
@@ -171,9 +169,11 @@ impl HandoverRun {
         })
     }
 
-    /// Whether the simulated duration has passed.
+    /// Whether the simulated duration has passed, or the application has finished (its
+    /// handover done and settled, or given up).
     pub fn is_done(&self) -> bool {
-        self.sim.time_secs() >= self.duration_secs
+        let t = self.sim.time_secs();
+        t >= self.duration_secs || self.phase.finished(&self.app, t)
     }
 
     /// Simulated time, seconds.
@@ -203,7 +203,21 @@ impl HandoverRun {
         if self.step.is_multiple_of(self.control_every) {
             self.control_tick(recorder)?;
         }
-        if self.outcome.lifted && self.sim.baton_on_floor() {
+        // Ground truth, for the metrics only.
+        // Lifted: held, and its bottom at least half the lift above the floor.
+        if !self.outcome.lifted
+            && self.sim.holder().is_some()
+            && self
+                .sim
+                .truth_pose(&self.app.baton)
+                .is_some_and(|p| p.translation.z > 0.5 * self.app.lift_m)
+        {
+            self.outcome.lifted = true;
+        }
+        if self.outcome.lifted && !self.outcome.floor_after_pickup && self.sim.baton_on_floor() {
+            if std::env::var_os("HANDOVER_TRACE").is_some() {
+                eprintln!("{t:7.3} s  the baton touches the floor");
+            }
             self.outcome.floor_after_pickup = true;
         }
         if self.step.is_multiple_of(self.record_every) {
@@ -224,7 +238,7 @@ impl HandoverRun {
         let Some(r) = self
             .robots
             .iter_mut()
-            .find(|r| r.spec.system == system && r.spec.laser == scan.sensor)
+            .find(|r| r.system == system && r.spec.laser == scan.sensor)
         else {
             return Ok(());
         };
@@ -248,7 +262,6 @@ impl HandoverRun {
     /// stand for, and the odometry drift.
     pub fn control_tick(&mut self, recorder: &mut Recorder) -> anyhow::Result<()> {
         let t = self.sim.time_secs();
-        let before = std::mem::discriminant(&self.phase);
         let changes = control::tick(
             &self.app,
             &mut self.world,
@@ -256,20 +269,10 @@ impl HandoverRun {
             &mut self.robots,
             self.roles,
             &mut self.phase,
-            &mut self.outcome,
             t,
         )?;
         for change in &changes {
             record::topology(recorder, &self.world, t, change);
-        }
-        if std::mem::discriminant(&self.phase) != before
-            && std::env::var_os("HANDOVER_TRACE").is_some()
-        {
-            eprintln!(
-                "{t:7.3} s  {:?}  holder {:?}",
-                self.phase,
-                self.sim.holder()
-            );
         }
         let (world, sim, app) = (&self.world, &self.sim, &self.app);
         let Ok(origin) = world.model().frame(&app.origin) else {
@@ -315,18 +318,34 @@ impl HandoverRun {
     pub fn metrics(&self, wall_secs: f64) -> RunMetrics {
         let (sim, app, outcome) = (&self.sim, &self.app, &self.outcome);
         let sim_secs = sim.time_secs();
-        let holder = sim
-            .holder()
-            .and_then(|i| sim.robot_system(i).map(str::to_string));
-        let handover_success = outcome.handed_over
-            && outcome.apart
-            && holder.as_deref() == Some(app.receiver.as_str());
+        let holders = sim.holders();
+        let receiver = sim.robot_index(&app.receiver);
+        let verdict = Verdict {
+            lifted: outcome.lifted,
+            held_by_receiver_at_end: receiver.is_some()
+                && holders == receiver.into_iter().collect::<Vec<_>>(),
+            floor_after_pickup: outcome.floor_after_pickup,
+            on_floor_at_end: sim.baton_on_floor(),
+            apart: robots_apart(sim, app),
+        };
+        if std::env::var_os("HANDOVER_TRACE").is_some() {
+            eprintln!("{verdict:?}");
+        }
+        let failure_reason = self.phase.failure.clone().or_else(|| {
+            (!self.phase.finished(app, sim_secs) && self.phase.failure.is_none()).then(|| {
+                format!(
+                    "{}: the run ended before the handover was done",
+                    self.phase.phase.name()
+                )
+            })
+        });
         RunMetrics {
             scenario: self.name.clone(),
             seed: self.seed,
-            success: handover_success && outcome.lifted && !outcome.floor_after_pickup,
-            handover_success,
-            baton_on_floor_at_end: sim.baton_on_floor(),
+            success: verdict.success() && failure_reason.is_none(),
+            failure_reason,
+            handover_success: self.phase.handed_over && verdict.held_by_receiver_at_end,
+            baton_on_floor_at_end: verdict.on_floor_at_end,
             sim_secs,
             wall_secs,
             real_time_factor: crate::real_time_factor(sim_secs, wall_secs),
@@ -339,3 +358,24 @@ impl HandoverRun {
         }
     }
 }
+
+/// Whether every two robots' bases stand farther apart than their footprints' diagonals
+/// (ground truth, for the metrics).
+fn robots_apart(sim: &sim::World, app: &HandoverConfig) -> bool {
+    let positions: Vec<_> = app
+        .robots
+        .iter()
+        .filter_map(|r| sim.truth_pose(&r.base))
+        .map(|p| p.translation.vector.xy())
+        .collect();
+    positions.len() == app.robots.len()
+        && positions.iter().enumerate().all(|(i, a)| {
+            positions[i + 1..]
+                .iter()
+                .all(|b| (a - b).norm() > ROBOTS_APART_M)
+        })
+}
+
+/// Base centres farther apart than this are apart: twice a youBot's half-diagonal
+/// (0.35 m) plus a margin, m.
+const ROBOTS_APART_M: f64 = 1.0;

@@ -4,13 +4,18 @@
 
 use anyhow::{Context, bail};
 use nalgebra::{DMatrix, DVector, Vector3};
-use worldmodel::{FrameId, Model, MotionModel, Pose, RelationKind};
+use worldmodel::{FrameId, Model, MotionModel, Pose, RelationKind, World};
 
 /// One link of a chain: a constant transform or a joint, followed from base to tip.
 #[derive(Clone, Debug)]
 enum Link {
     Fixed(Pose),
-    Joint { motion: MotionModel, forward: bool },
+    Joint {
+        motion: MotionModel,
+        forward: bool,
+        /// The relation's own `from` and `to` frame names.
+        relation: (String, String),
+    },
 }
 
 /// The kinematic chain `base → tip` of a model, with one variable per Dynamic Connection.
@@ -59,6 +64,10 @@ impl ArmChain {
                 RelationKind::Dynamic { motion } => Link::Joint {
                     motion: motion.clone(),
                     forward,
+                    relation: (
+                        model.frame_name(r.from).to_string(),
+                        model.frame_name(r.to).to_string(),
+                    ),
                 },
                 RelationKind::Placement { .. } => {
                     bail!("the chain `{base}` -> `{tip}` crosses a placement")
@@ -89,7 +98,9 @@ impl ArmChain {
         for link in &self.links {
             match link {
                 Link::Fixed(t) => pose *= t,
-                Link::Joint { motion, forward } => {
+                Link::Joint {
+                    motion, forward, ..
+                } => {
                     let t = motion.transform(&[0.0]);
                     pose *= if *forward { t } else { t.inverse() };
                     break;
@@ -97,6 +108,24 @@ impl ArmChain {
             }
         }
         pose.translation.vector
+    }
+
+    /// The joint values as `system`'s view estimates them (its joint encoders), base to
+    /// tip; `None` while the view has no estimate of some joint.
+    pub fn joint_values_in_view(&self, world: &World, system: &str) -> Option<Vec<f64>> {
+        self.links
+            .iter()
+            .filter_map(|link| match link {
+                Link::Joint {
+                    motion, relation, ..
+                } => Some((motion, relation)),
+                Link::Fixed(_) => None,
+            })
+            .map(|(motion, (from, to))| {
+                let pose = world.pose(system, from, to).ok()?;
+                motion.project(&pose).first().copied()
+            })
+            .collect()
     }
 
     /// The number of joint variables.
@@ -111,7 +140,9 @@ impl ArmChain {
         for link in &self.links {
             match link {
                 Link::Fixed(t) => pose *= t,
-                Link::Joint { motion, forward } => {
+                Link::Joint {
+                    motion, forward, ..
+                } => {
                     let value = q.get(i).copied().unwrap_or(0.0);
                     i += 1;
                     let t = motion.transform(&[value]);

@@ -17,7 +17,7 @@ pub use cli::{
 pub use handover::{HandoverConfig, HandoverRun, RobotSpec, run_handover};
 pub use kinematics::ArmChain;
 pub use metrics::{
-    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame,
+    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, Verdict,
     real_time_factor,
 };
 pub use multilateration::{

@@ -96,10 +96,14 @@ fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
 /// One line per run: outcome, simulated time and real-time factor.
 fn summary_line(metrics: &RunMetrics) -> String {
     format!(
-        "{} seed {}: {} (handover {}, baton on floor at end: {}), {:.1} s simulated in {:.2} s ({:.0}x real time)",
+        "{} seed {}: {}{} (handover {}, baton on floor at end: {}), {:.1} s simulated in {:.2} s ({:.0}x real time)",
         metrics.scenario,
         metrics.seed,
         if metrics.success { "success" } else { "FAILED" },
+        metrics
+            .failure_reason
+            .as_ref()
+            .map_or_else(String::new, |r| format!(" [{r}]")),
         if metrics.handover_success {
             "done"
         } else {

@@ -35,9 +35,12 @@ pub struct RunMetrics {
     pub scenario: String,
     /// The seed the run used.
     pub seed: u64,
-    /// Whether the run as a whole succeeded (for the handover: the baton ended in B's gripper
-    /// and never touched the floor after the pick-up).
+    /// Whether the run as a whole succeeded (for the handover: [`Verdict::success`]).
     pub success: bool,
+    /// Why the application gave up, `phase: cause` (a timeout or a lost track), or `None`
+    /// when it completed its plan (the run may still fail its [`Verdict`]).
+    #[serde(default)]
+    pub failure_reason: Option<String>,
     /// Whether the baton was handed over to B's gripper.
     pub handover_success: bool,
     /// Whether the baton lay on the floor when the run ended.
@@ -67,6 +70,35 @@ impl RunMetrics {
             real_time_factor: 0.0,
             ..self.clone()
         }
+    }
+}
+
+/// What the end of a handover shows, from ground truth (for the metrics only; the
+/// application never sees it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Verdict {
+    /// The giver lifted the baton off the floor.
+    pub lifted: bool,
+    /// The receiver's gripper, and only it, holds the baton at the end.
+    pub held_by_receiver_at_end: bool,
+    /// The baton touched the floor at some moment after the pick-up.
+    pub floor_after_pickup: bool,
+    /// The baton lies on the floor at the end.
+    pub on_floor_at_end: bool,
+    /// The robots are apart at the end (their bases farther apart than two half-diagonals).
+    pub apart: bool,
+}
+
+impl Verdict {
+    /// A handover succeeds when the baton was lifted, is held by the receiver at the end,
+    /// never touched the floor after the pick-up, is not on the floor at the end, and the
+    /// robots are apart.
+    pub fn success(&self) -> bool {
+        self.lifted
+            && self.held_by_receiver_at_end
+            && !self.floor_after_pickup
+            && !self.on_floor_at_end
+            && self.apart
     }
 }
 
@@ -208,6 +240,7 @@ mod tests {
             scenario: "handover".to_owned(),
             seed,
             success,
+            failure_reason: (!success).then(|| "cruise: timeout".to_owned()),
             handover_success: success,
             baton_on_floor_at_end: !success,
             sim_secs: 30.0,
@@ -298,6 +331,7 @@ mod tests {
             "scenario",
             "seed",
             "success",
+            "failure_reason",
             "handover_success",
             "baton_on_floor_at_end",
             "sim_secs",
@@ -356,6 +390,56 @@ mod tests {
         assert_ne!(a, b);
         assert_eq!(a.without_wall_clock(), b.without_wall_clock());
         assert_eq!(a.without_wall_clock().sim_secs, 30.0);
+    }
+
+    const GOOD: Verdict = Verdict {
+        lifted: true,
+        held_by_receiver_at_end: true,
+        floor_after_pickup: false,
+        on_floor_at_end: false,
+        apart: true,
+    };
+
+    #[test]
+    fn success_needs_every_condition_and_each_alone_fails_it() {
+        assert!(GOOD.success());
+        let failing = [
+            Verdict {
+                lifted: false,
+                ..GOOD
+            },
+            Verdict {
+                held_by_receiver_at_end: false,
+                ..GOOD
+            },
+            Verdict {
+                floor_after_pickup: true,
+                ..GOOD
+            },
+            Verdict {
+                on_floor_at_end: true,
+                ..GOOD
+            },
+            Verdict {
+                apart: false,
+                ..GOOD
+            },
+        ];
+        for v in failing {
+            assert!(!v.success(), "{v:?} must fail");
+        }
+    }
+
+    #[test]
+    fn failure_reason_round_trips_and_defaults_to_none() {
+        let failed = run(4, false);
+        let json = serde_json::to_string(&failed).unwrap();
+        let back: RunMetrics = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.failure_reason.as_deref(), Some("cruise: timeout"));
+        let mut value = serde_json::to_value(run(5, true)).unwrap();
+        value.as_object_mut().unwrap().remove("failure_reason");
+        let old: RunMetrics = serde_json::from_value(value).unwrap();
+        assert_eq!(old.failure_reason, None);
     }
 
     #[test]

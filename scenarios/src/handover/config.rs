@@ -2,12 +2,13 @@
 
 use serde::Deserialize;
 
-/// One robot as the application knows it: its system and the frames and sensor it uses.
+/// One robot as the application knows it: its name and the frames and sensor it uses. The
+/// system whose view it acts on comes from the model (the system that receives its laser).
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotSpec {
-    /// System id (the robot's own world view).
-    pub system: String,
+    /// The robot's own name (as the simulator or the real robot knows it).
+    pub name: String,
     /// Base frame (REP 105 `base_link`).
     pub base: String,
     /// Start position frame (REP 105 `odom`).
@@ -35,9 +36,9 @@ pub struct HandoverConfig {
     pub baton: String,
     /// Baton diameter, for the pole detection.
     pub baton_diameter_m: f64,
-    /// System that picks the baton up and gives it.
+    /// Robot (by name) that picks the baton up and gives it.
     pub giver: String,
-    /// System that receives it.
+    /// Robot (by name) that receives it.
     pub receiver: String,
     /// Horizontal distance from the arm base to the baton when picking it up.
     pub pickup_reach_m: f64,
@@ -78,6 +79,20 @@ pub struct HandoverConfig {
     pub position_gain_per_s: f64,
     /// Proportional gain of the base heading controller.
     pub yaw_gain_per_s: f64,
+    /// Half the length of the lanes the robots drive along to meet: each lane starts this far
+    /// before the meeting point.
+    pub lane_half_length_m: f64,
+    /// Distance the base centres keep from the other robot and from the standing baton while
+    /// driving (a path closer than this goes round).
+    pub clearance_m: f64,
+    /// Longest time an arm or gripper phase may take before the run fails.
+    pub phase_timeout_secs: f64,
+    /// Longest time a driving phase (approach, align, cruise) may take before the run fails.
+    pub drive_timeout_secs: f64,
+    /// Longest time a view may go without an estimate it needs before the run fails.
+    pub lost_track_secs: f64,
+    /// Simulated time the run goes on after the robots are apart (the baton must stay held).
+    pub settle_secs: f64,
     /// The robots.
     pub robots: Vec<RobotSpec>,
 }
@@ -108,17 +123,21 @@ impl HandoverConfig {
             ("cruise_speed_mps", self.cruise_speed_mps),
             ("position_gain_per_s", self.position_gain_per_s),
             ("yaw_gain_per_s", self.yaw_gain_per_s),
+            ("lane_half_length_m", self.lane_half_length_m),
+            ("clearance_m", self.clearance_m),
+            ("phase_timeout_secs", self.phase_timeout_secs),
+            ("drive_timeout_secs", self.drive_timeout_secs),
+            ("lost_track_secs", self.lost_track_secs),
+            ("settle_secs", self.settle_secs),
         ];
         for (key, value) in positive {
             if !(value.is_finite() && value > 0.0) {
                 anyhow::bail!("{file}: application.{key} must be a positive number, not {value}");
             }
         }
-        for system in [&self.giver, &self.receiver] {
-            if !self.robots.iter().any(|r| &r.system == system) {
-                anyhow::bail!(
-                    "{file}: application: system `{system}` is not in application.robots"
-                );
+        for name in [&self.giver, &self.receiver] {
+            if !self.robots.iter().any(|r| &r.name == name) {
+                anyhow::bail!("{file}: application: robot `{name}` is not in application.robots");
             }
         }
         if self.giver == self.receiver {
@@ -127,8 +146,8 @@ impl HandoverConfig {
         Ok(())
     }
 
-    /// The robot of a system.
-    pub fn robot(&self, system: &str) -> Option<&RobotSpec> {
-        self.robots.iter().find(|r| r.system == system)
+    /// The robot of a name.
+    pub fn robot(&self, name: &str) -> Option<&RobotSpec> {
+        self.robots.iter().find(|r| r.name == name)
     }
 }

@@ -1,7 +1,15 @@
 //! The handover's phases and each robot's controllers. Every command a robot gets is
-//! computed from its own world view (poses of frames in that view); the simulator is only
-//! commanded, never read, except for the arm's initial joint angles (its encoders' first
-//! reading).
+//! computed from its own world view (poses of frames in that view: Vicon, odometry, laser,
+//! joint encoders, gripper encoder); the simulator is only commanded, never read.
+//!
+//! Each phase advances on a condition read from the view (the arm reached its target as the
+//! joint encoders say, the baton is where the laser says, the fingers stand on the baton as
+//! the gripper encoder says) and has a timeout; a timeout or a view that goes without an
+//! estimate it needs for longer than `lost_track_secs` ends the run as a failed run
+//! ([`Machine::failure`]), not as an error. Nothing depends on the start layout: the giver
+//! plans its approach from where its view expects the baton, and after the pick-up each robot
+//! plans the meeting (a common lane axis through the midpoint of the two robots, antiparallel
+//! lanes offset so that the baton, carried on each robot's left, meets) from its own view.
 
 use anyhow::Context;
 use nalgebra::{Rotation2, Vector2, Vector3};
@@ -11,50 +19,170 @@ use super::{HandoverConfig, RobotSpec};
 use crate::ArmChain;
 
 /// Where the application is in the handover.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Phase {
-    /// The giver drives to the pick-up pose; `settled_since` is when it last got there.
-    Approach {
-        /// Time since when the base has been within tolerance.
-        settled_since: Option<f64>,
-    },
+    /// Waiting for the views: each robot's base pose and arm angles.
+    Start,
+    /// The giver drives to the pick-up pose by the baton.
+    Approach,
     /// The giver's gripper goes to the pre-grasp point in front of the baton.
-    Reach(f64),
+    Reach,
     /// The gripper moves in around the baton.
-    Insert(f64),
+    Insert,
     /// The gripper closes; then the grasp topology change.
-    Close(f64),
+    Close,
     /// The baton is lifted.
-    Lift(f64),
-    /// The baton is carried to the giver's side.
-    Carry(f64),
-    /// Both robots drive towards and past each other.
-    Drive,
+    Lift,
+    /// The baton is carried to the giver's side; the receiver readies its arm.
+    Carry,
+    /// Both robots drive to the starts of the lanes they planned.
+    Align,
+    /// Both robots drive along their lanes towards each other.
+    Cruise,
     /// The receiver's gripper waits at its pre-grasp point by the handover point.
-    Engage(f64),
+    Engage,
     /// The receiver moves in.
-    ReceiverInsert(f64),
+    ReceiverInsert,
     /// The receiver closes; then its placement is added.
-    ReceiverClose(f64),
+    ReceiverClose,
     /// The giver opens; then its placement is removed.
-    Release(f64),
+    Release,
     /// The giver backs off.
-    Retract(f64),
-    /// Arms stopped; both drive on.
+    Retract,
+    /// Arms still; both drive on until they are apart.
     Depart,
+    /// The handover is complete; the bases stand.
+    Done,
+    /// The application gave up ([`Machine::failure`] says why).
+    Failed,
 }
 
-/// What happened, for the metrics.
+impl Phase {
+    /// The phase's name in failure reasons.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Start => "start",
+            Phase::Approach => "approach",
+            Phase::Reach => "reach",
+            Phase::Insert => "insert",
+            Phase::Close => "close",
+            Phase::Lift => "lift",
+            Phase::Carry => "carry",
+            Phase::Align => "align",
+            Phase::Cruise => "cruise",
+            Phase::Engage => "engage",
+            Phase::ReceiverInsert => "receiver insert",
+            Phase::ReceiverClose => "receiver close",
+            Phase::Release => "release",
+            Phase::Retract => "retract",
+            Phase::Depart => "depart",
+            Phase::Done => "done",
+            Phase::Failed => "failed",
+        }
+    }
+
+    fn drives(self) -> bool {
+        matches!(
+            self,
+            Phase::Approach | Phase::Align | Phase::Cruise | Phase::Depart
+        )
+    }
+}
+
+/// One lane: where it starts and the heading along it, in Origin.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Lane {
+    start: Vector2<f64>,
+    heading: f64,
+}
+
+/// The state of the application between control ticks.
+#[derive(Clone, Debug)]
+pub struct Machine {
+    /// The current phase.
+    pub phase: Phase,
+    /// When it was entered, s.
+    pub entered_secs: f64,
+    /// Why the application gave up (`phase: cause`), once it has.
+    pub failure: Option<String>,
+    /// When the application reached [`Phase::Done`] or [`Phase::Failed`], s.
+    pub finished_secs: Option<f64>,
+    /// The application completed the handover (both topology changes).
+    pub handed_over: bool,
+    approach_yaw: Option<f64>,
+    settled_since: Option<f64>,
+    missing_since: Option<f64>,
+    retries: u32,
+    /// Per robot index: the lanes (per robot index) it planned from its own view.
+    plans: Vec<Option<Vec<Lane>>>,
+}
+
+impl Default for Machine {
+    fn default() -> Self {
+        Self {
+            phase: Phase::Start,
+            entered_secs: 0.0,
+            failure: None,
+            finished_secs: None,
+            handed_over: false,
+            approach_yaw: None,
+            settled_since: None,
+            missing_since: None,
+            retries: 0,
+            plans: Vec::new(),
+        }
+    }
+}
+
+impl Machine {
+    fn enter(&mut self, phase: Phase, t: f64) {
+        if std::env::var_os("HANDOVER_TRACE").is_some() {
+            eprintln!("{t:7.3} s  {} -> {}", self.phase.name(), phase.name());
+        }
+        self.phase = phase;
+        self.entered_secs = t;
+        self.settled_since = None;
+        self.missing_since = None;
+        if matches!(phase, Phase::Done | Phase::Failed) {
+            self.finished_secs = Some(t);
+        }
+    }
+
+    fn fail(&mut self, t: f64, cause: &str) {
+        let reason = format!("{}: {cause}", self.phase.name());
+        if std::env::var_os("HANDOVER_TRACE").is_some() {
+            eprintln!("{t:7.3} s  FAILED {reason}");
+        }
+        self.failure = Some(reason);
+        self.enter(Phase::Failed, t);
+    }
+
+    /// Something the phase needs is missing from a view this tick: wait, and fail once it
+    /// has been missing for `lost_track_secs`.
+    fn missing(&mut self, app: &HandoverConfig, t: f64, cause: &str) {
+        let since = *self.missing_since.get_or_insert(t);
+        if t - since > app.lost_track_secs {
+            self.fail(t, cause);
+        }
+    }
+
+    /// Whether the run can end: `settle_secs` after success, at once after a failure.
+    pub fn finished(&self, app: &HandoverConfig, t: f64) -> bool {
+        match (self.phase, self.finished_secs) {
+            (Phase::Failed, Some(_)) => true,
+            (_, Some(s)) => t - s >= app.settle_secs,
+            _ => false,
+        }
+    }
+}
+
+/// What happened, for the metrics (ground truth, never read by the application).
 #[derive(Clone, Debug, Default)]
 pub struct Outcome {
-    /// The baton was lifted off the floor by the giver.
+    /// The baton was lifted off the floor by a gripper.
     pub lifted: bool,
     /// The baton touched the floor after it was lifted.
     pub floor_after_pickup: bool,
-    /// The application completed the handover (both topology changes).
-    pub handed_over: bool,
-    /// The robots were apart again after the handover.
-    pub apart: bool,
 }
 
 /// One robot as the application drives it.
@@ -62,15 +190,17 @@ pub struct Outcome {
 pub struct Robot {
     /// Its frames and sensors.
     pub spec: RobotSpec,
+    /// The system whose view it acts on (from the model: the receiver of its laser).
+    pub system: String,
     /// Its index in the simulator.
     pub sim_index: usize,
     /// Its arm, derived from the model.
     pub chain: ArmChain,
-    /// Last commanded joint angles.
+    /// Last commanded joint angles (empty until the joint encoders' first reading).
     pub q: Vec<f64>,
     /// Time stamp of its last pole detection.
     pub last_detection_secs: Option<f64>,
-    /// Heading and lateral line it holds while driving (in Origin).
+    /// Heading and a point of the lane it holds while driving (in Origin).
     lane: Option<(f64, Vector2<f64>)>,
     /// Grasp point in the base frame, kept from the close command.
     grasp_in_base: Option<Vector3<f64>>,
@@ -78,14 +208,17 @@ pub struct Robot {
     hold_point: Option<Vector3<f64>>,
     /// The receiver's last aim from its laser (base frame) and when it was taken.
     last_aim: Option<(Vector3<f64>, f64)>,
-    /// Finger gap at the last control step (the gripper's encoder), m.
-    last_width_m: Option<f64>,
+    /// Finger positions at the last control step (the gripper encoder, per the view), m.
+    last_fingers_m: Option<[f64; 2]>,
+    /// The fingers' Dynamic Connections `(from, to)` (prismatic, from the gripper frame).
+    fingers: [(String, String); 2],
     /// Joint limits (lower, upper), rad, from the robot's specification.
     limits_rad: Vec<(f64, f64)>,
 }
 
 impl Robot {
-    /// The robot of `spec`, with its arm chain derived from the model.
+    /// The robot of `spec`, with its arm chain and fingers derived from the model and its
+    /// system from the model (the system that receives its laser).
     pub fn new(
         spec: RobotSpec,
         model: &Model,
@@ -93,10 +226,21 @@ impl Robot {
         arm: &sim::ArmConfig,
     ) -> anyhow::Result<Self> {
         let sim_index = sim
-            .robot_index(&spec.system)
-            .with_context(|| format!("no simulated robot `{}`", spec.system))?;
+            .robot_index(&spec.name)
+            .with_context(|| format!("no simulated robot `{}`", spec.name))?;
+        let system = model
+            .observation_of(&spec.laser)
+            .ok()
+            .and_then(|id| model.observation(id))
+            .and_then(|o| o.systems.first().cloned())
+            .with_context(|| {
+                format!(
+                    "robot `{}`: no system receives its laser `{}` in the model",
+                    spec.name, spec.laser
+                )
+            })?;
         let chain = ArmChain::from_model(model, &spec.base, &spec.gripper)?;
-        let q = sim.arm_angles(sim_index)?.to_vec();
+        let fingers = finger_relations(model, &spec.gripper)?;
         let limits_rad = arm
             .joints
             .iter()
@@ -104,13 +248,15 @@ impl Robot {
             .collect();
         Ok(Self {
             spec,
+            system,
             sim_index,
             chain,
-            q,
+            q: Vec::new(),
             last_detection_secs: None,
             lane: None,
             grasp_in_base: None,
-            last_width_m: None,
+            last_fingers_m: None,
+            fingers,
             hold_point: None,
             last_aim: None,
             limits_rad,
@@ -127,7 +273,7 @@ impl Robot {
         frame: &str,
         handover_point: Option<Vector3<f64>>,
     ) -> Option<Vector3<f64>> {
-        let system = &self.spec.system;
+        let system = &self.system;
         if let Ok(p) = world.pose(system, frame, &app.baton) {
             return Some(p.translation.vector);
         }
@@ -167,13 +313,13 @@ impl Robot {
         Some((origin_from_base * nalgebra::Point3::from(self.chain.mount_point())).coords)
     }
 
-    fn base_pose(&self, world: &World, app: &HandoverConfig) -> Option<Pose> {
-        world
-            .pose(&self.spec.system, &app.origin, &self.spec.base)
-            .ok()
+    /// This robot's base in Origin, per `system`'s view.
+    fn base_in(&self, world: &World, app: &HandoverConfig, system: &str) -> Option<Pose> {
+        world.pose(system, &app.origin, &self.spec.base).ok()
     }
 
     /// Drives the base towards `target` (x, y in Origin) with heading `yaw`, at most `speed`.
+    /// Returns the remaining error: the distance, or 0.3 m per radian of heading error.
     fn drive_to(
         &self,
         sim: &mut sim::World,
@@ -196,7 +342,7 @@ impl Robot {
         Ok(error_in_base.norm().max(yaw_error.abs() * 0.3))
     }
 
-    /// Drives along the lane fixed at the first call: forward at `speed`, correcting drift.
+    /// Drives along its lane: forward at `speed`, correcting drift off the lane's line.
     fn cruise(
         &mut self,
         sim: &mut sim::World,
@@ -231,12 +377,12 @@ impl Robot {
         let mut q = self
             .chain
             .solve_side_grasp(target_in_base, &self.q, &self.limits_rad);
-        if residual(&q) > 5e-3 || !faces(&q) {
+        if residual(&q) > 1e-3 || !faces(&q) {
             let seed = [facing, 0.6, 0.9, 0.07, 0.0];
             let fresh = self
                 .chain
                 .solve_side_grasp(target_in_base, &seed, &self.limits_rad);
-            if !faces(&q) || residual(&fresh) < residual(&q) {
+            if !faces(&q) || residual(&fresh) + 1e-3 < residual(&q) {
                 q = fresh;
             }
         }
@@ -266,9 +412,20 @@ impl Robot {
     /// The gripper in the base frame, per this view (joint encoders).
     fn gripper_in_base(&self, world: &World) -> Option<Vector3<f64>> {
         world
-            .pose(&self.spec.system, &self.spec.base, &self.spec.gripper)
+            .pose(&self.system, &self.spec.base, &self.spec.gripper)
             .ok()
             .map(|p| p.translation.vector)
+    }
+
+    /// Whether the gripper is within `tolerance_m` of `target_in_base` (joint encoders).
+    fn gripper_at(&self, world: &World, target_in_base: &Vector3<f64>, tolerance_m: f64) -> bool {
+        self.gripper_in_base(world)
+            .is_some_and(|p| (p - target_in_base).norm() < tolerance_m)
+    }
+
+    /// The finger gap as the gripper encoder says (per the view), m.
+    fn finger_gap(&self, world: &World) -> Option<f64> {
+        finger_positions(world, self).map(|f| f[0] + f[1])
     }
 }
 
@@ -297,170 +454,399 @@ fn grasp_placement(world: &World, system: &str, gripper: &str, baton: &str) -> R
     }
 }
 
+/// The next point to drive to on the way from `from` to `goal`: `goal` when the straight
+/// segment keeps clear of every obstacle `(centre, clearance)`, else a point beside the
+/// first obstacle in the way.
+fn detour(
+    from: Vector2<f64>,
+    goal: Vector2<f64>,
+    obstacles: &[(Vector2<f64>, f64)],
+) -> Vector2<f64> {
+    let d = goal - from;
+    let length = d.norm();
+    if length < 1e-6 {
+        return goal;
+    }
+    let u = d / length;
+    let mut first: Option<(f64, Vector2<f64>)> = None;
+    for (centre, clearance) in obstacles {
+        let along = (centre - from).dot(&u);
+        if along <= 0.0 || along >= length {
+            continue;
+        }
+        if (from - centre).norm() < *clearance || (goal - centre).norm() < *clearance {
+            // Already inside, or the goal is: going round does not help.
+            continue;
+        }
+        let off = from + u * along - centre;
+        if off.norm() >= *clearance {
+            continue;
+        }
+        let side = off
+            .try_normalize(1e-6)
+            .unwrap_or_else(|| Vector2::new(-u.y, u.x));
+        let waypoint = centre + side * (clearance + 0.15);
+        if first.is_none_or(|(a, _)| along < a) {
+            first = Some((along, waypoint));
+        }
+    }
+    first.map_or(goal, |(_, w)| w)
+}
+
+/// The lanes each robot drives to meet, per one view: a common axis from the giver to the
+/// receiver through their midpoint; the giver drives along it, the receiver against it,
+/// each `carry_lateral_m` to its right of the axis, so the baton (carried on the giver's
+/// left, taken on the receiver's left) passes over the axis. Indexed like `robots`.
+fn plan_lanes(
+    world: &World,
+    app: &HandoverConfig,
+    robots: &[Robot],
+    (g, r): (usize, usize),
+    system: &str,
+) -> Option<Vec<Lane>> {
+    let p_g = robots[g]
+        .base_in(world, app, system)?
+        .translation
+        .vector
+        .xy();
+    let p_r = robots[r]
+        .base_in(world, app, system)?
+        .translation
+        .vector
+        .xy();
+    let u = (p_r - p_g).try_normalize(1e-6)?;
+    let n = Vector2::new(-u.y, u.x);
+    let mid = (p_g + p_r) / 2.0;
+    let (l, d) = (app.lane_half_length_m, app.carry_lateral_m);
+    let mut lanes = vec![
+        Lane {
+            start: mid,
+            heading: 0.0
+        };
+        robots.len()
+    ];
+    lanes[g] = Lane {
+        start: mid - u * l - n * d,
+        heading: u.y.atan2(u.x),
+    };
+    lanes[r] = Lane {
+        start: mid + u * l + n * d,
+        heading: (-u.y).atan2(-u.x),
+    };
+    Some(lanes)
+}
+
+/// The heading from which the giver takes the baton at `baton`: facing it from where the
+/// giver is, turned (in 15° steps, either way) until the pick-up pose keeps clear of the
+/// other robot.
+fn approach_yaw(
+    app: &HandoverConfig,
+    giver: &Robot,
+    here: Vector2<f64>,
+    baton: Vector2<f64>,
+    other: Option<Vector2<f64>>,
+) -> f64 {
+    let straight = (baton - here).y.atan2((baton - here).x);
+    let Some(other) = other else {
+        return straight;
+    };
+    for k in 0..12 {
+        for sign in [1.0, -1.0] {
+            let yaw = straight + sign * f64::from(k) * 15f64.to_radians();
+            let stand = stand_off(app, giver, baton, yaw);
+            if (stand - other).norm() > app.clearance_m + 0.1 {
+                return yaw;
+            }
+        }
+    }
+    straight
+}
+
+/// Where the giver's base stands to take the baton at `baton` facing `yaw`.
+fn stand_off(app: &HandoverConfig, giver: &Robot, baton: Vector2<f64>, yaw: f64) -> Vector2<f64> {
+    let mount = giver.chain.mount_point();
+    baton - Rotation2::new(yaw) * Vector2::new(mount.x + app.pickup_reach_m, mount.y)
+}
+
 /// One step of the application: decides the phase and commands both robots, each from its
-/// own view. Returns the topology changes it made, as text for the log.
-#[allow(clippy::too_many_lines)] // one state machine reads best in one place
+/// own view. Returns the topology changes it made, as text for the log. Errors only when
+/// the simulator or the model refuses a command (a bug, not a failed handover).
+#[allow(clippy::too_many_lines, clippy::too_many_arguments)] // one state machine reads best in one place
 pub fn tick(
     app: &HandoverConfig,
     world: &mut World,
     sim: &mut sim::World,
     robots: &mut [Robot],
     (g, r): (usize, usize),
-    phase: &mut Phase,
-    outcome: &mut Outcome,
+    m: &mut Machine,
     t: f64,
 ) -> anyhow::Result<Vec<String>> {
     let mut changes = Vec::new();
+    if matches!(m.phase, Phase::Done | Phase::Failed) {
+        for robot in robots.iter() {
+            hold(sim, robot)?;
+        }
+        return Ok(changes);
+    }
+    let since = t - m.entered_secs;
+    let timeout = if m.phase.drives() {
+        app.drive_timeout_secs
+    } else {
+        app.phase_timeout_secs
+    };
+    if since > timeout {
+        m.fail(t, &format!("timeout after {since:.1} s"));
+        return Ok(changes);
+    }
     let (Some(base_g), Some(base_r)) = (
-        robots[g].base_pose(world, app),
-        robots[r].base_pose(world, app),
+        robots[g].base_in(world, app, &robots[g].system),
+        robots[r].base_in(world, app, &robots[r].system),
     ) else {
-        // A view does not know where its robot is yet (no Vicon so far): wait.
-        if std::env::var_os("HANDOVER_TRACE").is_some() {
-            for robot in robots.iter() {
-                if let Err(e) = world.pose(&robot.spec.system, &app.origin, &robot.spec.base) {
-                    eprintln!("{t:.2} {e}");
+        // A view does not know where its robot is: stand still and wait.
+        for robot in robots.iter() {
+            hold(sim, robot)?;
+        }
+        m.missing(app, t, "a view has no estimate of its own robot's base");
+        return Ok(changes);
+    };
+    // The arms start from where their joint encoders say they are.
+    for robot in robots.iter_mut() {
+        if robot.q.is_empty() {
+            match robot.chain.joint_values_in_view(world, &robot.system) {
+                Some(q) => robot.q = q,
+                None => {
+                    m.missing(app, t, "no joint encoder reading");
+                    return Ok(changes);
                 }
             }
         }
-        for robot in robots.iter() {
-            sim.set_base_twist(robot.sim_index, 0.0, 0.0, 0.0)?;
-        }
-        return Ok(changes);
-    };
-    let since = |start: f64| t - start;
-    let giver_system = robots[g].spec.system.clone();
+    }
+    let giver_system = robots[g].system.clone();
+    let receiver_system = robots[r].system.clone();
     let baton_in_giver_base = world
         .pose(&giver_system, &robots[g].spec.base, &app.baton)
         .ok()
         .map(|p| p.translation.vector);
-    match phase.clone() {
-        Phase::Approach { settled_since } => {
-            sim.set_base_twist(robots[r].sim_index, 0.0, 0.0, 0.0)?;
-            // Where the giver's view expects the baton: the estimate, else the prior.
-            let baton = robots[g]
-                .expected_baton_in(world, app, &app.origin, None)
-                .context("the giver's view has no idea where the baton is")?;
-            let yaw = yaw_of(&base_g);
-            let mount = robots[g].chain.mount_point();
-            let stand_off =
-                Rotation2::new(yaw) * Vector2::new(mount.x + app.pickup_reach_m, mount.y);
-            let target = baton.xy() - stand_off;
-            let error =
-                robots[g].drive_to(sim, app, &base_g, target, yaw, app.approach_speed_mps)?;
-            let seen = robots[g].last_detection_secs.is_some();
-            let settled = if error < 0.01 && seen {
-                Some(settled_since.unwrap_or(t))
-            } else {
-                None
-            };
-            *phase = match settled {
-                Some(s) if since(s) > 1.0 => Phase::Reach(t),
-                _ => Phase::Approach {
-                    settled_since: settled,
-                },
-            };
-            sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
-        }
-        Phase::Reach(start) | Phase::Insert(start) => {
+    let mut found = true;
+    match m.phase {
+        Phase::Start => {
             hold(sim, &robots[g])?;
             hold(sim, &robots[r])?;
-            let baton = baton_in_giver_base.context("the giver lost the baton")?;
-            let grasp = baton + Vector3::new(0.0, 0.0, app.grasp_height_m);
-            let inserting = matches!(phase, Phase::Insert(_));
-            let target = if inserting {
-                grasp
-            } else {
-                grasp - robots[g].approach_dir(&grasp) * app.pregrasp_offset_m
+            m.enter(Phase::Approach, t);
+        }
+        Phase::Approach => {
+            hold(sim, &robots[r])?;
+            sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
+            // Where the giver's view expects the baton: the estimate, else the prior.
+            let Some(baton) = robots[g].expected_baton_in(world, app, &app.origin, None) else {
+                hold(sim, &robots[g])?;
+                m.missing(app, t, "the giver's view has no idea where the baton is");
+                return Ok(changes);
             };
-            robots[g].reach(sim, &target)?;
-            if since(start) > 2.0 {
-                *phase = if inserting {
-                    robots[g].grasp_in_base = Some(grasp);
-                    sim.set_gripper(robots[g].sim_index, app.gripper_closed_m)?;
-                    Phase::Close(t)
-                } else {
-                    Phase::Insert(t)
-                };
+            let here = base_g.translation.vector.xy();
+            let other = robots[r]
+                .base_in(world, app, &giver_system)
+                .map(|p| p.translation.vector.xy());
+            let yaw = *m
+                .approach_yaw
+                .get_or_insert_with(|| approach_yaw(app, &robots[g], here, baton.xy(), other));
+            let goal = stand_off(app, &robots[g], baton.xy(), yaw);
+            let mut obstacles = vec![(baton.xy(), 0.5 * app.clearance_m)];
+            obstacles.extend(other.map(|o| (o, app.clearance_m)));
+            let target = detour(here, goal, &obstacles);
+            let error =
+                robots[g].drive_to(sim, app, &base_g, target, yaw, app.approach_speed_mps)?;
+            let seen = robots[g].last_detection_secs.is_some_and(|s| t - s < 0.5);
+            if error < 0.01 && seen && target == goal {
+                let s = *m.settled_since.get_or_insert(t);
+                if t - s > 1.0 {
+                    m.enter(Phase::Reach, t);
+                }
+            } else {
+                m.settled_since = None;
             }
         }
-        Phase::Close(start) => {
+        Phase::Reach | Phase::Insert => {
             hold(sim, &robots[g])?;
-            let state = grip(sim, &mut robots[g], app)?;
-            if state == Grip::Missed {
-                // Open and go round again from the pre-grasp point.
-                sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
-                *phase = Phase::Reach(t);
-            } else if since(start) > app.close_wait_secs && state == Grip::Holding {
-                let kind =
-                    grasp_placement(world, &giver_system, &robots[g].spec.gripper, &app.baton);
-                world.remove_relation(&app.origin, &app.baton)?;
-                world.add_relation(&robots[g].spec.gripper, &app.baton, kind)?;
-                changes.push(format!(
-                    "grasp: removed placement {} -> {}, added placement {} -> {}",
-                    app.origin, app.baton, robots[g].spec.gripper, app.baton
-                ));
-                *phase = Phase::Lift(t);
+            hold(sim, &robots[r])?;
+            if let Some(baton) = baton_in_giver_base {
+                let grasp = baton + Vector3::new(0.0, 0.0, app.grasp_height_m);
+                let inserting = m.phase == Phase::Insert;
+                let target = if inserting {
+                    grasp
+                } else {
+                    grasp - robots[g].approach_dir(&grasp) * app.pregrasp_offset_m
+                };
+                robots[g].reach(sim, &target)?;
+                let open = robots[g]
+                    .finger_gap(world)
+                    .is_some_and(|gap| gap > app.gripper_open_m - 0.005);
+                let tolerance = if inserting { 0.006 } else { 0.01 };
+                if std::env::var_os("HANDOVER_TRACE").is_some() {
+                    eprintln!(
+                        "{t:.2} reach target {target:?} gripper {:?} q {:?} enc {:?} gap {:?}",
+                        robots[g].gripper_in_base(world),
+                        robots[g].q,
+                        robots[g]
+                            .chain
+                            .joint_values_in_view(world, &robots[g].system),
+                        robots[g].finger_gap(world)
+                    );
+                }
+                if since > 0.5 && open && robots[g].gripper_at(world, &target, tolerance) {
+                    if inserting {
+                        robots[g].grasp_in_base = Some(grasp);
+                        robots[g].last_fingers_m = None;
+                        sim.set_gripper(robots[g].sim_index, app.gripper_closed_m)?;
+                        m.enter(Phase::Close, t);
+                    } else {
+                        m.enter(Phase::Insert, t);
+                    }
+                }
+            } else {
+                found = false;
+                m.missing(app, t, "the giver's view lost the baton");
             }
         }
-        Phase::Lift(start) => {
+        Phase::Close => {
+            hold(sim, &robots[g])?;
+            match grip(world, &mut robots[g], app) {
+                Grip::Missed => {
+                    m.retries += 1;
+                    if m.retries > 2 {
+                        m.fail(t, "the giver's fingers missed the baton three times");
+                    } else {
+                        // Open and go round again from the pre-grasp point.
+                        sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
+                        m.enter(Phase::Reach, t);
+                    }
+                }
+                Grip::Holding if since > app.close_wait_secs => {
+                    let kind =
+                        grasp_placement(world, &giver_system, &robots[g].spec.gripper, &app.baton);
+                    world.remove_relation(&app.origin, &app.baton)?;
+                    world.add_relation(&robots[g].spec.gripper, &app.baton, kind)?;
+                    changes.push(format!(
+                        "grasp: removed placement {} -> {}, added placement {} -> {}",
+                        app.origin, app.baton, robots[g].spec.gripper, app.baton
+                    ));
+                    m.enter(Phase::Lift, t);
+                }
+                _ => {}
+            }
+        }
+        Phase::Lift => {
             hold(sim, &robots[g])?;
             let grasp = robots[g].grasp_in_base.context("no grasp point")?;
-            let fraction = (since(start) / 1.0).min(1.0);
-            robots[g].reach(
-                sim,
-                &(grasp + Vector3::new(0.0, 0.0, app.lift_m * fraction)),
-            )?;
-            if since(start) > 1.5 {
-                outcome.lifted = true;
-                *phase = Phase::Carry(t);
-            }
-        }
-        Phase::Carry(start) => {
-            hold(sim, &robots[g])?;
-            let grasp = robots[g].grasp_in_base.context("no grasp point")?
-                + Vector3::new(0.0, 0.0, app.lift_m);
-            let target = carry_point(&robots[g], grasp, app, (since(start) / 2.5).min(1.0));
+            let fraction = since.min(1.0);
+            let target = grasp + Vector3::new(0.0, 0.0, app.lift_m * fraction);
             robots[g].reach(sim, &target)?;
-            let pregrasp = receiver_ready_point(&robots[r], app, grasp.z);
-            robots[r].reach(sim, &pregrasp)?;
-            if since(start) > 3.0 {
-                *phase = Phase::Drive;
+            if fraction >= 1.0 && robots[g].gripper_at(world, &target, 0.01) {
+                m.enter(Phase::Carry, t);
             }
         }
-        Phase::Drive | Phase::Depart => {
-            let carrying = robots[g].grasp_in_base.context("no grasp point")?
-                + Vector3::new(0.0, 0.0, app.lift_m);
+        Phase::Carry => {
+            hold(sim, &robots[g])?;
+            hold(sim, &robots[r])?;
+            let carrying = carry_z(&robots[g], app)?;
+            let fraction = (since / 2.5).min(1.0);
+            let target = carry_point(&robots[g], carrying, app, fraction);
+            robots[g].reach(sim, &target)?;
+            let ready = receiver_ready_point(&robots[r], app, carrying.z);
+            robots[r].reach(sim, &ready)?;
+            if fraction >= 1.0
+                && robots[g].gripper_at(world, &target, 0.015)
+                && robots[r].gripper_at(world, &ready, 0.02)
+            {
+                m.plans = robots
+                    .iter()
+                    .map(|robot| plan_lanes(world, app, robots, (g, r), &robot.system))
+                    .collect();
+                m.enter(Phase::Align, t);
+            }
+        }
+        Phase::Align => {
+            let carrying = carry_z(&robots[g], app)?;
+            let target = carry_point(&robots[g], carrying, app, 1.0);
+            robots[g].reach(sim, &target)?;
+            let ready = receiver_ready_point(&robots[r], app, carrying.z);
+            robots[r].reach(sim, &ready)?;
+            let mut all_ready = true;
+            for (i, j, base) in [(g, r, &base_g), (r, g, &base_r)] {
+                let Some(lanes) = m.plans.get(i).cloned().flatten() else {
+                    m.fail(t, "a view could not plan the lanes");
+                    return Ok(changes);
+                };
+                let system = robots[i].system.clone();
+                let here = base.translation.vector.xy();
+                let other = robots[j].base_in(world, app, &system);
+                let obstacles: Vec<_> = other
+                    .map(|o| (o.translation.vector.xy(), app.clearance_m))
+                    .into_iter()
+                    .collect();
+                let lane = lanes[i];
+                let target = detour(here, lane.start, &obstacles);
+                let error = robots[i].drive_to(
+                    sim,
+                    app,
+                    base,
+                    target,
+                    lane.heading,
+                    app.approach_speed_mps,
+                )?;
+                let other_there = other.is_some_and(|o| {
+                    (o.translation.vector.xy() - lanes[j].start).norm() < 0.08
+                        && wrap(yaw_of(&o) - lanes[j].heading).abs() < 0.1
+                });
+                all_ready &= error < 0.02 && target == lane.start && other_there;
+            }
+            if all_ready {
+                for i in [g, r] {
+                    if let Some(lane) = m.plans.get(i).cloned().flatten().map(|l| l[i]) {
+                        robots[i].lane = Some((lane.heading, lane.start));
+                    }
+                }
+                m.enter(Phase::Cruise, t);
+            }
+        }
+        Phase::Cruise | Phase::Depart => {
+            let carrying = carry_z(&robots[g], app)?;
             robots[g].cruise(sim, app, &base_g, app.cruise_speed_mps)?;
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
-            if *phase == Phase::Depart {
-                let gap = mount_gap(world, &robots[r].spec.system, robots, app);
-                if gap.is_some_and(|along| along.abs() > app.depart_distance_m) {
-                    outcome.apart = true;
-                }
+            let gap = mount_gap(world, &receiver_system, robots, app);
+            if gap.is_none() {
+                found = false;
+                m.missing(app, t, "the receiver's view lost the giver");
             }
-            if *phase == Phase::Drive {
+            if m.phase == Phase::Depart {
+                if gap.is_some_and(|along| along.abs() > app.depart_distance_m) {
+                    hold(sim, &robots[g])?;
+                    hold(sim, &robots[r])?;
+                    m.enter(Phase::Done, t);
+                }
+            } else {
                 let target = carry_point(&robots[g], carrying, app, 1.0);
                 robots[g].reach(sim, &target)?;
                 let ready = receiver_ready_point(&robots[r], app, carrying.z);
                 robots[r].reach(sim, &ready)?;
-                let gap = mount_gap(world, &robots[r].spec.system, robots, app);
                 if gap.is_some_and(|along| along.abs() < app.engage_distance_m) {
-                    *phase = Phase::Engage(t);
+                    m.enter(Phase::Engage, t);
                 }
             }
         }
-        Phase::Engage(_)
-        | Phase::ReceiverInsert(_)
-        | Phase::ReceiverClose(_)
-        | Phase::Release(_)
-        | Phase::Retract(_) => {
+        Phase::Engage
+        | Phase::ReceiverInsert
+        | Phase::ReceiverClose
+        | Phase::Release
+        | Phase::Retract => {
             robots[g].cruise(sim, app, &base_g, app.cruise_speed_mps)?;
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
-            let carry_z_in_base = robots[g].grasp_in_base.context("no grasp point")?.z + app.lift_m;
+            let carry_z_in_base = carry_z(&robots[g], app)?.z;
             // The giver keeps the baton at the handover point (its view).
-            let h_raw = handover_point(world, app, robots, &robots[g].spec.system)
-                .context("giver lost the other robot")?;
+            let Some(h_raw) = handover_point(world, app, robots, &giver_system) else {
+                m.missing(app, t, "the giver's view lost the receiver");
+                return Ok(changes);
+            };
             // The point is still in Origin, but the view's estimate of it jitters with the
             // Vicon latency: smooth it (first order, time constant 0.5 s).
             let alpha = (1.0 / (app.control_rate_hz * 0.5)).min(1.0);
@@ -469,21 +855,21 @@ pub fn tick(
                 None => h_raw,
             };
             robots[g].hold_point = Some(smoothed);
-            let h_g = smoothed;
-            let mut target_g = robots[g].in_base(&base_g, &h_g);
+            let mut target_g = robots[g].in_base(&base_g, &smoothed);
             target_g.z = carry_z_in_base;
-            if let Phase::Retract(s) = phase {
+            if m.phase == Phase::Retract {
                 let back =
-                    robots[g].approach_dir(&target_g) * app.retract_m * (since(*s) / 0.5).min(1.0);
+                    robots[g].approach_dir(&target_g) * app.retract_m * (since / 0.5).min(1.0);
                 target_g -= back;
             }
             robots[g].reach(sim, &target_g)?;
             // The receiver aims at the baton as its own laser sees it when that is fresh,
             // else at the handover point of its view.
-            let receiver_system = robots[r].spec.system.clone();
             let fresh = robots[r].last_detection_secs.is_some_and(|s| t - s < 1.0);
-            let h_r = handover_point(world, app, robots, &receiver_system)
-                .context("receiver lost the other robot")?;
+            let Some(h_r) = handover_point(world, app, robots, &receiver_system) else {
+                m.missing(app, t, "the receiver's view lost the giver");
+                return Ok(changes);
+            };
             let h_in_r = robots[r].in_base(&base_r, &h_r);
             // The laser sample is up to a scan period old and the cycle estimator takes it as
             // it is: move it by the receiver's own commanded motion since it was taken (the
@@ -506,7 +892,7 @@ pub fn tick(
                 .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
             // Without a fresh detection, or once closing, keep the last aim, moved by the
             // receiver's own motion since (the baton stays put in Origin).
-            let closing = !matches!(phase, Phase::Engage(_) | Phase::ReceiverInsert(_));
+            let closing = !matches!(m.phase, Phase::Engage | Phase::ReceiverInsert);
             let kept = robots[r].last_aim.map(|(p, since_secs)| {
                 p - Vector3::new(app.cruise_speed_mps * (t - since_secs), 0.0, 0.0)
             });
@@ -519,30 +905,28 @@ pub fn tick(
                 robots[r].last_aim = Some((aim, t));
             }
             aim.z = carry_z_in_base - app.grasp_height_m + app.receiver_grasp_height_m;
-            let target_r = if matches!(phase, Phase::Engage(_)) {
-                aim - robots[r].approach_dir(&aim) * app.pregrasp_offset_m
-            } else {
-                aim
+            let target_r = match (m.phase, robots[r].grasp_in_base) {
+                (Phase::Engage, _) => aim - robots[r].approach_dir(&aim) * app.pregrasp_offset_m,
+                // Holding it: the gripper stays where it took the baton (base frame).
+                (Phase::Release | Phase::Retract, Some(held)) => held,
+                _ => aim,
             };
             robots[r].reach(sim, &target_r)?;
-            match phase.clone() {
-                Phase::Engage(s) if since(s) > 0.6 => *phase = Phase::ReceiverInsert(t),
-                Phase::ReceiverInsert(s) => {
-                    let close_enough = robots[r]
-                        .gripper_in_base(world)
-                        .is_some_and(|p| (p - target_r).norm() < app.insert_tolerance_m);
-                    if since(s) > 0.5 && close_enough {
+            match m.phase {
+                Phase::Engage if since > 0.6 => m.enter(Phase::ReceiverInsert, t),
+                Phase::ReceiverInsert => {
+                    if since > 0.5 && robots[r].gripper_at(world, &target_r, app.insert_tolerance_m)
+                    {
+                        robots[r].last_fingers_m = None;
                         sim.set_gripper(robots[r].sim_index, app.gripper_closed_m)?;
-                        *phase = Phase::ReceiverClose(t);
+                        m.enter(Phase::ReceiverClose, t);
                     }
                 }
-                Phase::ReceiverClose(s) => match grip(sim, &mut robots[r], app)? {
+                Phase::ReceiverClose => match grip(world, &mut robots[r], app) {
                     Grip::Missed => {
-                        // Open and reach in again.
-                        sim.set_gripper(robots[r].sim_index, app.gripper_open_m)?;
-                        *phase = Phase::Engage(t);
+                        m.fail(t, "the receiver's fingers missed the baton");
                     }
-                    Grip::Holding if since(s) > app.close_wait_secs => {
+                    Grip::Holding if since > app.close_wait_secs => {
                         let kind = grasp_placement(
                             world,
                             &receiver_system,
@@ -555,52 +939,139 @@ pub fn tick(
                             robots[r].spec.gripper, app.baton
                         ));
                         sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
-                        *phase = Phase::Release(t);
+                        robots[r].grasp_in_base = Some(target_r);
+                        m.enter(Phase::Release, t);
                     }
                     _ => {}
                 },
-                Phase::Release(s) if since(s) > app.release_wait_secs => {
-                    world.remove_relation(&robots[g].spec.gripper, &app.baton)?;
-                    changes.push(format!(
-                        "handover: removed placement {} -> {}",
-                        robots[g].spec.gripper, app.baton
-                    ));
-                    outcome.handed_over = true;
-                    *phase = Phase::Retract(t);
+                Phase::Release => {
+                    let open = robots[g]
+                        .finger_gap(world)
+                        .is_some_and(|gap| gap > app.baton_diameter_m + 0.01);
+                    if since > app.release_wait_secs && open {
+                        world.remove_relation(&robots[g].spec.gripper, &app.baton)?;
+                        changes.push(format!(
+                            "handover: removed placement {} -> {}",
+                            robots[g].spec.gripper, app.baton
+                        ));
+                        m.handed_over = true;
+                        m.enter(Phase::Retract, t);
+                    }
                 }
-                Phase::Retract(s) if since(s) > 0.6 => {
-                    // The giver is clear of the baton: the arms stop where they are.
-                    *phase = Phase::Depart;
-                }
+                // The giver is clear of the baton: the arms stop where they are.
+                Phase::Retract if since > 0.6 => m.enter(Phase::Depart, t),
                 _ => {}
             }
         }
+        Phase::Done | Phase::Failed => {}
+    }
+    if found {
+        m.missing_since = None;
     }
     Ok(changes)
 }
 
-/// What a closing gripper's finger encoder says.
+/// The carrying grasp point of the giver in its base frame: the grasp lifted by `lift_m`.
+fn carry_z(giver: &Robot, app: &HandoverConfig) -> anyhow::Result<Vector3<f64>> {
+    Ok(giver.grasp_in_base.context("no grasp point")? + Vector3::new(0.0, 0.0, app.lift_m))
+}
+
+/// What a closing gripper's encoder says.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Grip {
-    /// Still moving.
+    /// Still moving (or no reading yet).
     Closing,
-    /// Stopped with a gap about the baton's diameter: both fingers stand on it.
+    /// Both fingers stopped on the baton: the gap is its diameter and neither finger
+    /// closed to its end.
     Holding,
-    /// Stopped with another gap: a finger missed.
+    /// Stopped otherwise: a finger missed (closed past the baton, or nothing between).
     Missed,
 }
 
-/// Reads the gripper's finger gap (its encoder, as a real gripper reports it) and compares
-/// it with the last control step's.
-fn grip(sim: &sim::World, robot: &mut Robot, app: &HandoverConfig) -> anyhow::Result<Grip> {
-    let width = sim.gripper_width(robot.sim_index)?;
-    let stopped = robot.last_width_m.is_some_and(|w| (w - width).abs() < 1e-5);
-    robot.last_width_m = Some(width);
-    Ok(match stopped {
+/// A finger that moved less than this between two control steps has stopped, m (the
+/// fingers close at 25 mm/s each: 1.25 mm per 20 Hz step; encoder noise 0.05 mm).
+const FINGER_STOPPED_M: f64 = 3e-4;
+
+/// A finger closer than this to its closed end has closed, not stalled, m (10× the
+/// encoder noise).
+const FINGER_END_MARGIN_M: f64 = 5e-4;
+
+/// The position of each finger (its pad's distance from the grasp point) as `robot`'s view
+/// estimates it from the gripper encoder.
+fn finger_positions(world: &World, robot: &Robot) -> Option<[f64; 2]> {
+    let model = world.model();
+    let read = |(from, to): &(String, String)| -> Option<f64> {
+        let id = model.relation_between_names(from, to).ok()?;
+        let RelationKind::Dynamic { motion } = &model.relation(id)?.kind else {
+            return None;
+        };
+        let pose = world.pose(&robot.system, from, to).ok()?;
+        motion.project(&pose).first().copied()
+    };
+    Some([read(&robot.fingers[0])?, read(&robot.fingers[1])?])
+}
+
+/// Classifies the fingers' positions (per the view) against the last control step's.
+/// A grasp needs *both* fingers stopped on the baton: their positions add up to its
+/// diameter, and each finger stands clear of its closed end (a finger that closed to the
+/// end, past an off-centre baton, touches nothing).
+fn grip(world: &World, robot: &mut Robot, app: &HandoverConfig) -> Grip {
+    let Some(now) = finger_positions(world, robot) else {
+        return Grip::Closing;
+    };
+    let stopped = robot
+        .last_fingers_m
+        .is_some_and(|last| (0..2).all(|i| (last[i] - now[i]).abs() < FINGER_STOPPED_M));
+    robot.last_fingers_m = Some(now);
+    if std::env::var_os("HANDOVER_TRACE").is_some() {
+        eprintln!(
+            "fingers of {}: {:.4} {:.4} stopped {stopped}",
+            robot.spec.name, now[0], now[1]
+        );
+    }
+    classify_fingers(now, stopped, app.baton_diameter_m, app.gripper_closed_m)
+}
+
+/// The grasp rule on two finger positions (m from the grasp point), whether they stopped,
+/// the baton's diameter and the commanded closed gap.
+fn classify_fingers(fingers_m: [f64; 2], stopped: bool, diameter_m: f64, closed_m: f64) -> Grip {
+    let gap_matches = (fingers_m[0] + fingers_m[1] - diameter_m).abs() < 0.004;
+    let both_on_it = fingers_m
+        .iter()
+        .all(|x| *x > 0.5 * closed_m + FINGER_END_MARGIN_M);
+    match stopped {
         false => Grip::Closing,
-        true if (width - app.baton_diameter_m).abs() < 0.004 => Grip::Holding,
+        true if gap_matches && both_on_it => Grip::Holding,
         true => Grip::Missed,
-    })
+    }
+}
+
+/// The fingers of a gripper: the two prismatic Dynamic Connections leaving its frame.
+fn finger_relations(model: &Model, gripper: &str) -> anyhow::Result<[(String, String); 2]> {
+    let frame = model.frame(gripper)?;
+    let fingers: Vec<(String, String)> = model
+        .relations_at(frame)
+        .iter()
+        .filter_map(|&id| model.relation(id))
+        .filter(|r| {
+            r.from == frame
+                && matches!(
+                    r.kind,
+                    RelationKind::Dynamic {
+                        motion: worldmodel::MotionModel::Prismatic { .. }
+                    }
+                )
+        })
+        .map(|r| (gripper.to_string(), model.frame_name(r.to).to_string()))
+        .collect();
+    match <[(String, String); 2]>::try_from(fingers) {
+        Ok(pair) => Ok(pair),
+        Err(found) => anyhow::bail!(
+            "gripper `{gripper}`: the model needs two prismatic finger connections from it \
+             (the gripper encoder), has {}",
+            found.len()
+        ),
+    }
 }
 
 /// Keeps a base where it is.
@@ -646,4 +1117,54 @@ fn mount_gap(world: &World, system: &str, robots: &[Robot], app: &HandoverConfig
     let heading = yaw_of(&world.pose(system, &app.origin, &a.spec.base).ok()?);
     let d = b.mount_in_origin(world, app, system)? - a.mount_in_origin(world, app, system)?;
     Some((Rotation2::new(-heading) * d.xy()).x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_grasp_needs_both_fingers_stopped_on_the_baton() {
+        let (d, closed) = (0.03, 0.0);
+        // Both pads 15 mm from the centre, stopped: held.
+        assert_eq!(
+            classify_fingers([0.015, 0.015], true, d, closed),
+            Grip::Holding
+        );
+        // Off centre by 17 mm (the old failure): one pad stalled at 32 mm, the other closed
+        // to its end past the baton; the gap alone (0.032) would pass.
+        assert_eq!(
+            classify_fingers([0.032, 0.0001], true, d, closed),
+            Grip::Missed
+        );
+        // Still moving.
+        assert_eq!(
+            classify_fingers([0.015, 0.015], false, d, closed),
+            Grip::Closing
+        );
+        // Closed on nothing.
+        assert_eq!(
+            classify_fingers([0.0001, 0.0002], true, d, closed),
+            Grip::Missed
+        );
+    }
+
+    #[test]
+    fn detour_goes_round_an_obstacle_on_the_path_and_not_round_one_beside_it() {
+        let (from, goal) = (Vector2::new(0.0, 0.0), Vector2::new(4.0, 0.0));
+        // In the way, slightly left of the line: pass it on the right, clearance + 0.15.
+        let w = detour(from, goal, &[(Vector2::new(2.0, 0.1), 0.9)]);
+        assert!((w - Vector2::new(2.0, 0.1 - 1.05)).norm() < 1e-12, "{w}");
+        // 1 m beside the line: straight on.
+        assert_eq!(detour(from, goal, &[(Vector2::new(2.0, 1.0), 0.9)]), goal);
+        // Behind the start, or beyond the goal: straight on.
+        assert_eq!(detour(from, goal, &[(Vector2::new(-1.0, 0.0), 0.9)]), goal);
+        assert_eq!(detour(from, goal, &[(Vector2::new(5.5, 0.0), 0.9)]), goal);
+    }
+
+    #[test]
+    fn wrap_keeps_angles_in_minus_pi_to_pi() {
+        assert!((wrap(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
+        assert!((wrap(-0.5) + 0.5).abs() < 1e-12);
+    }
 }

@@ -94,7 +94,7 @@ impl Drawing {
                     sensor: f.laser.clone(),
                     chain,
                     gripper: f.gripper.clone(),
-                    sim_index: sim.robot_index(&r.system)?,
+                    sim_index: sim.robot_index(r.robot_name())?,
                 })
             })
             .collect();
@@ -121,7 +121,15 @@ impl Drawing {
             robots,
             baton: app.baton.clone(),
             origin: app.origin.clone(),
-            views: app.robots.iter().map(|r| r.system.clone()).collect(),
+            views: {
+                let mut views: Vec<String> = Vec::new();
+                for r in &sim_config.robots {
+                    if !views.contains(&r.system) {
+                        views.push(r.system.clone());
+                    }
+                }
+                views
+            },
             half_base_m: [b.length_m / 2.0, b.width_m / 2.0, b.height_m / 2.0],
             base_lift_m: b.clearance_m + b.height_m / 2.0,
             wheels,
@@ -248,7 +256,7 @@ pub fn scan(
         return;
     }
     recorder.set_time_secs(t);
-    let system = entity(&robot.spec.system);
+    let system = entity(&robot.spec.name);
     let points: Vec<[f64; 3]> = sim
         .laser_points_in_origin(robot.sim_index)
         .iter()
@@ -260,9 +268,7 @@ pub fn scan(
         [250, 70, 70, 255],
         0.008,
     );
-    let origin_from_sensor = world
-        .pose(&robot.spec.system, "Origin", &robot.spec.sensor)
-        .ok();
+    let origin_from_sensor = world.pose(&robot.system, "Origin", &robot.spec.sensor).ok();
     let detected: Vec<[f64; 3]> = match (detection, origin_from_sensor) {
         (Some(d), Some(pose)) => {
             let p = pose * Point3::from(*d);
@@ -285,7 +291,7 @@ pub fn scan(
 pub fn truth_of_estimate(sim: &sim::World, app: &HandoverConfig, frame: &str) -> Option<Pose> {
     match app.robots.iter().find(|r| r.start == frame) {
         Some(r) => {
-            let robot = sim.robot_index(&r.system)?;
+            let robot = sim.robot_index(&r.name)?;
             Some(sim.truth_pose(&r.base)? * sim.truth_odometry(robot)?.inverse())
         }
         None => sim.truth_pose(frame),
