@@ -258,33 +258,10 @@ fn robot_0_samples(t: f64) -> Vec<Sample> {
     out
 }
 
-fn bench_time_aware(c: &mut Criterion) {
+/// One time-aware pose query at a time inside the window (and one at the present time)
+/// through the 6-hop youBot chain (first in the list: its set-up is light).
+fn bench_time_aware_query(c: &mut Criterion) {
     let mut group = c.benchmark_group("time_aware");
-    // Ingesting one sample (odometry at 100 Hz) into a time-aware view of 10 robots with
-    // 1 s of history behind it, and the same into a cycle view.
-    for kind in EstimatorKind::ALL {
-        let mut model = robots_model(10);
-        model.set_default_estimator(kind);
-        let mut world = World::from_model(model);
-        for k in 0..100 {
-            for s in robot_0_samples(k as f64 * 0.01) {
-                world.push_sample("robot_0", s).unwrap();
-            }
-        }
-        let mut k = 100u32;
-        group.bench_function(format!("ingest one sample, {}", kind.name()), |bench| {
-            bench.iter(|| {
-                k += 1;
-                let t = f64::from(k) * 0.01;
-                let sample = Sample::new(
-                    t,
-                    "odometry_0",
-                    Measurement::Pose(planar_pose(1.0 + 0.3 * t, 0.1 * t, 0.2 * t)),
-                );
-                world.push_sample("robot_0", black_box(sample)).unwrap();
-            })
-        });
-    }
     // One pose query at a time inside the window through the 6-hop youBot chain.
     let mut model = robots_model(1);
     model.set_default_estimator(EstimatorKind::TimeAware);
@@ -316,6 +293,36 @@ fn bench_time_aware(c: &mut Criterion) {
             )
         })
     });
+    group.finish();
+}
+
+fn bench_time_aware(c: &mut Criterion) {
+    let mut group = c.benchmark_group("time_aware");
+    // Ingesting one sample (odometry at 100 Hz) into a time-aware view of 10 robots with
+    // 1 s of history behind it, and the same into a cycle view.
+    for kind in EstimatorKind::ALL {
+        let mut model = robots_model(10);
+        model.set_default_estimator(kind);
+        let mut world = World::from_model(model);
+        for k in 0..100 {
+            for s in robot_0_samples(k as f64 * 0.01) {
+                world.push_sample("robot_0", s).unwrap();
+            }
+        }
+        let mut k = 100u32;
+        group.bench_function(format!("ingest one sample, {}", kind.name()), |bench| {
+            bench.iter(|| {
+                k += 1;
+                let t = f64::from(k) * 0.01;
+                let sample = Sample::new(
+                    t,
+                    "odometry_0",
+                    Measurement::Pose(planar_pose(1.0 + 0.3 * t, 0.1 * t, 0.2 * t)),
+                );
+                world.push_sample("robot_0", black_box(sample)).unwrap();
+            })
+        });
+    }
     // A grasp in robot 0's time-aware view of 100 robots, samples flowing between grasps
     // (each grasp freezes the topology of the moment before it; the model snapshot of the
     // new epoch is taken at the next sample, timed separately below).
@@ -393,6 +400,7 @@ fn bench_derive(c: &mut Criterion) {
 
 criterion_group!(
     benches,
+    bench_time_aware_query,
     bench_pose_query,
     bench_grasp,
     bench_time_aware,

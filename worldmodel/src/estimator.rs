@@ -200,6 +200,16 @@ pub trait Estimator: std::fmt::Debug + Send {
     /// view's present time: the cycle estimator answers at its latest data, the time-aware
     /// one at the newest time stamp it has seen.
     fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)>;
+    /// The pose of [`Estimator::pose_and_twist`] alone (an estimator may skip the twist;
+    /// the default takes it from `pose_and_twist`).
+    fn pose(&self, model: &Model, from: FrameId, to: FrameId) -> Result<Pose> {
+        Ok(self.pose_and_twist(model, from, to)?.0)
+    }
+    /// The pose of [`Estimator::pose_and_twist_at`] alone (an estimator may skip the
+    /// twist; the default takes it from `pose_and_twist_at`).
+    fn pose_at(&self, model: &Model, from: FrameId, to: FrameId, t_secs: f64) -> Result<Pose> {
+        Ok(self.pose_and_twist_at(model, from, to, t_secs)?.0)
+    }
     /// The pose and twist at time `t_secs` (seconds, the samples' clock), with the topology
     /// valid then. Estimators without sample histories refuse with
     /// [`Error::TimeQueryUnsupported`] (the default).

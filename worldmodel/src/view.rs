@@ -43,13 +43,26 @@ impl WorldView {
     /// The pose `from_from_to` at the view's present time (the cycle estimator: at its
     /// latest data), following geometric relations in either direction.
     pub fn pose(&self, model: &Model, from: FrameId, to: FrameId) -> Result<Pose> {
-        Ok(self.estimator.pose_and_twist(model, from, to)?.0)
+        self.estimator.pose(model, from, to)
     }
 
     /// The pose `from_from_to` at time `t_secs`, with the topology valid then (time-aware
     /// estimator; the cycle estimator refuses with [`Error::TimeQueryUnsupported`]).
     pub fn pose_at(&self, model: &Model, from: FrameId, to: FrameId, t_secs: f64) -> Result<Pose> {
-        Ok(self.pose_and_twist_at(model, from, to, t_secs)?.0)
+        self.estimator
+            .pose_at(model, from, to, t_secs)
+            .map_err(|e| self.name_unsupported(e))
+    }
+
+    /// [`Error::TimeQueryUnsupported`] with this view's system and estimator.
+    fn name_unsupported(&self, e: Error) -> Error {
+        match e {
+            Error::TimeQueryUnsupported { .. } => Error::TimeQueryUnsupported {
+                system: self.system.clone(),
+                estimator: self.kind.name().to_string(),
+            },
+            e => e,
+        }
     }
 
     /// The pose and twist (of `to` relative to `from`, in `from`) at time `t_secs`.
@@ -62,13 +75,7 @@ impl WorldView {
     ) -> Result<(Pose, Twist)> {
         self.estimator
             .pose_and_twist_at(model, from, to, t_secs)
-            .map_err(|e| match e {
-                Error::TimeQueryUnsupported { .. } => Error::TimeQueryUnsupported {
-                    system: self.system.clone(),
-                    estimator: self.kind.name().to_string(),
-                },
-                e => e,
-            })
+            .map_err(|e| self.name_unsupported(e))
     }
 
     /// The pose `from_from_to` and the twist of `to` relative to `from` (in `from`).

@@ -79,7 +79,12 @@ impl CycleEstimator {
         }
     }
 
-    fn observation_value(&self, model: &Model, oid: ObservationId) -> Result<(Pose, Twist)> {
+    fn observation_value(
+        &self,
+        model: &Model,
+        oid: ObservationId,
+        with_twist: bool,
+    ) -> Result<(Pose, Twist)> {
         let observation = model.observation(oid).ok_or_else(|| Error::UnknownSensor {
             sensor: format!("#{}", oid.0),
         })?;
@@ -103,7 +108,7 @@ impl CycleEstimator {
         }
         let pose = sample_pose(model, oid, &latest.value)?;
         let twist = match previous {
-            Some(prev) if latest.stamp_secs > prev.stamp_secs => finite_difference(
+            Some(prev) if with_twist && latest.stamp_secs > prev.stamp_secs => finite_difference(
                 &sample_pose(model, oid, &prev.value)?,
                 &pose,
                 latest.stamp_secs - prev.stamp_secs,
@@ -113,15 +118,21 @@ impl CycleEstimator {
         Ok((pose, twist))
     }
 
-    fn step_value(&self, model: &Model, step: Step) -> Result<(Pose, Twist)> {
+    /// A step's pose and twist (zero twist without `with_twist`: a pose query).
+    fn step_value(&self, model: &Model, step: Step, with_twist: bool) -> Result<(Pose, Twist)> {
         match step {
             Step::Fixed(rid) => Structure::fixed_value(model, rid),
-            Step::Estimate(eid) => self.estimate_value(model, eid),
-            Step::Observation(oid) => self.observation_value(model, oid),
+            Step::Estimate(eid) => self.estimate_value(model, eid, with_twist),
+            Step::Observation(oid) => self.observation_value(model, oid, with_twist),
         }
     }
 
-    fn estimate_value(&self, model: &Model, id: EstimateId) -> Result<(Pose, Twist)> {
+    fn estimate_value(
+        &self,
+        model: &Model,
+        id: EstimateId,
+        with_twist: bool,
+    ) -> Result<(Pose, Twist)> {
         let e = self
             .structure
             .estimate(id)
@@ -129,7 +140,9 @@ impl CycleEstimator {
                 from: format!("estimate #{}", id.0),
                 to: String::new(),
             })?;
-        let composed = Structure::compose(&e.gseq, |s| self.step_value(model, s))?;
+        let composed = Structure::compose_with(&e.gseq, with_twist, |s| {
+            self.step_value(model, s, with_twist)
+        })?;
         Structure::finish(model, e, composed)
     }
 }
@@ -149,7 +162,14 @@ impl Estimator for CycleEstimator {
 
     fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)> {
         self.structure
-            .query(model, from, to, |s| self.step_value(model, s))
+            .query(model, from, to, |s| self.step_value(model, s, true))
+    }
+
+    fn pose(&self, model: &Model, from: FrameId, to: FrameId) -> Result<Pose> {
+        let (pose, _) = self
+            .structure
+            .query_with(model, from, to, false, |s| self.step_value(model, s, false))?;
+        Ok(pose)
     }
 
     fn pose_and_twist_at(

@@ -280,12 +280,22 @@ impl History {
     /// bracketing samples (linear for the position, slerp for the rotation); the twist is the
     /// finite difference of the segment `t` lies on (at a sample: the segment ending there,
     /// else the one starting there; zero for a single sample).
-    pub(crate) fn value_at(&self, id: ObservationId, t: f64) -> Option<(Pose, Twist)> {
+    /// Without `with_twist` the twist is left zero (a pose query).
+    pub(crate) fn value_at(
+        &self,
+        id: ObservationId,
+        t: f64,
+        with_twist: bool,
+    ) -> Option<(Pose, Twist)> {
         let h = self.samples(id)?;
         let j = Self::last_at_or_before(h, t)?;
         let a = &h[j];
         let segment = |x: &Stamped, y: &Stamped| {
-            super::cycle::finite_difference(&x.pose, &y.pose, y.stamp_secs - x.stamp_secs)
+            if with_twist {
+                super::cycle::finite_difference(&x.pose, &y.pose, y.stamp_secs - x.stamp_secs)
+            } else {
+                Twist::zero()
+            }
         };
         if a.stamp_secs == t {
             let twist = match (j.checked_sub(1).and_then(|i| h.get(i)), h.get(j + 1)) {
@@ -302,14 +312,67 @@ impl History {
             .translation
             .vector
             .lerp(&b.pose.translation.vector, alpha);
-        let rotation = a
-            .pose
-            .rotation
-            .try_slerp(&b.pose.rotation, alpha, 1e-12)
-            .unwrap_or_else(|| a.pose.rotation.nlerp(&b.pose.rotation, alpha));
+        let rotation = slerp(&a.pose.rotation, &b.pose.rotation, alpha);
         Some((
             Pose::from_parts(translation.into(), rotation),
             segment(a, b),
         ))
+    }
+}
+
+/// Spherical linear interpolation from `a` (`alpha = 0`) to `b` (`alpha = 1`) along the
+/// shorter arc, with one `acos` and one `sin_cos` (nalgebra's `try_slerp` takes an `acos`
+/// and three `sin`s; this is on the path of every query at a time); normalized linear
+/// interpolation where the two are too close for the angle to be resolved.
+pub(crate) fn slerp(
+    a: &nalgebra::UnitQuaternion<f64>,
+    b: &nalgebra::UnitQuaternion<f64>,
+    alpha: f64,
+) -> nalgebra::UnitQuaternion<f64> {
+    let (qa, mut qb) = (a.coords, b.coords);
+    let mut cos_half = qa.dot(&qb);
+    if cos_half < 0.0 {
+        qb = -qb;
+        cos_half = -cos_half;
+    }
+    if cos_half > 1.0 - 1e-12 {
+        return nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::from(
+            qa.lerp(&qb, alpha),
+        ));
+    }
+    let half = cos_half.acos();
+    let sin_half = (1.0 - cos_half * cos_half).sqrt();
+    let (sin_t, cos_t) = (alpha * half).sin_cos();
+    // sin((1 - α)θ) = sin θ cos αθ − cos θ sin αθ.
+    let wa = (sin_half * cos_t - cos_half * sin_t) / sin_half;
+    let wb = sin_t / sin_half;
+    nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::from(qa * wa + qb * wb))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    #[test]
+    fn slerp_matches_nalgebra_and_takes_the_shorter_arc() {
+        let a = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.0);
+        let b = UnitQuaternion::from_euler_angles(-0.1, 0.4, 2.5);
+        for alpha in [0.0, 0.1, 0.5, 0.77, 1.0] {
+            let ours = slerp(&a, &b, alpha);
+            let theirs = a.try_slerp(&b, alpha, 1e-12).unwrap_or(a);
+            assert!(ours.angle_to(&theirs) < 1e-12, "alpha {alpha}");
+        }
+        // Hand computation: halfway from 0 to 90° about z is 45° about z, and the same
+        // with b given as its negative quaternion (the same rotation).
+        let z = |angle: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), angle);
+        let half = slerp(&z(0.0), &z(std::f64::consts::FRAC_PI_2), 0.5);
+        assert!(half.angle_to(&z(std::f64::consts::FRAC_PI_4)) < 1e-12);
+        let negated = UnitQuaternion::new_unchecked(-z(std::f64::consts::FRAC_PI_2).into_inner());
+        let half = slerp(&z(0.0), &negated, 0.5);
+        assert!(half.angle_to(&z(std::f64::consts::FRAC_PI_4)) < 1e-12);
+        // Nearly equal rotations: no division by a vanishing sine.
+        let tiny = slerp(&z(0.0), &z(1e-13), 0.5);
+        assert!(tiny.angle_to(&z(5e-14)) < 1e-12);
     }
 }

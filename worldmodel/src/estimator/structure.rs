@@ -61,6 +61,82 @@ pub(crate) struct Structure {
     estimates_at: Vec<Vec<EstimateId>>,
     /// For each gseq step: the estimates that use it.
     users: HashMap<Step, Vec<EstimateId>>,
+    /// Query paths found since the last change (see [`PathCache`]).
+    paths: PathCache,
+}
+
+/// The fewest-hop query paths `from → to` found since the structure last changed: a query
+/// repeated at every control tick walks its path without searching it again. Cleared by
+/// every change of the structure ([`Structure::on_change`], [`Structure::derive_all`]);
+/// bounded (cleared when full); a clone starts empty.
+#[derive(Default)]
+struct PathCache(std::sync::Mutex<PathMap>);
+
+type PathMap = HashMap<
+    (FrameId, FrameId),
+    std::sync::Arc<[(Step, bool)]>,
+    std::hash::BuildHasherDefault<PairHasher>,
+>;
+
+/// A multiplicative hash of a frame pair (two `u32`s): the path cache sits on the query
+/// path, where SipHash's resistance to chosen keys buys nothing (the keys are frame ids).
+#[derive(Default)]
+struct PairHasher(u64);
+
+impl std::hash::Hasher for PairHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+
+    fn write_u32(&mut self, i: u32) {
+        self.write_u64(u64::from(i));
+    }
+
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
+
+impl PathCache {
+    const CAPACITY: usize = 4096;
+
+    fn get(&self, key: (FrameId, FrameId)) -> Option<std::sync::Arc<[(Step, bool)]>> {
+        self.0.lock().ok()?.get(&key).cloned()
+    }
+
+    fn put(&self, key: (FrameId, FrameId), path: std::sync::Arc<[(Step, bool)]>) {
+        if let Ok(mut map) = self.0.lock() {
+            if map.len() >= Self::CAPACITY {
+                map.clear();
+            }
+            map.insert(key, path);
+        }
+    }
+
+    fn clear(&mut self) {
+        if let Ok(map) = self.0.get_mut() {
+            map.clear();
+        }
+    }
+}
+
+impl Clone for PathCache {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for PathCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.0.lock().map_or(0, |m| m.len());
+        write!(f, "PathCache({n} paths)")
+    }
 }
 
 impl Structure {
@@ -73,6 +149,7 @@ impl Structure {
             covered_by: Vec::new(),
             estimates_at: Vec::new(),
             users: HashMap::new(),
+            paths: PathCache::default(),
         };
         s.derive_all(model);
         s
@@ -352,6 +429,7 @@ impl Structure {
     /// Drops every estimate and derives them all anew (canonical result of Algorithm 1).
     /// Ids continue from the last one given.
     pub(crate) fn derive_all(&mut self, model: &Model) {
+        self.paths.clear();
         self.estimates.clear();
         self.covered_by.clear();
         self.estimates_at.clear();
@@ -817,6 +895,7 @@ impl Structure {
 
     /// Reacts to one change of the common model (already applied to `model`).
     pub(crate) fn on_change(&mut self, model: &Model, change: &Change) {
+        self.paths.clear();
         match change {
             Change::FrameAdded(_) => {}
             Change::RelationAdded(rid) => {
@@ -894,6 +973,16 @@ impl Structure {
     /// 13-26 of Algorithm 1.
     pub(crate) fn compose(
         steps: &[(Step, bool)],
+        value: impl FnMut(Step) -> Result<(Pose, Twist)>,
+    ) -> Result<(Pose, Twist)> {
+        Self::compose_with(steps, true, value)
+    }
+
+    /// [`Structure::compose`]; without `with_twist` only the poses are composed (the twist
+    /// returned is zero and the steps' twists are ignored).
+    pub(crate) fn compose_with(
+        steps: &[(Step, bool)],
+        with_twist: bool,
         mut value: impl FnMut(Step) -> Result<(Pose, Twist)>,
     ) -> Result<(Pose, Twist)> {
         let mut pose = Pose::identity();
@@ -901,10 +990,14 @@ impl Structure {
         for &(step, forward) in steps {
             let (mut p, mut t) = value(step)?;
             if !forward {
-                t = t.inverse(&p);
+                if with_twist {
+                    t = t.inverse(&p);
+                }
                 p = p.inverse();
             }
-            twist = twist.compose(&pose, &t, &p);
+            if with_twist {
+                twist = twist.compose(&pose, &t, &p);
+            }
             pose *= p;
         }
         Ok((pose, twist))
@@ -918,17 +1011,39 @@ impl Structure {
         model: &Model,
         from: FrameId,
         to: FrameId,
+        value: impl FnMut(Step) -> Result<(Pose, Twist)>,
+    ) -> Result<(Pose, Twist)> {
+        self.query_with(model, from, to, true, value)
+    }
+
+    /// [`Structure::query`]; without `with_twist` only the pose is composed (zero twist).
+    pub(crate) fn query_with(
+        &self,
+        model: &Model,
+        from: FrameId,
+        to: FrameId,
+        with_twist: bool,
         mut value: impl FnMut(Step) -> Result<(Pose, Twist)>,
     ) -> Result<(Pose, Twist)> {
-        let Some(mut path) = self.query_path(model, from, to, &[]) else {
-            return Err(self.no_path_error(model, from, to));
+        let cached = self.paths.get((from, to));
+        let first: std::sync::Arc<[(Step, bool)]> = match cached {
+            Some(path) => path,
+            None => {
+                let Some(path) = self.query_path(model, from, to, &[]) else {
+                    return Err(self.no_path_error(model, from, to));
+                };
+                let path: std::sync::Arc<[(Step, bool)]> = path.into();
+                self.paths.put((from, to), std::sync::Arc::clone(&path));
+                path
+            }
         };
+        let mut path: std::borrow::Cow<'_, [(Step, bool)]> = std::borrow::Cow::Borrowed(&first);
         let length = path.len();
         let mut avoid = Vec::new();
         let mut first_error = None;
         loop {
             let mut failed = None;
-            let result = Self::compose(&path, |step| {
+            let result = Self::compose_with(&path, with_twist, |step| {
                 value(step).inspect_err(|_| failed = Some(step))
             });
             match result {
@@ -947,7 +1062,7 @@ impl Structure {
                     };
                     avoid.push(step);
                     match self.query_path(model, from, to, &avoid) {
-                        Some(p) if p.len() == length => path = p,
+                        Some(p) if p.len() == length => path = std::borrow::Cow::Owned(p),
                         _ => return Err(error),
                     }
                 }

@@ -99,8 +99,12 @@ struct Held {
 enum Rates {
     /// From two consistent snapshots (what queries and the extrapolation use).
     Consistent,
-    /// Composed from the steps' own twists (enough where only the pose is wanted).
+    /// Composed from the steps' own twists (the steps of an earlier snapshot, whose poses
+    /// alone are wanted, but which may be extrapolated).
     Composed,
+    /// None: a pose query (zero twists, except where an estimate is extrapolated: there its
+    /// twist is the consistent one).
+    PoseOnly,
 }
 
 /// A topology valid from `start_secs` until the next epoch's start.
@@ -346,18 +350,17 @@ impl TimeAwareEstimator {
         match step {
             Step::Fixed(rid) => Structure::fixed_value(model, rid),
             Step::Estimate(eid) => self.estimate_at(model, structure, eid, t, rates),
-            Step::Observation(oid) => {
-                self.history
-                    .value_at(oid, t)
-                    .ok_or_else(|| Error::QueryTimeOutOfRange {
-                        system: self.system().to_string(),
-                        t_secs: t,
-                        reason: format!(
-                            "sensor `{}` has no data then",
-                            Self::sensor_name(model, oid)
-                        ),
-                    })
-            }
+            Step::Observation(oid) => self
+                .history
+                .value_at(oid, t, rates != Rates::PoseOnly)
+                .ok_or_else(|| Error::QueryTimeOutOfRange {
+                    system: self.system().to_string(),
+                    t_secs: t,
+                    reason: format!(
+                        "sensor `{}` has no data then",
+                        Self::sensor_name(model, oid)
+                    ),
+                }),
         }
     }
 
@@ -381,15 +384,22 @@ impl TimeAwareEstimator {
         rates: Rates,
     ) -> Result<Held> {
         let t_c = self.consistent_time(model, &e.inputs, t)?;
-        let composed =
-            Structure::compose(&e.gseq, |s| self.step_at(model, structure, s, t_c, rates))?;
+        // A pose query wants no twist, unless this estimate is brought forward in time.
+        let rates = match rates {
+            Rates::PoseOnly if e.dynamic && t > t_c => Rates::Consistent,
+            rates => rates,
+        };
+        let composed = Structure::compose_with(&e.gseq, rates != Rates::PoseOnly, |s| {
+            self.step_at(model, structure, s, t_c, rates)
+        })?;
         let (pose, mut twist) = Structure::finish(model, e, composed)?;
-        let moving_steps = e
-            .gseq
-            .iter()
-            .filter(|(s, _)| !matches!(s, Step::Fixed(_)))
-            .count();
-        if rates == Rates::Consistent && e.dynamic && moving_steps > 1 {
+        let moving_steps = || {
+            e.gseq
+                .iter()
+                .filter(|(s, _)| !matches!(s, Step::Fixed(_)))
+                .count()
+        };
+        if rates == Rates::Consistent && e.dynamic && moving_steps() > 1 {
             let span_secs = e
                 .inputs
                 .iter()
@@ -585,6 +595,23 @@ impl Estimator for TimeAwareEstimator {
         self.structure.query(model, from, to, |s| {
             self.step_at(model, &self.structure, s, t, Rates::Consistent)
         })
+    }
+
+    fn pose(&self, model: &Model, from: FrameId, to: FrameId) -> Result<Pose> {
+        let t = self.history.newest_secs().unwrap_or(0.0);
+        let (pose, _) = self.structure.query_with(model, from, to, false, |s| {
+            self.step_at(model, &self.structure, s, t, Rates::PoseOnly)
+        })?;
+        Ok(pose)
+    }
+
+    fn pose_at(&self, model: &Model, from: FrameId, to: FrameId, t_secs: f64) -> Result<Pose> {
+        self.check_query_time(t_secs)?;
+        let (model, structure) = self.epoch_at(model, t_secs)?;
+        let (pose, _) = structure.query_with(model, from, to, false, |s| {
+            self.step_at(model, structure, s, t_secs, Rates::PoseOnly)
+        })?;
+        Ok(pose)
     }
 
     fn pose_and_twist_at(
