@@ -924,18 +924,22 @@ mod properties {
             }
         }
 
-        /// Known to fail (found after a few hundred cases): Algorithm 1 is greedy, and
-        /// an incremental reaction re-examines only the lseqs through what changed. Shorter
-        /// lseqs, shorter gseqs and (for ties) the lower relation ids do preempt existing
-        /// estimates (`structure.rs`), but a chain of preemptions can still leave a
-        /// different result. Minimal counterexample (observer view, no observation left):
-        /// add placements `youBot -> Start Position`, remove `vicon`, add `Baton -> Marker`,
-        /// `Baton -> Marker B`, `Marker -> Start Position`: freshly derived, the cycle
-        /// `youBot B -> Marker B` over [Start B -> youBot B, Origin -> Start B,
-        /// Origin -> Baton, Baton -> Marker B] (closed by the Fixed Position) exists, not
-        /// incrementally. `incremental_and_fresh_never_disagree` holds.
+        /// Algorithm 1 is greedy and an incremental reaction re-examines only the lseqs
+        /// through what changed; a chain of preemptions among equally good cycles used to
+        /// end differently from a fresh derivation (minimal counterexample, observer view,
+        /// no observation left: add placements `youBot -> Start Position`, remove `vicon`,
+        /// add `Baton -> Marker`, `Baton -> Marker B`, `Marker -> Start Position`; the
+        /// cycle `youBot B -> Marker B` over [Start B -> youBot B, Origin -> Start B,
+        /// Origin -> Baton, Baton -> Marker B] existed only freshly). A reaction that
+        /// preempts an estimate now ends with the full derivation (that case passes).
+        /// Still known to fail, another cause: the gseq search (`shortest_path_through`)
+        /// gives up when the fewest-hop walk with a non-estimate step repeats a frame, so
+        /// a fresh derivation of placements `Gripper A -> Baton`, `Gripper B -> Baton`,
+        /// `Gripper B -> Gripper A` (in that order) leaves `Gripper B -> Baton` without the
+        /// estimate the incremental one found before the third existed (last line of
+        /// `worldmodel.proptest-regressions`).
         #[test]
-        #[ignore = "ties among equally short cycles depend on the order of changes (see doc comment)"]
+        #[ignore = "fresh derivation misses cycles whose fewest-hop walk repeats a frame (see doc comment)"]
         fn incremental_equals_fresh(
             ops in proptest::collection::vec(op(), 1..20),
             truth in truth_strategy(),

@@ -63,6 +63,9 @@ pub(crate) struct Structure {
     users: HashMap<Step, Vec<EstimateId>>,
     /// Query paths found since the last change (see [`PathCache`]).
     paths: PathCache,
+    /// An incremental search preempted an estimate (a better cycle replaced it): the
+    /// reaction then ends with a full derivation (see [`Structure::on_change`]).
+    preempted: bool,
 }
 
 /// The fewest-hop query paths `from → to` found since the structure last changed: a query
@@ -150,6 +153,7 @@ impl Structure {
             estimates_at: Vec::new(),
             users: HashMap::new(),
             paths: PathCache::default(),
+            preempted: false,
         };
         s.derive_all(model);
         s
@@ -454,6 +458,8 @@ impl Structure {
         let _ = self.search(model, seeds, Some(&mut components), Vec::new());
         let all: Vec<RelationId> = model.relations().map(|(id, _)| id).collect();
         self.add_priors(model, all);
+        // The full derivation is the canonical result: nothing left to redo.
+        self.preempted = false;
     }
 
     /// Gives every Placement with a prior among `candidates` that is still without a
@@ -581,6 +587,7 @@ impl Structure {
                         {
                             continue;
                         }
+                        self.preempted = true;
                         let (frames, relations) =
                             self.drop_estimates(model, preempted.into_iter().collect());
                         seeds.extend(frames);
@@ -896,6 +903,20 @@ impl Structure {
     /// Reacts to one change of the common model (already applied to `model`).
     pub(crate) fn on_change(&mut self, model: &Model, change: &Change) {
         self.paths.clear();
+        self.preempted = false;
+        self.react(model, change);
+        // A preemption can start a chain whose end depends on the order the changes came
+        // in (Algorithm 1 is greedy): the canonical result is the full derivation's, which
+        // a fresh view of the same model gets too. Preemptions are rare (a shorter cycle
+        // appearing next to an estimate); the reactions of a grasp or a sensor coming and
+        // going stay incremental.
+        if self.preempted {
+            self.preempted = false;
+            self.derive_all(model);
+        }
+    }
+
+    fn react(&mut self, model: &Model, change: &Change) {
         match change {
             Change::FrameAdded(_) => {}
             Change::RelationAdded(rid) => {
