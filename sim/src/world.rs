@@ -465,6 +465,16 @@ impl World {
         Ok(self.robot(robot)?.arm.angles_rad)
     }
 
+    /// True wheel joint angles of `robot`'s base (front-left, front-right, rear-left,
+    /// rear-right; positive rolls the base forward, about its y axis), rad, integrated from
+    /// the motor speeds since the start.
+    ///
+    /// # Errors
+    /// [`Error::UnknownRobot`].
+    pub fn wheel_angles_rad(&self, robot: usize) -> Result<[f64; 4]> {
+        Ok(self.robot(robot)?.drive.wheel_angles_rad)
+    }
+
     /// True gripper opening, m.
     ///
     /// # Errors

@@ -30,6 +30,8 @@ const BODY: [u8; 4] = [175, 175, 180, 255];
 const WHEEL: [u8; 4] = [45, 45, 50, 255];
 const ARM: [u8; 4] = [245, 150, 30, 255];
 const FINGER: [u8; 4] = [70, 70, 75, 255];
+/// The spokes drawn across each wheel (the cylinder alone would not show it turn).
+const SPOKE: [u8; 4] = [205, 205, 210, 255];
 const BATON: [u8; 4] = [235, 205, 40, 255];
 const MARKER: [u8; 4] = [250, 250, 250, 255];
 /// Each view's ghost colour (alpha: translucent).
@@ -69,6 +71,10 @@ pub struct Drawing {
     half_base_m: [f64; 3],
     base_lift_m: f64,
     wheels: Vec<(Pose, f64, f64)>,
+    /// Wheel centres in the base frame (front-left, front-right, rear-left, rear-right) and
+    /// the wheel radius, m.
+    wheel_centres_m: Vec<Vector3<f64>>,
+    wheel_radius_m: f64,
     finger_half_m: [f64; 3],
     baton_radius_m: f64,
     baton_length_m: f64,
@@ -106,15 +112,25 @@ impl Drawing {
             &Vector3::x_axis(),
             std::f64::consts::FRAC_PI_2,
         );
-        let wheels = [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)]
+        let wheel_centres_m: Vec<Vector3<f64>> =
+            [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)]
+                .iter()
+                .map(|(sx, sy)| {
+                    Vector3::new(
+                        sx * w.half_wheelbase_m,
+                        sy * (w.half_track_m + 0.5 * w.radius_m),
+                        w.radius_m,
+                    )
+                })
+                .collect();
+        let wheels = wheel_centres_m
             .iter()
-            .map(|(sx, sy)| {
-                let centre = nalgebra::Translation3::new(
-                    sx * w.half_wheelbase_m,
-                    sy * (w.half_track_m + 0.5 * w.radius_m),
+            .map(|c| {
+                (
+                    Pose::from_parts(nalgebra::Translation3::from(*c), axle),
                     w.radius_m,
-                );
-                (Pose::from_parts(centre, axle), w.radius_m, 0.6 * w.radius_m)
+                    0.6 * w.radius_m,
+                )
             })
             .collect();
         Self {
@@ -125,6 +141,8 @@ impl Drawing {
             half_base_m: [b.length_m / 2.0, b.width_m / 2.0, b.height_m / 2.0],
             base_lift_m: b.clearance_m + b.height_m / 2.0,
             wheels,
+            wheel_centres_m,
+            wheel_radius_m: w.radius_m,
             finger_half_m: y.gripper.finger_half_extents_m,
             baton_radius_m: sim_config.baton.diameter_m / 2.0,
             baton_length_m: sim_config.baton.length_m,
@@ -302,7 +320,7 @@ pub fn odometry_drift_m(sim: &sim::World, app: &HandoverConfig, start: &str) -> 
 
 /// Logs the frames of `robot` under `prefix` as `pose_of` (a pose in Origin, or `None`)
 /// places them, nested along the chain; capsules for links whose ends are known, fingers
-/// when `fingers` gives their poses.
+/// when `gripper_from_fingers` gives their poses in the gripper frame.
 fn robot_frames(
     recorder: &mut Recorder,
     drawing: &mut Drawing,
@@ -310,7 +328,7 @@ fn robot_frames(
     prefix: &str,
     pose_of: &dyn Fn(&str) -> Option<Pose>,
     colour: [u8; 4],
-    fingers: Option<[Pose; 2]>,
+    gripper_from_fingers: Option<[Pose; 2]>,
 ) {
     let Some(r) = drawing.robots.get(robot) else {
         return;
@@ -373,13 +391,45 @@ fn robot_frames(
         }
         recorder.set_static(false);
     }
-    if let (Some((path, origin_from_gripper)), Some(fingers)) = (gripper, fingers) {
+    if let (Some((path, _)), Some(fingers)) = (gripper, gripper_from_fingers) {
         let boxes: Vec<(Pose, [f64; 3])> = fingers
             .iter()
-            .map(|f| (origin_from_gripper.inverse() * f, drawing.finger_half_m))
+            .map(|f| (*f, drawing.finger_half_m))
             .collect();
-        recorder.log_boxes(&format!("{path}/fingers"), &boxes, FINGER);
+        let finger_colour = if colour == ARM { FINGER } else { colour };
+        recorder.log_boxes(&format!("{path}/fingers"), &boxes, finger_colour);
     }
+}
+
+/// Two crossed spokes across each wheel of `robot`'s true base, turned by the simulated
+/// wheel joint angles about the axle (the base's y axis), so the wheels visibly roll.
+fn wheel_spokes(recorder: &mut Recorder, drawing: &Drawing, robot: usize, sim: &sim::World) {
+    let Some(r) = drawing.robots.get(robot) else {
+        return;
+    };
+    let Ok(angles) = sim.wheel_angles_rad(r.sim_index) else {
+        return;
+    };
+    let radius = drawing.wheel_radius_m;
+    // Slightly wider than the wheel (0.6 r) so they show on both faces.
+    let (long, across, thin) = (0.9 * radius, 0.33 * radius, 0.12 * radius);
+    let spokes: Vec<(Pose, [f64; 3])> = drawing
+        .wheel_centres_m
+        .iter()
+        .zip(angles)
+        .flat_map(|(centre, angle)| {
+            let pose = Pose::from_parts(
+                nalgebra::Translation3::from(*centre),
+                nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), angle),
+            );
+            [(pose, [long, across, thin]), (pose, [thin, across, long])]
+        })
+        .collect();
+    recorder.log_boxes(
+        &format!("world/truth/{}/wheels/spokes", entity(&r.base)),
+        &spokes,
+        SPOKE,
+    );
 }
 
 /// One recorded frame at time `t`: ground truth and every view's estimates of the robots,
@@ -398,8 +448,18 @@ pub fn frame(
     }
     recorder.set_time_secs(t);
     let truth = |name: &str| sim.truth_pose(name);
+    // The fingers at their simulated poses in the gripper: the truth draws them so, and each
+    // view's ghost carries them at the same opening (no view estimates the opening).
+    let gripper_from_fingers: Vec<Option<[Pose; 2]>> = drawing
+        .robots
+        .iter()
+        .map(|r| {
+            let gripper_from_origin = sim.truth_pose(&r.gripper)?.inverse();
+            let fingers = sim.truth_finger_poses(r.sim_index).ok()?;
+            Some(fingers.map(|f| gripper_from_origin * f))
+        })
+        .collect();
     for robot in 0..drawing.robots.len() {
-        let fingers = sim.truth_finger_poses(drawing.robots[robot].sim_index).ok();
         robot_frames(
             recorder,
             drawing,
@@ -407,8 +467,9 @@ pub fn frame(
             "world/truth",
             &truth,
             ARM,
-            fingers,
+            gripper_from_fingers.get(robot).copied().flatten(),
         );
+        wheel_spokes(recorder, drawing, robot, sim);
         let start = drawing.robots[robot].start.clone();
         if let Some(p) = sim.truth_pose(&start) {
             recorder.log_axes(&format!("world/truth/{}", entity(&start)), &p, AXES_M);
@@ -433,7 +494,7 @@ pub fn frame(
                 &prefix,
                 &estimate,
                 view_colour(i),
-                None,
+                gripper_from_fingers.get(robot).copied().flatten(),
             );
             let start = drawing.robots[robot].start.clone();
             if let Some(p) = estimate(&start) {
