@@ -291,12 +291,10 @@ fn angular_interval(
         lo = lo.min(d);
         hi = hi.max(d);
     }
-    (hi - lo < std::f64::consts::PI).then(|| {
-        (
-            centre_rad + lo - INTERVAL_MARGIN_RAD,
-            centre_rad + hi + INTERVAL_MARGIN_RAD,
-        )
-    })
+    (hi - lo < std::f64::consts::PI).then_some((
+        centre_rad + lo - INTERVAL_MARGIN_RAD,
+        centre_rad + hi + INTERVAL_MARGIN_RAD,
+    ))
 }
 
 /// Finds the pole (baton) in a scan near where the application expects it (paper §6.1).
