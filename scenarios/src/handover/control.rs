@@ -1164,7 +1164,9 @@ mod tests {
 
     #[test]
     fn wrap_keeps_angles_in_minus_pi_to_pi() {
-        assert!((wrap(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
+        assert!(
+            (wrap(3.0 * std::f64::consts::PI - 0.1) - (std::f64::consts::PI - 0.1)).abs() < 1e-12
+        );
         assert!((wrap(-0.5) + 0.5).abs() < 1e-12);
     }
 }

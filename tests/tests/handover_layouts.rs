@@ -1,0 +1,281 @@
+//! The handover over many layouts (issue 9): a seeded generator places both robots and the
+//! baton in an 8 × 8 m free area — robots 2–6 m apart with any headings, the baton at least
+//! 0.6 m from either robot's footprint, the model's prior of the baton up to 0.4 m off — and
+//! moves and turns the whole layout rigidly; each layout is written as a variant of the
+//! shipped scenario file and run. Nothing in the application knows the layout.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Rotation2, Vector2};
+use scenarios::{HandoverOptions, Recorder, RunMetrics, run_handover};
+
+fn shipped() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/handover.toml")
+}
+
+/// SplitMix64: a small seeded generator, enough for layouts.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `[lo, hi)`.
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// One layout, in Origin: each robot's start `(x, y, yaw)`, the baton, and the model's prior
+/// of the baton.
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    robots: [(Vector2<f64>, f64); 2],
+    baton: Vector2<f64>,
+    prior: Vector2<f64>,
+}
+
+/// The youBot base's half length and half width (the shipped `[sim.youbot.base]`), m.
+const HALF_BASE_M: (f64, f64) = (0.29, 0.19);
+
+/// Distance from `p` to the footprint of a base at `(centre, yaw)`, m.
+fn distance_to_footprint(p: Vector2<f64>, (centre, yaw): (Vector2<f64>, f64)) -> f64 {
+    let local = Rotation2::new(-yaw) * (p - centre);
+    let dx = (local.x.abs() - HALF_BASE_M.0).max(0.0);
+    let dy = (local.y.abs() - HALF_BASE_M.1).max(0.0);
+    dx.hypot(dy)
+}
+
+/// The layout of `seed`: drawn in a local 8 × 8 m square (bases kept 0.4 m inside it), then
+/// moved by up to 3 m and turned by any angle about Origin.
+fn layout(seed: u64) -> Layout {
+    let mut rng = Rng(seed);
+    let inside = |p: Vector2<f64>| (0.4..=7.6).contains(&p.x) && (0.4..=7.6).contains(&p.y);
+    loop {
+        let a = Vector2::new(rng.uniform(0.4, 7.6), rng.uniform(0.4, 7.6));
+        let distance = rng.uniform(2.0, 6.0);
+        let direction = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI);
+        let b = a + Rotation2::new(direction) * Vector2::new(distance, 0.0);
+        let yaws = [
+            rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
+            rng.uniform(-std::f64::consts::PI, std::f64::consts::PI),
+        ];
+        let baton = Vector2::new(rng.uniform(0.0, 8.0), rng.uniform(0.0, 8.0));
+        let off_angle = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI);
+        let off = 0.4 * rng.uniform(0.0, 1.0).sqrt();
+        let prior = baton + Rotation2::new(off_angle) * Vector2::new(off, 0.0);
+        let robots = [(a, yaws[0]), (b, yaws[1])];
+        if !inside(b)
+            || robots
+                .iter()
+                .any(|r| distance_to_footprint(baton, *r) < 0.6)
+        {
+            continue;
+        }
+        // The whole layout moved and turned rigidly.
+        let turn = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI);
+        let shift = Vector2::new(rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0))
+            - Rotation2::new(turn) * Vector2::new(4.0, 4.0);
+        let place = |p: Vector2<f64>| Rotation2::new(turn) * p + shift;
+        return Layout {
+            robots: robots.map(|(p, yaw)| (place(p), yaw + turn)),
+            baton: place(baton),
+            prior: place(prior),
+        };
+    }
+}
+
+fn set(table: &mut toml::Table, path: &[&str], value: toml::Value) {
+    let (last, parents) = path.split_last().unwrap();
+    let mut t = table;
+    for key in parents {
+        t = t.get_mut(*key).unwrap().as_table_mut().unwrap();
+    }
+    t.insert((*last).to_string(), value);
+}
+
+fn floats(values: &[f64]) -> toml::Value {
+    toml::Value::Array(values.iter().map(|v| toml::Value::Float(*v)).collect())
+}
+
+fn pose_value(key_xyz: &str, key_rpy: &str, p: Vector2<f64>, yaw: f64) -> toml::Value {
+    let mut t = toml::Table::new();
+    t.insert(key_xyz.into(), floats(&[p.x, p.y, 0.0]));
+    t.insert(key_rpy.into(), floats(&[0.0, 0.0, yaw]));
+    toml::Value::Table(t)
+}
+
+/// The shipped scenario with `layout` (and a duration long enough for any layout).
+fn variant(shipped: &str, layout: &Layout) -> String {
+    let mut doc: toml::Table = toml::from_str(shipped).unwrap();
+    let mut baton = toml::Table::new();
+    baton.insert("xyz".into(), floats(&[layout.baton.x, layout.baton.y, 0.0]));
+    set(
+        &mut doc,
+        &["sim", "baton", "pose_in_origin"],
+        toml::Value::Table(baton),
+    );
+    let mut starts = Vec::new();
+    let robots = doc["sim"]["robots"].as_array().unwrap().clone();
+    let mut new_robots = Vec::new();
+    for (robot, (p, yaw)) in robots.into_iter().zip(layout.robots) {
+        let mut robot = robot.as_table().unwrap().clone();
+        starts.push(robot["frames"]["start"].as_str().unwrap().to_string());
+        robot.insert("start_in_origin".into(), pose_value("xyz", "rpy", p, yaw));
+        new_robots.push(toml::Value::Table(robot));
+    }
+    set(&mut doc, &["sim", "robots"], toml::Value::Array(new_robots));
+    let model = doc.get_mut("model").unwrap().as_table_mut().unwrap();
+    for relation in model.get_mut("relations").unwrap().as_array_mut().unwrap() {
+        let relation = relation.as_table_mut().unwrap();
+        let to = relation["to"].as_str().unwrap().to_string();
+        if relation["kind"].as_str() != Some("placement")
+            || relation["from"].as_str() != Some("Origin")
+        {
+            continue;
+        }
+        if to == "Baton" {
+            let mut prior = toml::Table::new();
+            prior.insert(
+                "translation".into(),
+                floats(&[layout.prior.x, layout.prior.y, 0.0]),
+            );
+            relation.insert("prior".into(), toml::Value::Table(prior));
+        } else if let Some(i) = starts.iter().position(|s| *s == to) {
+            let (p, yaw) = layout.robots[i];
+            relation.insert("prior".into(), pose_value("translation", "rpy", p, yaw));
+        }
+    }
+    set(
+        &mut doc,
+        &["application", "duration_secs"],
+        toml::Value::Float(150.0),
+    );
+    toml::to_string(&doc).unwrap()
+}
+
+fn run_layout(dir: &Path, seed: u64) -> RunMetrics {
+    let shipped = std::fs::read_to_string(shipped()).unwrap();
+    let path = dir.join(format!("handover_layout_{seed}.toml"));
+    std::fs::write(&path, variant(&shipped, &layout(seed))).unwrap();
+    let options = HandoverOptions {
+        scenario: path,
+        seed: Some(seed),
+        duration_secs: None,
+    };
+    run_handover(&options, &mut Recorder::disabled()).unwrap()
+}
+
+/// Runs the layouts of `seeds` on two threads; returns the successes and a report line per
+/// failure.
+fn sweep(seeds: std::ops::Range<u64>) -> (usize, Vec<String>) {
+    let dir = std::env::temp_dir().join(format!("handover_layouts_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let seeds: Vec<u64> = seeds.collect();
+    let results: Vec<RunMetrics> = std::thread::scope(|s| {
+        let halves: Vec<_> = seeds
+            .chunks(seeds.len().div_ceil(2).max(1))
+            .map(|chunk| {
+                let dir = &dir;
+                s.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|&seed| run_layout(dir, seed))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        halves.into_iter().flat_map(|h| h.join().unwrap()).collect()
+    });
+    let failures = results
+        .iter()
+        .filter(|m| !m.success)
+        .map(|m| {
+            format!(
+                "seed {} ({:?}): {:?}",
+                m.seed,
+                layout(m.seed),
+                m.failure_reason
+            )
+        })
+        .collect();
+    (results.iter().filter(|m| m.success).count(), failures)
+}
+
+#[test]
+fn layouts_are_in_the_family() {
+    for seed in 0..200 {
+        let l = layout(seed);
+        let d = (l.robots[0].0 - l.robots[1].0).norm();
+        assert!((2.0..=6.0).contains(&d), "seed {seed}: robots {d} m apart");
+        for r in l.robots {
+            assert!(distance_to_footprint(l.baton, r) >= 0.6, "seed {seed}");
+        }
+        assert!((l.prior - l.baton).norm() <= 0.4, "seed {seed}");
+    }
+    // A footprint by hand: a point 1 m ahead of a base turned 90° lies 0.81 m beyond its
+    // front (half length 0.29 along y).
+    let d = distance_to_footprint(
+        Vector2::new(0.0, 1.1),
+        (Vector2::new(0.0, 0.0), std::f64::consts::FRAC_PI_2),
+    );
+    assert!((d - 0.81).abs() < 1e-12, "{d}");
+}
+
+#[test]
+fn the_variant_moves_the_baton_its_prior_and_both_robots() {
+    let shipped = std::fs::read_to_string(shipped()).unwrap();
+    let l = layout(3);
+    let text = variant(&shipped, &l);
+    let sim = sim::SimConfig::from_toml_str(&text, "variant.toml").unwrap();
+    let t = &sim.baton.pose_in_origin;
+    assert!((t.xyz[0] - l.baton.x).abs() < 1e-12 && (t.xyz[1] - l.baton.y).abs() < 1e-12);
+    let model = worldmodel::parse_model(&text, "variant.toml").unwrap();
+    let baton = model.frame("Baton").unwrap();
+    let origin = model.frame("Origin").unwrap();
+    let id = model.relation_between(origin, baton).unwrap();
+    let worldmodel::RelationKind::Placement {
+        prior: Some(prior), ..
+    } = &model.relation(id).unwrap().kind
+    else {
+        panic!("no prior")
+    };
+    assert!((prior.translation.vector.xy() - l.prior).norm() < 1e-12);
+    assert_eq!(sim.robots.len(), 2);
+}
+
+/// A few layouts, cheap enough for the debug CI.
+#[test]
+fn three_layouts_succeed() {
+    let (successes, failures) = sweep(0..3);
+    assert_eq!(successes, 3, "{failures:#?}");
+}
+
+/// The sweep of issue 9: at least 95 % of 20 layouts.
+#[test]
+#[ignore = "release-only: 20 layouts take minutes in a debug build; run with cargo test --release -p integration-tests --test handover_layouts -- --ignored"]
+fn twenty_layouts_succeed_at_least_95_percent() {
+    let (successes, failures) = sweep(100..120);
+    assert!(successes >= 19, "{successes} of 20: {failures:#?}");
+}
+
+/// Not a check: writes the layouts `0..HANDOVER_LAYOUTS` (default 40) as scenario files into
+/// `HANDOVER_LAYOUT_DIR`, to run them with the release CLI (`scenarios handover --scenario`).
+#[test]
+#[ignore = "a tool, not a check: writes layout files for the release CLI"]
+fn write_layouts() {
+    let dir = PathBuf::from(std::env::var("HANDOVER_LAYOUT_DIR").expect("HANDOVER_LAYOUT_DIR"));
+    let count: u64 = std::env::var("HANDOVER_LAYOUTS").map_or(40, |n| n.parse().unwrap());
+    std::fs::create_dir_all(&dir).unwrap();
+    let shipped = std::fs::read_to_string(shipped()).unwrap();
+    for seed in 0..count {
+        let path = dir.join(format!("handover_layout_{seed}.toml"));
+        std::fs::write(&path, variant(&shipped, &layout(seed))).unwrap();
+    }
+}
