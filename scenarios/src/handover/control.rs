@@ -206,7 +206,8 @@ pub struct Robot {
     grasp_in_base: Option<Vector3<f64>>,
     /// The smoothed handover point this robot holds the baton at (giver), in Origin.
     hold_point: Option<Vector3<f64>>,
-    /// The receiver's last aim from its laser (base frame) and when it was taken.
+    /// The receiver's last aim from its laser (in Origin on the time-aware estimator, else
+    /// in the base frame) and when it was taken.
     last_aim: Option<(Vector3<f64>, f64)>,
     /// Finger positions at the last control step (the gripper encoder, per the view), m.
     last_fingers_m: Option<[f64; 2]>,
@@ -871,30 +872,41 @@ pub fn tick(
                 return Ok(changes);
             };
             let h_in_r = robots[r].in_base(&base_r, &h_r);
-            // The laser sample is up to a scan period old and the cycle estimator takes it as
-            // it is: move it by the receiver's own commanded motion since it was taken (the
-            // baton is still in Origin while both grippers hold the handover point). The
-            // time-aware estimator already answers at the present time: nothing to move.
-            let age = if world
+            // The receiver's laser sees the baton up to a scan period ago; the baton stands
+            // about still in Origin while both grippers hold the handover point between the
+            // mounts. The time-aware view answers where it was in Origin at the detection's
+            // time, brought into the base frame as the base is now; the cycle estimator
+            // composes the latest samples whatever their time: move its answer by the
+            // receiver's own commanded motion since the detection.
+            let time_aware = world
                 .view(&receiver_system)
-                .is_ok_and(|v| v.estimator_kind() == worldmodel::EstimatorKind::TimeAware)
-            {
-                0.0
+                .is_ok_and(|v| v.estimator_kind() == worldmodel::EstimatorKind::TimeAware);
+            let baton_in_r = if time_aware {
+                robots[r].last_detection_secs.and_then(|s| {
+                    let p = world
+                        .pose_at(&receiver_system, &app.origin, &app.baton, s)
+                        .ok()?;
+                    Some(robots[r].in_base(&base_r, &p.translation.vector))
+                })
             } else {
-                robots[r].last_detection_secs.map_or(0.0, |s| t - s)
-            };
-            let own_motion = Vector3::new(app.cruise_speed_mps * age, 0.0, 0.0);
-            let baton_in_r = world
-                .pose(&receiver_system, &robots[r].spec.base, &app.baton)
-                .ok()
-                .filter(|_| fresh)
-                .map(|p| p.translation.vector - own_motion)
-                .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
-            // Without a fresh detection, or once closing, keep the last aim, moved by the
-            // receiver's own motion since (the baton stays put in Origin).
+                let age = robots[r].last_detection_secs.map_or(0.0, |s| t - s);
+                let own_motion = Vector3::new(app.cruise_speed_mps * age, 0.0, 0.0);
+                world
+                    .pose(&receiver_system, &robots[r].spec.base, &app.baton)
+                    .ok()
+                    .map(|p| p.translation.vector - own_motion)
+            }
+            .filter(|_| fresh)
+            .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
+            // Without a fresh detection, or once closing, keep the last aim: in Origin (the
+            // baton stays put there), brought into the base frame as it is now.
             let closing = !matches!(m.phase, Phase::Engage | Phase::ReceiverInsert);
             let kept = robots[r].last_aim.map(|(p, since_secs)| {
-                p - Vector3::new(app.cruise_speed_mps * (t - since_secs), 0.0, 0.0)
+                if time_aware {
+                    robots[r].in_base(&base_r, &p)
+                } else {
+                    p - Vector3::new(app.cruise_speed_mps * (t - since_secs), 0.0, 0.0)
+                }
             });
             let mut aim = match (closing, baton_in_r, kept) {
                 (true, _, Some(k)) | (false, None, Some(k)) => k,
@@ -902,7 +914,12 @@ pub fn tick(
                 (_, None, None) => h_in_r,
             };
             if !closing && baton_in_r.is_some() {
-                robots[r].last_aim = Some((aim, t));
+                let stored = if time_aware {
+                    (base_r * nalgebra::Point3::from(aim)).coords
+                } else {
+                    aim
+                };
+                robots[r].last_aim = Some((stored, t));
             }
             aim.z = carry_z_in_base - app.grasp_height_m + app.receiver_grasp_height_m;
             let target_r = match (m.phase, robots[r].grasp_in_base) {
