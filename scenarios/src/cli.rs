@@ -36,6 +36,10 @@ pub enum Command {
     Handover(HandoverArgs),
     /// A youBot's start position found from distances to radio senders (paper §6.2).
     Multilateration(crate::MultilaterationArgs),
+    /// Runs one view's estimator over a recorded sensor log (paper §7, offline processing).
+    Replay(crate::ReplayArgs),
+    /// Estimates constant model parameters from a sensor log by nonlinear least squares.
+    Calibrate(crate::CalibrateArgs),
 }
 
 /// Options of `scenarios handover`.
@@ -62,6 +66,11 @@ pub struct HandoverArgs {
     /// Write the metrics as JSON to this file.
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
+
+    /// Write a sensor log (CSV, see the README) of the run to this file (with --runs N > 1:
+    /// one file per run, PATH with `-run<i>` before the extension).
+    #[arg(long, value_name = "PATH.csv")]
+    pub record_log: Option<PathBuf>,
 
     /// Where the recording goes.
     #[command(flatten)]

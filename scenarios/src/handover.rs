@@ -22,6 +22,7 @@ use worldmodel::{Error as ModelError, Measurement, Sample, World};
 pub use config::{HandoverConfig, RobotSpec};
 use control::{Phase, Robot};
 
+use crate::offline::{LogWriter, snapshot};
 use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics};
 
 /// Frames whose estimates are compared with ground truth, per view.
@@ -71,12 +72,23 @@ pub fn run_handover(
     options: &HandoverOptions,
     recorder: &mut Recorder,
 ) -> anyhow::Result<RunMetrics> {
+    run_handover_logged(options, recorder, None)
+}
+
+/// [`run_handover`], writing a sensor log of the run to `log` when given (`--record-log`).
+pub fn run_handover_logged(
+    options: &HandoverOptions,
+    recorder: &mut Recorder,
+    log: Option<&std::path::Path>,
+) -> anyhow::Result<RunMetrics> {
     let wall = Instant::now();
     let mut run = HandoverRun::new(options, recorder)?;
+    run.log = LogWriter::maybe_create(log)?;
     while !run.is_done() {
         run.step(recorder)?;
     }
     recorder.flush();
+    run.log.finish()?;
     Ok(run.metrics(wall.elapsed().as_secs_f64()))
 }
 
@@ -101,6 +113,8 @@ pub struct HandoverRun {
     drawing: record::Drawing,
     step: u64,
     seed: u64,
+    /// The sensor log being written (`--record-log`; disabled by default).
+    log: LogWriter,
 }
 
 impl std::fmt::Debug for HandoverRun {
@@ -168,6 +182,7 @@ impl HandoverRun {
             step: 0,
             seed: sim_config.seed,
             app,
+            log: LogWriter::disabled(),
         })
     }
 
@@ -189,6 +204,8 @@ impl HandoverRun {
         self.step += 1;
         let t = self.sim.time_secs();
         for delivery in out.samples {
+            self.log
+                .sample(t, &delivery.receiver, &delivery.sample, false)?;
             match self.world.push_sample(&delivery.receiver, delivery.sample) {
                 Ok(()) => {}
                 // Vicon over WiFi arrives out of order at times: the cycle estimator keeps
@@ -233,6 +250,7 @@ impl HandoverRun {
             .and_then(|e| sim::detect_pole(scan, &e, app.baton_diameter_m, &self.pole_detection));
         if let Some(centre) = detection {
             let sample = Sample::new(scan.stamp_secs, &scan.sensor, Measurement::Position(centre));
+            self.log.sample(t, &scan.receiver, &sample, false)?;
             match world.push_sample(&scan.receiver, sample) {
                 Ok(()) => r.last_detection_secs = Some(scan.stamp_secs),
                 Err(ModelError::StaleSample { .. }) => {}
@@ -249,6 +267,7 @@ impl HandoverRun {
     pub fn control_tick(&mut self, recorder: &mut Recorder) -> anyhow::Result<()> {
         let t = self.sim.time_secs();
         let before = std::mem::discriminant(&self.phase);
+        let relations_before = self.log.is_enabled().then(|| snapshot(self.world.model()));
         let changes = control::tick(
             &self.app,
             &mut self.world,
@@ -261,6 +280,10 @@ impl HandoverRun {
         )?;
         for change in &changes {
             record::topology(recorder, &self.world, t, change);
+        }
+        if let Some(before) = relations_before {
+            self.log
+                .changes(t, &before, &snapshot(self.world.model()))?;
         }
         if std::mem::discriminant(&self.phase) != before
             && std::env::var_os("HANDOVER_TRACE").is_some()
@@ -283,6 +306,7 @@ impl HandoverRun {
             let Some(truth) = record::truth_of_estimate(sim, app, frame) else {
                 continue;
             };
+            self.log.truth(t, &app.origin, frame, &truth)?;
             for view in world.views() {
                 if let Ok(estimate) = view.pose(world.model(), origin, f) {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();

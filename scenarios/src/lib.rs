@@ -6,6 +6,7 @@ mod handover;
 mod kinematics;
 mod metrics;
 mod multilateration;
+mod offline;
 mod recording;
 mod runner;
 pub mod vicon_study;
@@ -14,7 +15,7 @@ pub use cli::{
     Cli, Command, DEFAULT_HANDOVER_SCENARIO, HandoverArgs, HandoverOptions, RecordingArgs,
     save_path_for_run, scenario_name,
 };
-pub use handover::{HandoverConfig, HandoverRun, RobotSpec, run_handover};
+pub use handover::{HandoverConfig, HandoverRun, RobotSpec, run_handover, run_handover_logged};
 pub use kinematics::ArmChain;
 pub use metrics::{
     ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame,
@@ -25,7 +26,13 @@ pub use multilateration::{
     MultiRunMultilaterationMetrics, MultilaterationArgs, MultilaterationConfig,
     MultilaterationMetrics, MultilaterationOptions, MultilaterationRecording, NEES_CONFIDENCE,
     NEES_DOF, NEES_SKIP_SECS, NeesStats, average_nees_bounds, covariance_ellipse, median,
-    run_multilateration, run_multilateration_command,
+    run_multilateration, run_multilateration_command, run_multilateration_logged,
+};
+pub use offline::{
+    CalibrateArgs, CalibrationReport, LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors,
+    LogRecord, LogWriter, ReplayArgs, ReplayCheckpoint, ReplayMetrics, ReplaySettings, SensorLog,
+    calibrate_log, calibration_data, replay, run_calibrate_command, run_replay_command,
+    write_calibrated_model,
 };
 pub use recording::{APPLICATION_ID, Layout, Recorder, SIM_TIMELINE, entity_path, recording_id};
 #[cfg(feature = "rerun")]

@@ -5,7 +5,12 @@
 //!                    [--json PATH] [--save PATH.rrd] [--spawn]
 //! scenarios multilateration [--scenario PATH.toml] [--seed N] [--runs N] [--duration SECS]
 //!                           [--json PATH] [--save PATH.rrd] [--spawn]
+//! scenarios replay --scenario MODEL.toml --log LOG.csv [--system NAME]
+//!                  [--estimator cycle|time-aware|ukf] [--out ESTIMATES.csv] [--json PATH]
+//! scenarios calibrate --scenario MODEL.toml --log LOG.csv --param NAME [--param NAME ...]
+//!                     [--json PATH] [--write-model PATH.toml]
 //! ```
+//! (handover and multilateration also take `--record-log PATH.csv`.)
 //!
 //! Exit status: 0 when every run succeeded, 1 when a run failed (for the handover: the baton
 //! did not end in B's gripper, or touched the floor; for the multilateration: the start-position
@@ -18,7 +23,8 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use clap::Parser as _;
 use scenarios::{
-    Cli, Command, HandoverArgs, MultiRunMetrics, RunMetrics, run_handover, run_seeds, scenario_name,
+    Cli, Command, HandoverArgs, MultiRunMetrics, RunMetrics, run_handover_logged, run_seeds,
+    scenario_name,
 };
 
 /// Exit status of a run that completed but did not succeed.
@@ -31,6 +37,8 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Handover(args) => handover(args),
         Command::Multilateration(args) => scenarios::run_multilateration_command(args),
+        Command::Replay(args) => scenarios::run_replay_command(args),
+        Command::Calibrate(args) => scenarios::run_calibrate_command(args),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,
@@ -65,7 +73,11 @@ fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
         let mut recorder = args
             .recording
             .recorder(&name, Some(seed), run_index, args.runs)?;
-        let metrics = run_handover(&args.options(Some(seed)), &mut recorder)
+        let log = args
+            .record_log
+            .as_deref()
+            .map(|p| scenarios::save_path_for_run(p, run_index, args.runs));
+        let metrics = run_handover_logged(&args.options(Some(seed)), &mut recorder, log.as_deref())
             .with_context(|| format!("the handover of {} failed to run", scenario.display()))?;
         recorder.finish().context("cannot finish the recording")?;
         Ok(metrics)

@@ -283,6 +283,17 @@ pub fn run_multilateration(
     options: &MultilaterationOptions,
     recording: &mut MultilaterationRecording,
 ) -> anyhow::Result<MultilaterationMetrics> {
+    run_multilateration_logged(options, recording, None)
+}
+
+/// [`run_multilateration`], writing a sensor log of the run to `log` when given
+/// (`--record-log`).
+pub fn run_multilateration_logged(
+    options: &MultilaterationOptions,
+    recording: &mut MultilaterationRecording,
+    log: Option<&std::path::Path>,
+) -> anyhow::Result<MultilaterationMetrics> {
+    let mut log = crate::offline::LogWriter::maybe_create(log)?;
     let wall = Instant::now();
     let file = options.scenario.display().to_string();
     let Scenario {
@@ -392,6 +403,9 @@ pub fn run_multilateration(
         // All samples a system receives in one physics step go to its view together (the
         // UKF updates once per time stamp with all of them).
         for (receiver, samples) in batches {
+            for sample in &samples {
+                log.sample(t, &receiver, sample, true)?;
+            }
             let started = Instant::now();
             let result = push_batch(&mut world, &receiver, samples);
             step_secs += started.elapsed().as_secs_f64();
@@ -407,6 +421,12 @@ pub fn run_multilateration(
         sim.set_base_twist(robot, vx, vy, wz)?;
 
         let truth_base = sim.truth_pose(&app.base);
+        if let Some(p) = &truth_base {
+            log.truth(t, &app.origin, &app.base, p)?;
+        }
+        if let Some(p) = &true_odom {
+            log.truth(t, &app.origin, &app.start, p)?;
+        }
         let estimate_base = world
             .view(&app.system)
             .ok()
@@ -483,6 +503,7 @@ pub fn run_multilateration(
             });
         }
     }
+    log.finish()?;
     let sim_secs = sim.time_secs();
     let wall_secs = wall.elapsed().as_secs_f64();
     let tested: Vec<f64> = nees_series

@@ -9,7 +9,7 @@ mod history;
 mod path;
 mod structure;
 mod time_aware;
-mod ukf;
+pub(crate) mod ukf;
 
 pub use cycle::CycleEstimator;
 pub(crate) use history::validate as validate_sample;

@@ -18,6 +18,7 @@
 //! the REP 105 roles map / odom / base_link.
 #![deny(missing_docs)]
 
+mod calibrate;
 mod error;
 mod estimator;
 mod file;
@@ -29,6 +30,10 @@ mod relation;
 mod sample;
 mod view;
 
+pub use calibrate::{
+    Calibration, CalibrationError, CalibrationOptions, Dof, ParameterEstimate, ParameterSpec,
+    SensorResiduals, TruthPose, UNOBSERVABLE_EIGENVALUE, calibrate, lm,
+};
 pub use error::{Error, Result};
 pub use estimator::{
     CycleEstimator, EstimateId, EstimateInfo, Estimator, EstimatorKind, Explanation, FilterBlock,

@@ -7,7 +7,7 @@ use clap::Args;
 
 use super::{
     DEFAULT_MULTILATERATION_SCENARIO, MultiRunMultilaterationMetrics, MultilaterationMetrics,
-    MultilaterationOptions, MultilaterationRecording, run_multilateration,
+    MultilaterationOptions, MultilaterationRecording, run_multilateration_logged,
 };
 use crate::RecordingArgs;
 
@@ -42,6 +42,11 @@ pub struct MultilaterationArgs {
     /// Write the metrics as JSON to this file.
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
+
+    /// Write a sensor log (CSV, see the README) of the run to this file (with --runs N > 1:
+    /// one file per run, PATH with `-run<i>` before the extension).
+    #[arg(long, value_name = "PATH.csv")]
+    pub record_log: Option<PathBuf>,
 
     /// Where the recording goes.
     #[command(flatten)]
@@ -89,8 +94,13 @@ pub fn run_multilateration_command(args: &MultilaterationArgs) -> anyhow::Result
             run_index,
             args.runs,
         )?;
+        let log = args
+            .record_log
+            .as_deref()
+            .map(|p| crate::save_path_for_run(p, run_index, args.runs));
         let metrics =
-            run_multilateration(&args.options(Some(seed)), &mut recording).with_context(|| {
+            run_multilateration_logged(&args.options(Some(seed)), &mut recording, log.as_deref())
+                .with_context(|| {
                 format!(
                     "the multilateration of {} failed to run",
                     scenario.display()

@@ -36,7 +36,7 @@
 
 mod explain;
 mod layout;
-mod measure;
+pub(crate) mod measure;
 mod query;
 mod unscented;
 mod update;

@@ -1,0 +1,19 @@
+//! Offline processing (paper §7): sensor logs written by any application (`--record-log`),
+//! replayed through a view's estimator (`replay`), and the model's constant parameters
+//! calibrated from them by nonlinear least squares (`calibrate`).
+
+mod calibrate;
+mod command;
+mod log;
+mod replay;
+
+pub use calibrate::{
+    CalibrateArgs, CalibrationReport, calibrate_log, calibration_data, run_calibrate_command,
+    write_calibrated_model,
+};
+pub use command::{ReplayArgs, run_replay_command};
+pub(crate) use log::snapshot;
+pub use log::{
+    LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors, LogRecord, LogWriter, SensorLog,
+};
+pub use replay::{ReplayCheckpoint, ReplayMetrics, ReplaySettings, replay};

@@ -1,0 +1,250 @@
+//! `scenarios calibrate`: the model's constant parameters estimated from a sensor log
+//! ([`worldmodel::calibrate`]), reported, and written back into the scenario file
+//! (`--write-model`, every other line of the file kept as it was).
+
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use clap::Args;
+use serde::Serialize;
+use worldmodel::{
+    Calibration, CalibrationOptions, Model, ParameterSpec, Pose, RelationKind, Sample, TruthPose,
+};
+
+use super::command::{read_log, read_model, resolve, write_json};
+use super::log::{LogRecord, SensorLog};
+
+/// Options of `scenarios calibrate`.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// The model file (TOML); only its `[model]` table is read.
+    #[arg(long, value_name = "MODEL.toml")]
+    pub scenario: PathBuf,
+
+    /// The sensor log (CSV, see the README).
+    #[arg(long, value_name = "LOG.csv")]
+    pub log: PathBuf,
+
+    /// A parameter to estimate: `A->B` or `A->B:DOFS` (a Static Connection's transform or a
+    /// Placement; DOFS e.g. `xyz`, `rpy`, `x,y,yaw`), or `FRAME[:DOFS]` (a frame's fixed
+    /// position, e.g. a sender). Repeat for several.
+    #[arg(long = "param", value_name = "NAME", required = true)]
+    pub params: Vec<String>,
+
+    /// Ignore the log's truth rows (the motion then comes from the robot's own sensors, with
+    /// the placements on the way estimated jointly).
+    #[arg(long)]
+    pub no_truth: bool,
+
+    /// Write the figures (estimates, standard deviations, residual RMS, warnings) as JSON.
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+
+    /// Write the scenario file with the calibrated values to this path (the rest unchanged).
+    #[arg(long, value_name = "PATH.toml")]
+    pub write_model: Option<PathBuf>,
+}
+
+/// The figures of `calibrate --json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct CalibrationReport {
+    /// The log file.
+    pub log: String,
+    /// Rows of the log after its first topology change (not used).
+    pub rows_after_topology_change: usize,
+    /// The calibration.
+    #[serde(flatten)]
+    pub calibration: Calibration,
+    /// Wall-clock time of the calibration, seconds.
+    pub wall_secs: f64,
+}
+
+/// The samples and truth poses of a log, up to its first topology change (the calibration
+/// works on one topology), and how many rows were left out after it.
+pub fn calibration_data(log: &SensorLog, model: &Model) -> (Vec<Sample>, Vec<TruthPose>, usize) {
+    let mut samples = Vec::new();
+    let mut truth = Vec::new();
+    for (k, entry) in log.entries.iter().enumerate() {
+        match &entry.record {
+            LogRecord::Sample { sample, .. } => samples.push(sample.clone()),
+            LogRecord::Truth { from, to, pose } => {
+                if let (Ok(from), Ok(to)) = (model.frame(from), model.frame(to)) {
+                    truth.push(TruthPose {
+                        t_secs: entry.t_secs,
+                        from,
+                        to,
+                        pose: *pose,
+                    });
+                }
+            }
+            LogRecord::Remove { .. } | LogRecord::Add { .. } => {
+                return (samples, truth, log.entries.len() - k);
+            }
+        }
+    }
+    (samples, truth, 0)
+}
+
+/// Calibrates `params` of `model` from `log`.
+pub fn calibrate_log(
+    model: &Model,
+    log: &SensorLog,
+    params: &[String],
+    use_truth: bool,
+) -> anyhow::Result<CalibrationReport> {
+    let wall = std::time::Instant::now();
+    let specs = params
+        .iter()
+        .map(|p| ParameterSpec::parse(model, p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (samples, truth, after) = calibration_data(log, model);
+    let options = CalibrationOptions {
+        use_truth,
+        ..CalibrationOptions::default()
+    };
+    let mut calibration = worldmodel::calibrate(model, &specs, &samples, &truth, &options)?;
+    if after > 0 {
+        calibration.warnings.push(format!(
+            "the log changes the topology: the {after} rows from the first change on are not used"
+        ));
+    }
+    Ok(CalibrationReport {
+        log: log.file.clone(),
+        rows_after_topology_change: after,
+        calibration,
+        wall_secs: wall.elapsed().as_secs_f64(),
+    })
+}
+
+/// `{ translation = [x, y, z], rpy = [r, p, y] }` as a TOML inline table.
+fn pose_table(pose: &Pose) -> toml_edit::InlineTable {
+    let t = pose.translation.vector;
+    let (r, p, y) = pose.rotation.euler_angles();
+    let mut table = toml_edit::InlineTable::new();
+    table.insert(
+        "translation",
+        toml_edit::Value::Array(toml_edit::Array::from_iter([t.x, t.y, t.z])),
+    );
+    table.insert(
+        "rpy",
+        toml_edit::Value::Array(toml_edit::Array::from_iter([r, p, y])),
+    );
+    table
+}
+
+/// The scenario text `text` with each calibrated relation's `transform` (Static) or `prior`
+/// (Placement) replaced in its `[[model.relations]]` entry; comments and other tables kept.
+pub fn write_calibrated_model(
+    text: &str,
+    file: &str,
+    model: &Model,
+    calibration: &Calibration,
+) -> anyhow::Result<String> {
+    let mut doc: toml_edit::DocumentMut = text
+        .parse()
+        .with_context(|| format!("{file} is not valid TOML"))?;
+    let relations = doc
+        .get_mut("model")
+        .and_then(|m| m.get_mut("relations"))
+        .and_then(|r| r.as_array_of_tables_mut())
+        .with_context(|| format!("{file} has no [[model.relations]]"))?;
+    for (id, kind) in &calibration.calibrated {
+        let r = model
+            .relation(*id)
+            .context("a calibrated relation is not in the model")?;
+        let (from, to) = (model.frame_name(r.from), model.frame_name(r.to));
+        let entry = relations
+            .iter_mut()
+            .find(|t| {
+                t.get("from").and_then(|v| v.as_str()) == Some(from)
+                    && t.get("to").and_then(|v| v.as_str()) == Some(to)
+            })
+            .with_context(|| format!("{file}: no [[model.relations]] entry {from} -> {to}"))?;
+        let (key, pose) = match kind {
+            RelationKind::Static { transform } => ("transform", transform),
+            RelationKind::Placement {
+                prior: Some(prior), ..
+            } => ("prior", prior),
+            _ => continue,
+        };
+        entry.insert(
+            key,
+            toml_edit::Item::Value(toml_edit::Value::InlineTable(pose_table(pose))),
+        );
+    }
+    Ok(doc.to_string())
+}
+
+fn summary(report: &CalibrationReport) -> String {
+    let c = &report.calibration;
+    let mut text = format!(
+        "calibrated from {} samples of {} ({} outside the trajectory's span) in {:.3} s, {} iterations; motion from {}",
+        c.samples_used,
+        report.log,
+        c.samples_skipped,
+        report.wall_secs,
+        c.iterations,
+        if c.uses_truth {
+            "the log's ground truth"
+        } else {
+            "the robot's own sensors, placements estimated jointly"
+        }
+    );
+    for p in c.parameters.iter().chain(&c.jointly_estimated) {
+        text.push_str(&format!(
+            "\n  {}: {:.6} (model {:.6}) {}",
+            p.name,
+            p.estimate,
+            p.initial,
+            match p.std {
+                Some(s) => format!("± {s:.6}"),
+                None => "NOT OBSERVABLE".to_string(),
+            }
+        ));
+    }
+    text.push_str(&format!(
+        "\n  whitened residual RMS {:.4} before, {:.4} after",
+        c.rms_before, c.rms_after
+    ));
+    for s in &c.sensors {
+        text.push_str(&format!(
+            "\n  {}: {} samples, RMS {:.6} before, {:.6} after",
+            s.sensor, s.samples, s.rms_before, s.rms_after
+        ));
+    }
+    for p in &c.paths {
+        text.push_str(&format!("\n  path {p}"));
+    }
+    for w in &c.warnings {
+        text.push_str(&format!("\n  warning: {w}"));
+    }
+    text
+}
+
+/// Runs `scenarios calibrate`; `Ok(false)` when a parameter was not observable.
+pub fn run_calibrate_command(args: &CalibrateArgs) -> anyhow::Result<bool> {
+    let scenario = resolve(&args.scenario);
+    let (text, model) = read_model(&scenario)?;
+    let log = read_log(&args.log, &model)?;
+    let report = calibrate_log(&model, &log, &args.params, !args.no_truth)?;
+    println!("{}", summary(&report));
+    for w in &report.calibration.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(path) = &args.json {
+        write_json(path, &report)?;
+    }
+    if let Some(path) = &args.write_model {
+        let written = write_calibrated_model(
+            &text,
+            &scenario.display().to_string(),
+            &model,
+            &report.calibration,
+        )?;
+        // It must load: the same check as any scenario file.
+        worldmodel::parse_model(&written, &path.display().to_string())?;
+        std::fs::write(path, written)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(report.calibration.parameters.iter().all(|p| p.observable))
+}
