@@ -15,9 +15,9 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use scenarios::{
-    HandoverOptions, MultilaterationOptions, MultilaterationRecording, Recorder, ReplaySettings,
-    SensorLog, calibrate_log, replay, run_handover_logged, run_multilateration_logged,
-    write_calibrated_model,
+    HandoverOptions, LogRecord, MultilaterationOptions, MultilaterationRecording, Recorder,
+    ReplaySettings, SensorLog, calibrate_log, replay, run_handover_logged,
+    run_multilateration_logged, write_calibrated_model,
 };
 use worldmodel::{Model, Pose};
 
@@ -88,6 +88,14 @@ fn handover_record_then_replay(scenario: &str, estimator: &str, duration_secs: f
     let live = run_handover_logged(&options, &mut Recorder::disabled(), Some(&log_path)).unwrap();
     let model = worldmodel::load_model_file(&asset(scenario)).unwrap();
     let log = SensorLog::read(&log_path, &model).unwrap();
+    // The run reached the grasp: the log carries its topology change, and the replay
+    // follows it.
+    assert!(
+        log.entries
+            .iter()
+            .any(|e| matches!(&e.record, LogRecord::Remove { from, to } if from == "Origin" && to == "Baton")),
+        "no grasp within {duration_secs} s"
+    );
     let replayed = replay(model, &log, &ReplaySettings::default(), None).unwrap();
     assert!(replayed.estimators.values().all(|e| e == estimator));
     assert!(!live.errors.is_empty());

@@ -536,12 +536,12 @@ impl Problem {
             if let Some(raw) = raw.as_deref_mut() {
                 raw[row..row + d].copy_from_slice(&r[..d]);
             }
-            for i in 0..d {
-                let mut s = 0.0;
-                for j in 0..=i {
-                    s += item.whitening[(i, j)] * r[j];
-                }
-                out[row + i] = s;
+            for (i, o) in out[row..row + d].iter_mut().enumerate() {
+                *o = r[..=i]
+                    .iter()
+                    .enumerate()
+                    .map(|(j, v)| item.whitening[(i, j)] * v)
+                    .sum();
             }
             row += d;
         }
