@@ -91,73 +91,73 @@ fn layout(seed: u64) -> Layout {
     }
 }
 
-fn set(table: &mut toml::Table, path: &[&str], value: toml::Value) {
-    let (last, parents) = path.split_last().unwrap();
-    let mut t = table;
-    for key in parents {
-        t = t.get_mut(*key).unwrap().as_table_mut().unwrap();
-    }
-    t.insert((*last).to_string(), value);
+/// Replaces the one line of the shipped file that starts with `key = ` and holds `old`.
+fn replace_once(text: &str, old: &str, new: &str) -> String {
+    assert_eq!(
+        text.matches(old).count(),
+        1,
+        "the shipped file must hold `{old}` once"
+    );
+    text.replacen(old, new, 1)
 }
 
-fn floats(values: &[f64]) -> toml::Value {
-    toml::Value::Array(values.iter().map(|v| toml::Value::Float(*v)).collect())
-}
-
-fn pose_value(key_xyz: &str, key_rpy: &str, p: Vector2<f64>, yaw: f64) -> toml::Value {
-    let mut t = toml::Table::new();
-    t.insert(key_xyz.into(), floats(&[p.x, p.y, 0.0]));
-    t.insert(key_rpy.into(), floats(&[0.0, 0.0, yaw]));
-    toml::Value::Table(t)
-}
-
-/// The shipped scenario with `layout` (and a duration long enough for any layout).
+/// The shipped scenario with `layout` (and a duration long enough for any layout). The
+/// lines it edits are the shipped file's own, asserted to be there once each.
 fn variant(shipped: &str, layout: &Layout) -> String {
-    let mut doc: toml::Table = toml::from_str(shipped).unwrap();
-    let mut baton = toml::Table::new();
-    baton.insert("xyz".into(), floats(&[layout.baton.x, layout.baton.y, 0.0]));
-    set(
-        &mut doc,
-        &["sim", "baton", "pose_in_origin"],
-        toml::Value::Table(baton),
-    );
-    let mut starts = Vec::new();
-    let robots = doc["sim"]["robots"].as_array().unwrap().clone();
-    let mut new_robots = Vec::new();
-    for (robot, (p, yaw)) in robots.into_iter().zip(layout.robots) {
-        let mut robot = robot.as_table().unwrap().clone();
-        starts.push(robot["frames"]["start"].as_str().unwrap().to_string());
-        robot.insert("start_in_origin".into(), pose_value("xyz", "rpy", p, yaw));
-        new_robots.push(toml::Value::Table(robot));
-    }
-    set(&mut doc, &["sim", "robots"], toml::Value::Array(new_robots));
-    let model = doc.get_mut("model").unwrap().as_table_mut().unwrap();
-    for relation in model.get_mut("relations").unwrap().as_array_mut().unwrap() {
-        let relation = relation.as_table_mut().unwrap();
-        let to = relation["to"].as_str().unwrap().to_string();
-        if relation["kind"].as_str() != Some("placement")
-            || relation["from"].as_str() != Some("Origin")
-        {
-            continue;
-        }
-        if to == "Baton" {
-            let mut prior = toml::Table::new();
-            prior.insert(
-                "translation".into(),
-                floats(&[layout.prior.x, layout.prior.y, 0.0]),
-            );
-            relation.insert("prior".into(), toml::Value::Table(prior));
-        } else if let Some(i) = starts.iter().position(|s| *s == to) {
-            let (p, yaw) = layout.robots[i];
-            relation.insert("prior".into(), pose_value("translation", "rpy", p, yaw));
-        }
-    }
-    set(
-        &mut doc,
-        &["application", "duration_secs"],
-        toml::Value::Float(150.0),
-    );
-    toml::to_string(&doc).unwrap()
+    let [(a, yaw_a), (b, yaw_b)] = layout.robots;
+    let (baton, prior) = (layout.baton, layout.prior);
+    let pi = "3.141592653589793";
+    let edits = [
+        (
+            "pose_in_origin = { xyz = [1.2, 0.0, 0.0] }".to_string(),
+            format!(
+                "pose_in_origin = {{ xyz = [{:?}, {:?}, 0.0] }}",
+                baton.x, baton.y
+            ),
+        ),
+        (
+            "prior = { translation = [1.2, 0.0, 0.0] }".to_string(),
+            format!(
+                "prior = {{ translation = [{:?}, {:?}, 0.0] }}",
+                prior.x, prior.y
+            ),
+        ),
+        (
+            "start_in_origin = { xyz = [0.0, 0.0, 0.0] }".to_string(),
+            format!(
+                "start_in_origin = {{ xyz = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {yaw_a:?}] }}",
+                a.x, a.y
+            ),
+        ),
+        (
+            "prior = { translation = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }".to_string(),
+            format!(
+                "prior = {{ translation = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {yaw_a:?}] }}",
+                a.x, a.y
+            ),
+        ),
+        (
+            format!("start_in_origin = {{ xyz = [4.0, 0.7, 0.0], rpy = [0.0, 0.0, {pi}] }}"),
+            format!(
+                "start_in_origin = {{ xyz = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {yaw_b:?}] }}",
+                b.x, b.y
+            ),
+        ),
+        (
+            format!("prior = {{ translation = [4.0, 0.7, 0.0], rpy = [0.0, 0.0, {pi}] }}"),
+            format!(
+                "prior = {{ translation = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {yaw_b:?}] }}",
+                b.x, b.y
+            ),
+        ),
+        (
+            "\nduration_secs = 45.0".to_string(),
+            "\nduration_secs = 150.0".to_string(),
+        ),
+    ];
+    edits.iter().fold(shipped.to_string(), |text, (old, new)| {
+        replace_once(&text, old, new)
+    })
 }
 
 fn run_layout(dir: &Path, seed: u64) -> RunMetrics {
@@ -248,18 +248,16 @@ fn the_variant_moves_the_baton_its_prior_and_both_robots() {
     };
     assert!((prior.translation.vector.xy() - l.prior).norm() < 1e-12);
     assert_eq!(sim.robots.len(), 2);
+    for (robot, (p, yaw)) in sim.robots.iter().zip(l.robots) {
+        let start = &robot.start_in_origin;
+        assert!((start.xyz[0] - p.x).abs() < 1e-12 && (start.xyz[1] - p.y).abs() < 1e-12);
+        assert!((start.rpy[2] - yaw).abs() < 1e-12);
+    }
 }
 
-/// A few layouts, cheap enough for the debug CI.
+/// The sweep of issue 9: at least 95 % of 20 layouts (about a minute in a debug build on two
+/// threads, a few seconds in release).
 #[test]
-fn three_layouts_succeed() {
-    let (successes, failures) = sweep(0..3);
-    assert_eq!(successes, 3, "{failures:#?}");
-}
-
-/// The sweep of issue 9: at least 95 % of 20 layouts.
-#[test]
-#[ignore = "release-only: 20 layouts take minutes in a debug build; run with cargo test --release -p integration-tests --test handover_layouts -- --ignored"]
 fn twenty_layouts_succeed_at_least_95_percent() {
     let (successes, failures) = sweep(100..120);
     assert!(successes >= 19, "{successes} of 20: {failures:#?}");
