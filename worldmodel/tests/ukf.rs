@@ -1075,7 +1075,7 @@ fn the_shipped_handover_model_on_the_ukf_partitions_each_view_as_derived_by_hand
     // youbot_a has its odometry and arm encoders (sensor-given), its Vicon and its laser:
     // the laser's path Sensor A → youBot A → Start Position A → Origin → Baton ties the
     // baton to A's start, the Vicon constrains A's start. B's base is seen by Vicon only:
-    // its start and its base share one filter; B's joints are seen by nothing.
+    // its start and its base share one filter; B's joints and fingers are seen by nothing.
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/handover.toml");
     let model = worldmodel::load_model_file(&path).unwrap();
     let world = World::from_model_with(model, EstimatorKind::Ukf);
@@ -1098,7 +1098,8 @@ fn the_shipped_handover_model_on_the_ukf_partitions_each_view_as_derived_by_hand
     );
     assert_eq!(blocks[1].sensors, ["vicon_b"]);
     assert_eq!(blocks[1].state_variables.len(), 9);
-    assert_eq!(blocks.len(), 7);
+    // B's five joints and its two fingers (gripper encoder), seen by nothing in A's view.
+    assert_eq!(blocks.len(), 9);
     assert!(
         blocks[2..]
             .iter()

@@ -683,17 +683,6 @@ pub fn tick(
                     .finger_gap(world)
                     .is_some_and(|gap| gap > app.gripper_open_m - 0.005);
                 let tolerance = if inserting { 0.006 } else { 0.01 };
-                if std::env::var_os("HANDOVER_TRACE").is_some() {
-                    eprintln!(
-                        "{t:.2} reach target {target:?} gripper {:?} q {:?} enc {:?} gap {:?}",
-                        robots[g].gripper_in_base(world),
-                        robots[g].q,
-                        robots[g]
-                            .chain
-                            .joint_values_in_view(world, &robots[g].system),
-                        robots[g].finger_gap(world)
-                    );
-                }
                 if since > 0.5 && open && robots[g].gripper_at(world, &target, tolerance) {
                     if inserting {
                         robots[g].grasp_in_base = Some(grasp);
@@ -931,13 +920,13 @@ pub fn tick(
             robots[r].reach(sim, &target_r)?;
             match m.phase {
                 Phase::Engage if since > 0.6 => m.enter(Phase::ReceiverInsert, t),
-                Phase::ReceiverInsert => {
-                    if since > 0.5 && robots[r].gripper_at(world, &target_r, app.insert_tolerance_m)
-                    {
-                        robots[r].last_fingers_m = None;
-                        sim.set_gripper(robots[r].sim_index, app.gripper_closed_m)?;
-                        m.enter(Phase::ReceiverClose, t);
-                    }
+                Phase::ReceiverInsert
+                    if since > 0.5
+                        && robots[r].gripper_at(world, &target_r, app.insert_tolerance_m) =>
+                {
+                    robots[r].last_fingers_m = None;
+                    sim.set_gripper(robots[r].sim_index, app.gripper_closed_m)?;
+                    m.enter(Phase::ReceiverClose, t);
                 }
                 Phase::ReceiverClose => match grip(world, &mut robots[r], app) {
                     Grip::Missed => {
