@@ -955,9 +955,9 @@ systems = ["robot"]
         assert_eq!((e.line, e.column), (1, 18));
         assert_eq!(e.kind, LogErrorKind::UnknownSensor("compass".into()));
 
-        let e = first_error("# c\n0.1,sample,robot,range,0.1,1.0,2.0\n");
+        let e = first_error("# c\n0.1,sample,robot,range,0.1,1.0,2.0,3.0\n");
         assert_eq!((e.line, e.column), (2, 32));
-        assert!(matches!(e.kind, LogErrorKind::ColumnCount { found: 2, .. }));
+        assert!(matches!(e.kind, LogErrorKind::ColumnCount { found: 3, .. }));
 
         let e = first_error("0.1,sample,robot,range,0.1,NaN\n");
         assert_eq!((e.line, e.column), (1, 28));
