@@ -113,6 +113,7 @@ pub struct Machine {
     settled_since: Option<f64>,
     missing_since: Option<f64>,
     retries: u32,
+    receiver_retries: u32,
     /// Per robot index: the lanes (per robot index) it planned from its own view.
     plans: Vec<Option<Vec<Lane>>>,
 }
@@ -129,6 +130,7 @@ impl Default for Machine {
             settled_since: None,
             missing_since: None,
             retries: 0,
+            receiver_retries: 0,
             plans: Vec::new(),
         }
     }
@@ -930,7 +932,16 @@ pub fn tick(
                 }
                 Phase::ReceiverClose => match grip(world, &mut robots[r], app) {
                     Grip::Missed => {
-                        m.fail(t, "the receiver's fingers missed the baton");
+                        m.receiver_retries += 1;
+                        if m.receiver_retries > 2 {
+                            m.fail(t, "the receiver's fingers missed the baton three times");
+                        } else {
+                            // Open and reach in again from the pre-grasp point, aiming at
+                            // the baton as the laser sees it next.
+                            sim.set_gripper(robots[r].sim_index, app.gripper_open_m)?;
+                            robots[r].last_aim = None;
+                            m.enter(Phase::Engage, t);
+                        }
                     }
                     Grip::Holding if since > app.close_wait_secs => {
                         let kind = grasp_placement(

@@ -115,7 +115,7 @@ pub struct LmResult {
 }
 
 /// Minimises `½|f(x)|²` over the free parameters from `x`. Stops when a step lowers the
-/// cost by less than a relative 1e-10 (or moves less than 1e-10 of `|x|`), when no damping
+/// cost by less than a relative 1e-15 (or moves less than 1e-12 of `|x|`), when no damping
 /// lowers it, or after `max_iterations`.
 pub fn levenberg_marquardt(
     f: &impl Fn(&DVector<f64>) -> DVector<f64>,
@@ -165,7 +165,7 @@ pub fn levenberg_marquardt(
                 cost = cost_new;
                 lambda = (lambda / 3.0).max(1e-12);
                 improved = true;
-                if step <= 1e-10 * scale || decrease <= 1e-10 {
+                if step <= 1e-12 * scale || decrease <= 1e-15 {
                     return LmResult {
                         x,
                         cost,
@@ -209,7 +209,7 @@ mod tests {
             DVector::from_vec(vec![v[1] - 1.0, v[0] + v[1] - 3.0, 2.0 * v[0] + v[1] - 4.0])
         };
         let out = levenberg_marquardt(&line, DVector::zeros(2), &[true, true], 50);
-        assert!((out.x[0] - 1.5).abs() < 1e-9 && (out.x[1] - 7.0 / 6.0).abs() < 1e-9);
+        assert!((out.x[0] - 1.5).abs() < 1e-9 && (out.x[1] - 7.0 / 6.0).abs() < 1e-9, "{:?} {:?}", out.x, out.iterations);
         let j = jacobian(&line, &out.x, &[true, true]);
         let c = covariance(&j, &[true, true]).unwrap();
         assert!((c[(0, 0)] - 0.5).abs() < 1e-6 && (c[(1, 1)] - 5.0 / 6.0).abs() < 1e-6);
