@@ -255,12 +255,15 @@ fn the_variant_moves_the_baton_its_prior_and_both_robots() {
     }
 }
 
-/// The sweep of issue 9: at least 95 % of 20 layouts (about a minute in a debug build on two
-/// threads, a few seconds in release).
+/// The sweep of issue 9: at least 95 % of 120 layouts (a couple of minutes in a debug build
+/// on two threads, seconds in release). Twenty layouts cannot tell 95 % from 90 %: one
+/// failure more or less is within chance, and which layouts fail moves with any change of
+/// the physics (a laser range off by 1e-4 m changes which one). 120 layouts put the
+/// binomial standard error near 2 %.
 #[test]
-fn twenty_layouts_succeed_at_least_95_percent() {
-    let (successes, failures) = sweep(100..120);
-    assert!(successes >= 19, "{successes} of 20: {failures:#?}");
+fn a_hundred_and_twenty_layouts_succeed_at_least_95_percent() {
+    let (successes, failures) = sweep(0..120);
+    assert!(successes >= 114, "{successes} of 120: {failures:#?}");
 }
 
 /// Not a check: writes the layouts `0..HANDOVER_LAYOUTS` (default 40) as scenario files into
