@@ -45,6 +45,7 @@ fn world() -> World {
     let noise = RelationNoise {
         prior_std: vec![10.0, 10.0, 1.0],
         process_noise: vec![1e-4; 3],
+        process_noise_per_m: Vec::new(),
     };
     world
         .add_relation_with_noise("Origin", "Start Position", start, noise)

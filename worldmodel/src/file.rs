@@ -14,7 +14,10 @@
 //! # placement: dof = "planar" | "full", prior = {..} (optional)
 //! # UKF (optional, defaults in RelationNoise::default_for): one std dev per state variable
 //! # prior_std = [10.0, 10.0, 1.0]          # planar placement: x, y, yaw
-//! # process_noise = [1e-4, 1e-4, 1e-4]     # per √s (random walk)
+//! # process_noise = [1e-4, 1e-4, 1e-4]     # per √s (random walk in time)
+//! # process_noise_per_m = [0.01, 0.01, 0.002] # per √m travelled by the odometry on the
+//! #                                        # observation paths through it (random walk in
+//! #                                        # distance: wheel slip); absent: none
 //!
 //! [[model.observations]]
 //! sensor = "vicon_a"                # one observation per sensor id
@@ -129,6 +132,7 @@ struct RelationSpec {
     // UKF: std devs of the prior and of the random walk of the state variables.
     prior_std: Option<Vec<f64>>,
     process_noise: Option<Vec<f64>>,
+    process_noise_per_m: Option<Vec<f64>>,
 }
 
 #[derive(Deserialize)]
@@ -241,13 +245,20 @@ fn relation_kind(spec: &RelationSpec) -> std::result::Result<RelationKind, Strin
 
 /// The UKF noise of a relation: the keys given, the defaults for the others.
 fn relation_noise(spec: &RelationSpec, kind: &RelationKind) -> Option<crate::RelationNoise> {
-    if spec.prior_std.is_none() && spec.process_noise.is_none() {
+    if spec.prior_std.is_none()
+        && spec.process_noise.is_none()
+        && spec.process_noise_per_m.is_none()
+    {
         return None;
     }
     let defaults = crate::RelationNoise::default_for(kind);
     Some(crate::RelationNoise {
         prior_std: spec.prior_std.clone().unwrap_or(defaults.prior_std),
         process_noise: spec.process_noise.clone().unwrap_or(defaults.process_noise),
+        process_noise_per_m: spec
+            .process_noise_per_m
+            .clone()
+            .unwrap_or(defaults.process_noise_per_m),
     })
 }
 

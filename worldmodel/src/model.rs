@@ -249,6 +249,21 @@ impl Model {
                     });
                 }
             }
+            let per_m = &noise.process_noise_per_m;
+            if per_m.iter().any(|v| !v.is_finite()) {
+                return Err(Error::NonFinite {
+                    what: format!("process_noise_per_m of {}", what()),
+                });
+            }
+            if !per_m.is_empty() && (per_m.len() != n || per_m.iter().any(|v| *v < 0.0)) {
+                return Err(Error::CovarianceNotPositiveDefinite {
+                    what: format!(
+                        "process_noise_per_m of {} (needs none or {n} non-negative std devs: {})",
+                        what(),
+                        kind.state_variables().join(", ")
+                    ),
+                });
+            }
         }
         let id = RelationId(self.relations.len() as u32);
         self.relations.push(Some(LogicalRelation {

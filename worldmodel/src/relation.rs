@@ -129,19 +129,33 @@ impl LogicalRelation {
 ///   Connection), used when the variable enters a filter.
 /// - `process_noise`: a random walk on each variable, std dev per square root of a second:
 ///   over `dt_secs` the covariance grows by `diag(process_noise²) · dt_secs`.
+/// - `process_noise_per_m`: a random walk in the distance travelled, std dev per square root
+///   of a metre (empty: none, the default). Over a filter step the covariance grows by
+///   `diag(process_noise_per_m²) · d_m`, where `d_m` is the distance the sensor-given
+///   relations (odometry) on the observation paths through this relation moved over the
+///   step: the path length of their translation (`to`'s origin in `from`), summed over the
+///   odometry samples between the two stamps. Turning in place moves nothing, so every
+///   variable, the yaw too, grows with the translation only (a robot that turns on the
+///   spot needs `process_noise` for that). For a placement that stands for the odometry
+///   frame (REP 105 odom in map): wheel slip and radius errors make odometry drift in
+///   proportion to the distance driven, not to the time.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RelationNoise {
     /// Std dev of the prior of each state variable.
     pub prior_std: Vec<f64>,
     /// Std dev per √s of the random walk of each state variable.
     pub process_noise: Vec<f64>,
+    /// Std dev per √m of travelled distance of the random walk of each state variable;
+    /// empty: none.
+    pub process_noise_per_m: Vec<f64>,
 }
 
 impl RelationNoise {
     /// The defaults: a Placement's prior 10 m / 1 rad with a slow drift of 1 mm / 1 mrad per
     /// √s (constant until moved); a Dynamic Connection's position variables 1 m (or rad) with
     /// 1 mm per √s and velocity variables 1 m/s (or rad/s) with 1 m/s per √s (an
-    /// acceleration noise); nothing for a Static Connection.
+    /// acceleration noise); nothing for a Static Connection. No noise per metre travelled
+    /// (`process_noise_per_m` empty).
     pub fn default_for(kind: &RelationKind) -> RelationNoise {
         let names = kind.state_variables();
         let mut prior_std = Vec::with_capacity(names.len());
@@ -166,6 +180,7 @@ impl RelationNoise {
         RelationNoise {
             prior_std,
             process_noise,
+            process_noise_per_m: Vec::new(),
         }
     }
 }

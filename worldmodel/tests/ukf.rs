@@ -83,6 +83,7 @@ mod linear {
                 RelationNoise {
                     prior_std: prior_std.to_vec(),
                     process_noise: process_noise.to_vec(),
+                    process_noise_per_m: Vec::new(),
                 },
             )
             .unwrap();
@@ -191,6 +192,7 @@ fn multilateration_world(systems: &[&str]) -> World {
             RelationNoise {
                 prior_std: vec![10.0, 10.0, 1.0],
                 process_noise: vec![1e-4, 1e-4, 1e-4],
+                process_noise_per_m: Vec::new(),
             },
         )
         .unwrap();

@@ -10,7 +10,10 @@
 //!   time), extrapolated at constant velocity at most two sample intervals beyond the newest.
 //! - **Transition**: the motion models ([`crate::MotionModel::integrate`], constant velocity
 //!   state), zero for placements; process noise a random walk per variable
-//!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`).
+//!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`), plus a random walk in the
+//!   distance travelled (`diag(process_noise_per_m²)·d`, `d` the path length the
+//!   sensor-given relations on the observation paths through the relation moved between the
+//!   two stamps, from their sample history).
 //! - **Observation model**: every other observation of the view expects the value composed
 //!   along the shortest path of logical relations between its frames (Fixed Positions,
 //!   sensor-given relations, the sigma point's state relations); noise from the sample's own
@@ -80,6 +83,9 @@ struct Var {
     offset: usize,
     dim: usize,
     model: StateModel,
+    /// The sensor-given relations on the observation paths through this relation: their
+    /// travelled distance drives `process_noise_per_m`.
+    odometry: Vec<RelationId>,
 }
 
 #[derive(Clone, Debug)]
@@ -90,6 +96,10 @@ struct Block {
     angles: Vec<bool>,
     /// `process_noise²` per variable (covariance growth per second).
     process_var: DVector<f64>,
+    /// `process_noise_per_m²` per variable (covariance growth per metre travelled).
+    distance_var: DVector<f64>,
+    /// Whether any `distance_var` is non-zero.
+    per_distance: bool,
     weights: Weights,
     belief: Gaussian,
     time_secs: Option<f64>,
@@ -265,8 +275,11 @@ impl UkfEstimator {
             .into_iter()
             .map(Some)
             .collect();
-        let mut blocks = Vec::with_capacity(layout.blocks.len());
-        for spec in &layout.blocks {
+        // The new layout first: a new block's variables find their odometry in it.
+        let specs = layout.blocks.clone();
+        self.layout = layout;
+        let mut blocks = Vec::with_capacity(specs.len());
+        for spec in &specs {
             if let Some(slot) = old
                 .iter_mut()
                 .find(|b| b.as_ref().is_some_and(|b| b.spec == *spec))
@@ -278,7 +291,6 @@ impl UkfEstimator {
             blocks.push(self.build_block(model, spec.clone(), &old));
         }
         self.blocks = blocks;
-        self.layout = layout;
     }
 
     fn build_block(&mut self, model: &Model, spec: BlockSpec, old: &[Option<Block>]) -> Block {
@@ -287,6 +299,7 @@ impl UkfEstimator {
         let mut prior_mean = Vec::new();
         let mut prior_var = Vec::new();
         let mut process_var = Vec::new();
+        let mut distance_var = Vec::new();
         let mut offset = 0;
         for &rid in &spec.relations {
             let Some(r) = model.relation(rid) else {
@@ -301,17 +314,31 @@ impl UkfEstimator {
             prior_mean.extend(mean);
             prior_var.extend(noise.prior_std.iter().map(|s| s * s));
             process_var.extend(noise.process_noise.iter().map(|s| s * s));
+            let per_m = &noise.process_noise_per_m;
+            distance_var.extend((0..dim).map(|i| per_m.get(i).map_or(0.0, |s| s * s)));
+            let mut odometry: Vec<RelationId> = Vec::new();
+            for (_, path) in &spec.observations {
+                if path.iter().any(|(r, _)| *r == rid) {
+                    for (r, _) in path {
+                        if self.layout.stand_in.contains_key(r) && !odometry.contains(r) {
+                            odometry.push(*r);
+                        }
+                    }
+                }
+            }
             vars.push(Var {
                 rid,
                 offset,
                 dim,
                 model: state_model,
+                odometry,
             });
             offset += dim;
         }
         let n = offset;
         prior_var.resize(n, 1.0);
         process_var.resize(n, 0.0);
+        distance_var.resize(n, 0.0);
         angles.resize(n, false);
         let mut mean = DVector::from_vec(prior_mean);
         let mut covariance = DMatrix::from_diagonal(&DVector::from_vec(prior_var));
@@ -344,7 +371,7 @@ impl UkfEstimator {
                 updated |= b.updated;
                 let belief = match (b.time_secs, time_secs) {
                     (Some(from), Some(to)) => self
-                        .predict_belief(b, &b.belief, from, to)
+                        .predict_belief(model, b, &b.belief, from, to)
                         .unwrap_or_else(|_| b.belief.clone()),
                     _ => b.belief.clone(),
                 };
@@ -389,7 +416,9 @@ impl UkfEstimator {
             spec,
             vars,
             angles,
+            per_distance: distance_var.iter().any(|v| *v > 0.0),
             process_var: DVector::from_vec(process_var),
+            distance_var: DVector::from_vec(distance_var),
             weights: self.parameters.weights(n),
             belief: Gaussian { mean, covariance },
             time_secs,
@@ -398,8 +427,66 @@ impl UkfEstimator {
         }
     }
 
+    /// The path length, in metres, of sensor-given relation `rid`'s translation (`to`'s
+    /// origin in `from`) between two stamps: its value at `from_secs`, at each of its
+    /// samples in between and at `to_secs`, joined by straight segments. Zero without data.
+    fn travelled_m(&self, model: &Model, rid: RelationId, from_secs: f64, to_secs: f64) -> f64 {
+        let Some(history) = self
+            .layout
+            .stand_in
+            .get(&rid)
+            .and_then(|oid| self.sensors.get(oid.0 as usize))
+            .and_then(Option::as_ref)
+        else {
+            return 0.0;
+        };
+        let at = |t: f64| {
+            self.sensor_given(model, rid, t)
+                .map(|(p, _)| p.translation.vector)
+        };
+        let Some(mut last) = at(from_secs) else {
+            return 0.0;
+        };
+        let mut d = 0.0;
+        let inner = history.stamps().filter(|t| *t > from_secs && *t < to_secs);
+        for t in inner.chain(std::iter::once(to_secs)) {
+            if let Some(p) = at(t) {
+                d += (p - last).norm();
+                last = p;
+            }
+        }
+        d
+    }
+
+    /// The covariance growth of each variable of `block` from `from_secs` to `to_secs`:
+    /// `process_noise²·dt` plus `process_noise_per_m²·d` with `d` the distance its
+    /// odometry travelled.
+    fn process_growth(
+        &self,
+        model: &Model,
+        block: &Block,
+        from_secs: f64,
+        to_secs: f64,
+    ) -> DVector<f64> {
+        let mut q = &block.process_var * (to_secs - from_secs);
+        if block.per_distance {
+            for v in &block.vars {
+                let d: f64 = v
+                    .odometry
+                    .iter()
+                    .map(|rid| self.travelled_m(model, *rid, from_secs, to_secs))
+                    .sum();
+                for i in v.offset..v.offset + v.dim {
+                    q[i] += block.distance_var[i] * d;
+                }
+            }
+        }
+        q
+    }
+
     fn predict_belief(
         &self,
+        model: &Model,
         block: &Block,
         belief: &Gaussian,
         from_secs: f64,
@@ -412,12 +499,19 @@ impl UkfEstimator {
         if !block.dynamic {
             // The transition is the identity: the mean stays, the covariance grows by Q.
             let mut g = belief.clone();
-            for (i, q) in block.process_var.iter().enumerate() {
-                g.covariance[(i, i)] += q * dt;
+            if block.per_distance {
+                let q = self.process_growth(model, block, from_secs, to_secs);
+                for (i, q) in q.iter().enumerate() {
+                    g.covariance[(i, i)] += q;
+                }
+            } else {
+                for (i, q) in block.process_var.iter().enumerate() {
+                    g.covariance[(i, i)] += q * dt;
+                }
             }
             return Ok(g);
         }
-        let q = &block.process_var * dt;
+        let q = self.process_growth(model, block, from_secs, to_secs);
         unscented::predict(belief, &block.weights, &block.angles, &q, |x| {
             for v in &block.vars {
                 v.model.transition(&mut x[v.offset..v.offset + v.dim], dt);
@@ -580,5 +674,135 @@ mod tests {
             .is_ok()
         );
         assert!(ukf.blocks[0].belief.mean.iter().all(|v| v.is_finite()));
+    }
+
+    /// Origin → Start (planar placement, noise per metre) → youBot (odometry, sensor-given);
+    /// a compass on Origin → youBot puts the odometry on the placement's observation path.
+    fn odometry_model(per_m: Vec<f64>) -> Model {
+        let mut m = Model::new();
+        m.add_system("robot").unwrap();
+        for f in ["Origin", "Start", "Base"] {
+            m.add_frame(f).unwrap();
+        }
+        m.add_relation_with_noise(
+            "Origin",
+            "Start",
+            RelationKind::Placement {
+                dof: PlacementDof::Planar,
+                prior: None,
+            },
+            Some(crate::RelationNoise {
+                prior_std: vec![1.0, 1.0, 1.0],
+                process_noise: vec![1e-3, 1e-3, 1e-3],
+                process_noise_per_m: per_m,
+            }),
+        )
+        .unwrap();
+        m.add_relation(
+            "Start",
+            "Base",
+            RelationKind::Dynamic {
+                motion: crate::MotionModel::OmniBase,
+            },
+        )
+        .unwrap();
+        m.observe(
+            "odometry",
+            ObservationKind::Pose,
+            "Start",
+            "Base",
+            vec![0.01; 6],
+            &["robot"],
+        )
+        .unwrap();
+        m.observe(
+            "compass",
+            ObservationKind::Yaw,
+            "Origin",
+            "Base",
+            vec![0.02],
+            &["robot"],
+        )
+        .unwrap();
+        m
+    }
+
+    fn odometry(t: f64, x: f64, y: f64) -> Sample {
+        Sample::new(
+            t,
+            "odometry",
+            Measurement::Pose(Pose::translation(x, y, 0.0)),
+        )
+    }
+
+    /// The covariance growth of the placement over `[0, 0.1]` s after the given odometry.
+    fn growth_after(per_m: Vec<f64>, odometry_samples: &[Sample]) -> DMatrix<f64> {
+        let model = odometry_model(per_m);
+        let mut ukf = UkfEstimator::new(&model, "robot");
+        ukf.on_samples(
+            &model,
+            &[
+                odometry(0.0, 0.0, 0.0),
+                Sample::new(0.0, "compass", Measurement::Yaw(0.0)),
+            ],
+        )
+        .unwrap();
+        for s in odometry_samples {
+            ukf.on_sample(&model, s).unwrap();
+        }
+        let block = &ukf.blocks[0];
+        assert_eq!(block.time_secs, Some(0.0));
+        let predicted = ukf
+            .predict_belief(&model, block, &block.belief, 0.0, 0.1)
+            .unwrap();
+        predicted.covariance - &block.belief.covariance
+    }
+
+    #[test]
+    fn noise_per_metre_grows_the_placement_by_sigma_squared_times_the_distance_driven() {
+        let per_m = vec![0.1, 0.2, 0.03];
+        let time = 1e-6 * 0.1; // process_noise² · dt
+        // Odometry moved (0.3, 0.4): 0.5 m. Hand computation: σ² · 0.5 + 1e-6 · 0.1.
+        let g = growth_after(per_m.clone(), &[odometry(0.1, 0.3, 0.4)]);
+        let expected = [0.01 * 0.5 + time, 0.04 * 0.5 + time, 0.0009 * 0.5 + time];
+        for i in 0..3 {
+            assert!((g[(i, i)] - expected[i]).abs() < 1e-15, "{i}: {g}");
+        }
+        assert!(g[(0, 1)].abs() < 1e-18 && g[(0, 2)].abs() < 1e-18);
+        // Via (0.3, 0) at 0.05 s: the path is 0.3 + 0.4 = 0.7 m, not the 0.5 m chord.
+        let g = growth_after(per_m, &[odometry(0.05, 0.3, 0.0), odometry(0.1, 0.3, 0.4)]);
+        assert!((g[(0, 0)] - (0.01 * 0.7 + time)).abs() < 1e-15, "{g}");
+        // Without the key only the time term remains (0.5 m driven).
+        let g = growth_after(Vec::new(), &[odometry(0.1, 0.3, 0.4)]);
+        for i in 0..3 {
+            assert!((g[(i, i)] - time).abs() < 1e-15, "{i}: {g}");
+        }
+    }
+
+    #[test]
+    fn a_negative_or_short_noise_per_metre_is_a_typed_error() {
+        let mut m = Model::new();
+        m.add_frame("Origin").unwrap();
+        m.add_frame("Start").unwrap();
+        for per_m in [vec![0.1, -0.1, 0.1], vec![0.1, 0.1], vec![f64::NAN; 3]] {
+            let result = m.add_relation_with_noise(
+                "Origin",
+                "Start",
+                RelationKind::Placement {
+                    dof: PlacementDof::Planar,
+                    prior: None,
+                },
+                Some(crate::RelationNoise {
+                    prior_std: vec![1.0; 3],
+                    process_noise: vec![1e-3; 3],
+                    process_noise_per_m: per_m,
+                }),
+            );
+            assert!(
+                matches!(&result, Err(Error::CovarianceNotPositiveDefinite { what } | Error::NonFinite { what }) if what.contains("process_noise_per_m")),
+                "{result:?}"
+            );
+        }
+        assert!(m.relation_between_names("Origin", "Start").is_err());
     }
 }

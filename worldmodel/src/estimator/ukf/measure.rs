@@ -149,6 +149,11 @@ impl History {
         dropped
     }
 
+    /// The time stamps of the samples kept, oldest first.
+    pub(crate) fn stamps(&self) -> impl Iterator<Item = f64> + '_ {
+        self.samples.iter().map(|s| s.stamp_secs)
+    }
+
     /// Undoes one [`Self::push`].
     pub(crate) fn undo(&mut self, dropped: Option<Stamped>) {
         self.samples.pop_back();

@@ -17,7 +17,7 @@ impl UkfEstimator {
     pub(super) fn belief_now(&self, model: &Model, block: &Block) -> Result<Gaussian> {
         match (block.time_secs, self.newest_secs) {
             (Some(t), Some(now)) if block.dynamic && now > t => self
-                .predict_belief(block, &block.belief, t, now)
+                .predict_belief(model, block, &block.belief, t, now)
                 .map_err(|e| self.block_error(model, block, e)),
             _ => Ok(block.belief.clone()),
         }

@@ -263,7 +263,7 @@ impl UkfEstimator {
             // Predict to the stamp (a sample older than the filter is applied at its time).
             let (predicted, new_time) = match time {
                 Some(t) if stamp > t => (
-                    self.predict_belief(block, belief, t, stamp)
+                    self.predict_belief(model, block, belief, t, stamp)
                         .map_err(|e| self.block_error(model, block, e))?,
                     stamp,
                 ),
