@@ -15,9 +15,10 @@
 //! # UKF (optional, defaults in RelationNoise::default_for): one std dev per state variable
 //! # prior_std = [10.0, 10.0, 1.0]          # planar placement: x, y, yaw
 //! # process_noise = [1e-4, 1e-4, 1e-4]     # per √s (random walk in time)
-//! # process_noise_per_m = [0.01, 0.01, 0.002] # per √m travelled by the odometry on the
-//! #                                        # observation paths through it (random walk in
-//! #                                        # distance: wheel slip); absent: none
+//! # process_noise_per_m = [0.002, 0.002, 0.005] # per √m the odometry on the observation
+//! #                                        # paths through it travelled (random walk in
+//! #                                        # distance: wheel slip; for map -> odom a slip at
+//! #                                        # the robot, in its frame); absent: none
 //!
 //! [[model.observations]]
 //! sensor = "vicon_a"                # one observation per sensor id

@@ -131,14 +131,16 @@ impl LogicalRelation {
 ///   over `dt_secs` the covariance grows by `diag(process_noise²) · dt_secs`.
 /// - `process_noise_per_m`: a random walk in the distance travelled, std dev per square root
 ///   of a metre (empty: none, the default). Over a filter step the covariance grows by
-///   `diag(process_noise_per_m²) · d_m`, where `d_m` is the distance the sensor-given
+///   `G·diag(process_noise_per_m²)·Gᵀ · d_m`, where `d_m` is the distance the sensor-given
 ///   relations (odometry) on the observation paths through this relation moved over the
 ///   step: the path length of their translation (`to`'s origin in `from`), summed over the
-///   odometry samples between the two stamps. Turning in place moves nothing, so every
-///   variable, the yaw too, grows with the translation only (a robot that turns on the
-///   spot needs `process_noise` for that). For a placement that stands for the odometry
-///   frame (REP 105 odom in map): wheel slip and radius errors make odometry drift in
-///   proportion to the distance driven, not to the time.
+///   odometry samples between the two stamps. Turning in place moves nothing. For a planar
+///   Placement whose child frame is the parent of its one odometry (map → odom, odom →
+///   base: REP 105) the noise is a slip `(δx, δy, δyaw)` of the odometry at the robot, in
+///   the robot's frame, and `G` carries it to the placement's `x, y, yaw` (a yaw slip
+///   swings the odom frame about the robot: wheel slip and radius errors make odometry
+///   drift in proportion to the distance driven, not to the time); otherwise `G = I`, the
+///   noise is in the relation's own variables.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RelationNoise {
     /// Std dev of the prior of each state variable.

@@ -11,9 +11,10 @@
 //! - **Transition**: the motion models ([`crate::MotionModel::integrate`], constant velocity
 //!   state), zero for placements; process noise a random walk per variable
 //!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`), plus a random walk in the
-//!   distance travelled (`diag(process_noise_per_m²)·d`, `d` the path length the
+//!   distance travelled (`G·diag(process_noise_per_m²)·Gᵀ·d`, `d` the path length the
 //!   sensor-given relations on the observation paths through the relation moved between the
-//!   two stamps, from their sample history).
+//!   two stamps, from their sample history; `G` carries a slip at the robot to a map → odom
+//!   placement).
 //! - **Observation model**: every other observation of the view expects the value composed
 //!   along the shortest path of logical relations between its frames (Fixed Positions,
 //!   sensor-given relations, the sigma point's state relations); noise from the sample's own
@@ -458,26 +459,77 @@ impl UkfEstimator {
         d
     }
 
-    /// The covariance growth of each variable of `block` from `from_secs` to `to_secs`:
-    /// `process_noise²·dt` plus `process_noise_per_m²·d` with `d` the distance its
-    /// odometry travelled.
-    fn process_growth(
+    /// The covariance growth of `block` from `from_secs` to `to_secs` from the distance its
+    /// variables' odometry travelled: `G·diag(process_noise_per_m²)·Gᵀ·d`. For a planar
+    /// placement whose child frame is the odometry's parent (map → odom with odom → base)
+    /// the noise is a perturbation `(δx, δy, δyaw)` of the odometry at the robot, in the
+    /// robot's frame (where wheel slip happens), carried to the placement's `x, y, yaw` by
+    /// the odometry's pose `(p, θ)` at `to_secs` and the placement's mean yaw `ψ`:
+    /// `G = [[R(ψ+θ), R(ψ)·(p_y, −p_x)ᵀ], [0, 0, 1]]` (a yaw slip at the robot swings the
+    /// odom frame about the robot). Otherwise `G = I`: the noise is in the relation's own
+    /// variables.
+    fn distance_growth(
         &self,
         model: &Model,
         block: &Block,
+        mean: &DVector<f64>,
         from_secs: f64,
         to_secs: f64,
-    ) -> DVector<f64> {
-        let mut q = &block.process_var * (to_secs - from_secs);
-        if block.per_distance {
-            for v in &block.vars {
-                let d: f64 = v
-                    .odometry
-                    .iter()
-                    .map(|rid| self.travelled_m(model, *rid, from_secs, to_secs))
-                    .sum();
-                for i in v.offset..v.offset + v.dim {
-                    q[i] += block.distance_var[i] * d;
+    ) -> DMatrix<f64> {
+        let n = mean.len();
+        let mut q = DMatrix::zeros(n, n);
+        for v in &block.vars {
+            let d: f64 = v
+                .odometry
+                .iter()
+                .map(|rid| self.travelled_m(model, *rid, from_secs, to_secs))
+                .sum();
+            if d <= 0.0 {
+                continue;
+            }
+            let o = v.offset;
+            let lever = match (&v.model, v.odometry.as_slice(), model.relation(v.rid)) {
+                (measure::StateModel::Planar { .. }, [odo], Some(r)) if v.dim == 3 => model
+                    .relation(*odo)
+                    .filter(|ro| ro.from == r.to)
+                    .and_then(|_| self.sensor_given(model, *odo, to_secs))
+                    .map(|(pose, _)| pose),
+                _ => None,
+            };
+            match lever {
+                Some(odom_from_base) => {
+                    let p = odom_from_base.translation.vector;
+                    let theta = measure::fast_yaw(&odom_from_base);
+                    let psi = mean[o + 2];
+                    let (s1, c1) = (psi + theta).sin_cos();
+                    let (s0, c0) = psi.sin_cos();
+                    let g = nalgebra::Matrix3::new(
+                        c1,
+                        -s1,
+                        c0 * p.y + s0 * p.x,
+                        s1,
+                        c1,
+                        s0 * p.y - c0 * p.x,
+                        0.0,
+                        0.0,
+                        1.0,
+                    );
+                    let s = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(
+                        block.distance_var[o],
+                        block.distance_var[o + 1],
+                        block.distance_var[o + 2],
+                    ));
+                    let block_q = g * s * g.transpose() * d;
+                    for r in 0..3 {
+                        for c in 0..3 {
+                            q[(o + r, o + c)] += block_q[(r, c)];
+                        }
+                    }
+                }
+                None => {
+                    for i in o..o + v.dim {
+                        q[(i, i)] += block.distance_var[i] * d;
+                    }
                 }
             }
         }
@@ -496,27 +548,25 @@ impl UkfEstimator {
         if dt <= 0.0 {
             return Ok(belief.clone());
         }
-        if !block.dynamic {
+        let mut g = if block.dynamic {
+            let q = &block.process_var * dt;
+            unscented::predict(belief, &block.weights, &block.angles, &q, |x| {
+                for v in &block.vars {
+                    v.model.transition(&mut x[v.offset..v.offset + v.dim], dt);
+                }
+            })?
+        } else {
             // The transition is the identity: the mean stays, the covariance grows by Q.
             let mut g = belief.clone();
-            if block.per_distance {
-                let q = self.process_growth(model, block, from_secs, to_secs);
-                for (i, q) in q.iter().enumerate() {
-                    g.covariance[(i, i)] += q;
-                }
-            } else {
-                for (i, q) in block.process_var.iter().enumerate() {
-                    g.covariance[(i, i)] += q * dt;
-                }
+            for (i, q) in block.process_var.iter().enumerate() {
+                g.covariance[(i, i)] += q * dt;
             }
-            return Ok(g);
+            g
+        };
+        if block.per_distance {
+            g.covariance += self.distance_growth(model, block, &belief.mean, from_secs, to_secs);
         }
-        let q = self.process_growth(model, block, from_secs, to_secs);
-        unscented::predict(belief, &block.weights, &block.angles, &q, |x| {
-            for v in &block.vars {
-                v.model.transition(&mut x[v.offset..v.offset + v.dim], dt);
-            }
-        })
+        Ok(g)
     }
 }
 
@@ -727,22 +777,23 @@ mod tests {
         m
     }
 
-    fn odometry(t: f64, x: f64, y: f64) -> Sample {
+    fn odometry(t: f64, x: f64, y: f64, yaw: f64) -> Sample {
         Sample::new(
             t,
             "odometry",
-            Measurement::Pose(Pose::translation(x, y, 0.0)),
+            Measurement::Pose(crate::planar_pose(x, y, yaw)),
         )
     }
 
-    /// The covariance growth of the placement over `[0, 0.1]` s after the given odometry.
-    fn growth_after(per_m: Vec<f64>, odometry_samples: &[Sample]) -> DMatrix<f64> {
+    /// The covariance growth of the placement over `[0, 0.1]` s after the given odometry,
+    /// with the placement's mean yaw set to `psi`.
+    fn growth_after(per_m: Vec<f64>, psi: f64, odometry_samples: &[Sample]) -> DMatrix<f64> {
         let model = odometry_model(per_m);
         let mut ukf = UkfEstimator::new(&model, "robot");
         ukf.on_samples(
             &model,
             &[
-                odometry(0.0, 0.0, 0.0),
+                odometry(0.0, 0.0, 0.0, 0.0),
                 Sample::new(0.0, "compass", Measurement::Yaw(0.0)),
             ],
         )
@@ -750,6 +801,7 @@ mod tests {
         for s in odometry_samples {
             ukf.on_sample(&model, s).unwrap();
         }
+        ukf.blocks[0].belief.mean[2] = psi;
         let block = &ukf.blocks[0];
         assert_eq!(block.time_secs, Some(0.0));
         let predicted = ukf
@@ -758,25 +810,53 @@ mod tests {
         predicted.covariance - &block.belief.covariance
     }
 
+    /// `d·(diag(σx², σy², 0) + σyaw²·c·cᵀ)` plus the time term on the diagonal.
+    fn hand(d: f64, s: [f64; 3], c: [f64; 3], time: f64) -> DMatrix<f64> {
+        let mut q = DMatrix::zeros(3, 3);
+        for r in 0..3 {
+            for k in 0..3 {
+                q[(r, k)] = d * s[2] * s[2] * c[r] * c[k];
+            }
+        }
+        q[(0, 0)] += d * s[0] * s[0] + time;
+        q[(1, 1)] += d * s[1] * s[1] + time;
+        q[(2, 2)] += time;
+        q
+    }
+
     #[test]
     fn noise_per_metre_grows_the_placement_by_sigma_squared_times_the_distance_driven() {
-        let per_m = vec![0.1, 0.2, 0.03];
+        use std::f64::consts::FRAC_PI_2;
         let time = 1e-6 * 0.1; // process_noise² · dt
-        // Odometry moved (0.3, 0.4): 0.5 m. Hand computation: σ² · 0.5 + 1e-6 · 0.1.
-        let g = growth_after(per_m.clone(), &[odometry(0.1, 0.3, 0.4)]);
-        let expected = [0.01 * 0.5 + time, 0.04 * 0.5 + time, 0.0009 * 0.5 + time];
-        for i in 0..3 {
-            assert!((g[(i, i)] - expected[i]).abs() < 1e-15, "{i}: {g}");
-        }
-        assert!(g[(0, 1)].abs() < 1e-18 && g[(0, 2)].abs() < 1e-18);
+        let close = |g: &DMatrix<f64>, e: &DMatrix<f64>| {
+            assert!((g - e).amax() < 1e-15, "got {g} expected {e}");
+        };
+        // Odometry moved (0.3, 0.4) without turning: 0.5 m. No yaw slip: exactly
+        // diag(σ²) · 0.5 (the robot's axes are the placement's).
+        let g = growth_after(vec![0.1, 0.2, 0.0], 0.0, &[odometry(0.1, 0.3, 0.4, 0.0)]);
+        close(&g, &hand(0.5, [0.1, 0.2, 0.0], [0.0; 3], time));
+        // A yaw slip at the robot, at (0.3, 0.4) in odom, swings
+        // the odom frame about the robot: δx = 0.4·δyaw, δy = −0.3·δyaw.
+        let g = growth_after(vec![0.1, 0.2, 0.03], 0.0, &[odometry(0.1, 0.3, 0.4, 0.0)]);
+        close(&g, &hand(0.5, [0.1, 0.2, 0.03], [0.4, -0.3, 1.0], time));
+        // Placement turned by +90°, robot by −90° in it: the robot's axes are the placement's
+        // again; the lever arm (0.4, −0.3) turns by the placement's 90° to (0.3, 0.4).
+        let g = growth_after(
+            vec![0.1, 0.2, 0.03],
+            FRAC_PI_2,
+            &[odometry(0.1, 0.3, 0.4, -FRAC_PI_2)],
+        );
+        close(&g, &hand(0.5, [0.1, 0.2, 0.03], [0.3, 0.4, 1.0], time));
         // Via (0.3, 0) at 0.05 s: the path is 0.3 + 0.4 = 0.7 m, not the 0.5 m chord.
-        let g = growth_after(per_m, &[odometry(0.05, 0.3, 0.0), odometry(0.1, 0.3, 0.4)]);
-        assert!((g[(0, 0)] - (0.01 * 0.7 + time)).abs() < 1e-15, "{g}");
+        let g = growth_after(
+            vec![0.1, 0.2, 0.0],
+            0.0,
+            &[odometry(0.05, 0.3, 0.0, 0.0), odometry(0.1, 0.3, 0.4, 0.0)],
+        );
+        close(&g, &hand(0.7, [0.1, 0.2, 0.0], [0.0; 3], time));
         // Without the key only the time term remains (0.5 m driven).
-        let g = growth_after(Vec::new(), &[odometry(0.1, 0.3, 0.4)]);
-        for i in 0..3 {
-            assert!((g[(i, i)] - time).abs() < 1e-15, "{i}: {g}");
-        }
+        let g = growth_after(Vec::new(), 0.0, &[odometry(0.1, 0.3, 0.4, 0.0)]);
+        close(&g, &hand(0.0, [0.0; 3], [0.0; 3], time));
     }
 
     #[test]
