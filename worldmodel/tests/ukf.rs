@@ -887,6 +887,35 @@ process_noise = [1e-4, 1e-4, 1e-4]
             Err(Error::ModelFile { line: 6, .. })
         ));
     }
+
+    #[test]
+    fn noise_per_metre_is_read_absent_is_none_and_a_wrong_length_names_file_and_line() {
+        let id = |m: &worldmodel::Model| {
+            m.relation_between_names("Origin", "Start Position")
+                .unwrap()
+        };
+        // Absent (the other keys given): no noise per metre.
+        let model = worldmodel::parse_model(TEXT, "m.toml").unwrap();
+        let noise = model.relation(id(&model)).unwrap().noise_or_default();
+        assert!(noise.process_noise_per_m.is_empty());
+        // Alone: read, the other keys keep their defaults.
+        let alone = TEXT.replace("prior_std = [5.0, 5.0, 0.5]\n", "").replace(
+            "process_noise = [1e-4, 1e-4, 1e-4]",
+            "process_noise_per_m = [0.002, 0.002, 0.005]",
+        );
+        let model = worldmodel::parse_model(&alone, "m.toml").unwrap();
+        let noise = model.relation(id(&model)).unwrap().noise_or_default();
+        assert_eq!(noise.process_noise_per_m, [0.002, 0.002, 0.005]);
+        assert_eq!(noise.prior_std, [10.0, 10.0, 1.0]);
+        assert_eq!(noise.process_noise, [1e-3, 1e-3, 1e-3]);
+        let wrong = alone.replace("[0.002, 0.002, 0.005]", "[0.002, 0.005]");
+        let e = worldmodel::parse_model(&wrong, "m.toml").unwrap_err();
+        assert!(
+            matches!(&e, Error::ModelFile { line: 6, .. })
+                && e.to_string().contains("process_noise_per_m"),
+            "{e}"
+        );
+    }
 }
 
 mod full_pose {
