@@ -10,7 +10,11 @@
 //!   time), extrapolated at constant velocity at most two sample intervals beyond the newest.
 //! - **Transition**: the motion models ([`crate::MotionModel::integrate`], constant velocity
 //!   state), zero for placements; process noise a random walk per variable
-//!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`).
+//!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`), plus a random walk in the
+//!   distance travelled (`G·diag(process_noise_per_m²)·Gᵀ·d`, `d` the path length the
+//!   sensor-given relations on the observation paths through the relation moved between the
+//!   two stamps, from their sample history; `G` carries a slip at the robot to a map → odom
+//!   placement).
 //! - **Observation model**: every other observation of the view expects the value composed
 //!   along the shortest path of logical relations between its frames (Fixed Positions,
 //!   sensor-given relations, the sigma point's state relations); noise from the sample's own
@@ -80,6 +84,9 @@ struct Var {
     offset: usize,
     dim: usize,
     model: StateModel,
+    /// The sensor-given relations on the observation paths through this relation: their
+    /// travelled distance drives `process_noise_per_m`.
+    odometry: Vec<RelationId>,
 }
 
 #[derive(Clone, Debug)]
@@ -90,6 +97,10 @@ struct Block {
     angles: Vec<bool>,
     /// `process_noise²` per variable (covariance growth per second).
     process_var: DVector<f64>,
+    /// `process_noise_per_m²` per variable (covariance growth per metre travelled).
+    distance_var: DVector<f64>,
+    /// Whether any `distance_var` is non-zero.
+    per_distance: bool,
     weights: Weights,
     belief: Gaussian,
     time_secs: Option<f64>,
@@ -265,8 +276,11 @@ impl UkfEstimator {
             .into_iter()
             .map(Some)
             .collect();
-        let mut blocks = Vec::with_capacity(layout.blocks.len());
-        for spec in &layout.blocks {
+        // The new layout first: a new block's variables find their odometry in it.
+        let specs = layout.blocks.clone();
+        self.layout = layout;
+        let mut blocks = Vec::with_capacity(specs.len());
+        for spec in &specs {
             if let Some(slot) = old
                 .iter_mut()
                 .find(|b| b.as_ref().is_some_and(|b| b.spec == *spec))
@@ -278,7 +292,6 @@ impl UkfEstimator {
             blocks.push(self.build_block(model, spec.clone(), &old));
         }
         self.blocks = blocks;
-        self.layout = layout;
     }
 
     fn build_block(&mut self, model: &Model, spec: BlockSpec, old: &[Option<Block>]) -> Block {
@@ -287,6 +300,7 @@ impl UkfEstimator {
         let mut prior_mean = Vec::new();
         let mut prior_var = Vec::new();
         let mut process_var = Vec::new();
+        let mut distance_var = Vec::new();
         let mut offset = 0;
         for &rid in &spec.relations {
             let Some(r) = model.relation(rid) else {
@@ -301,17 +315,31 @@ impl UkfEstimator {
             prior_mean.extend(mean);
             prior_var.extend(noise.prior_std.iter().map(|s| s * s));
             process_var.extend(noise.process_noise.iter().map(|s| s * s));
+            let per_m = &noise.process_noise_per_m;
+            distance_var.extend((0..dim).map(|i| per_m.get(i).map_or(0.0, |s| s * s)));
+            let mut odometry: Vec<RelationId> = Vec::new();
+            for (_, path) in &spec.observations {
+                if path.iter().any(|(r, _)| *r == rid) {
+                    for (r, _) in path {
+                        if self.layout.stand_in.contains_key(r) && !odometry.contains(r) {
+                            odometry.push(*r);
+                        }
+                    }
+                }
+            }
             vars.push(Var {
                 rid,
                 offset,
                 dim,
                 model: state_model,
+                odometry,
             });
             offset += dim;
         }
         let n = offset;
         prior_var.resize(n, 1.0);
         process_var.resize(n, 0.0);
+        distance_var.resize(n, 0.0);
         angles.resize(n, false);
         let mut mean = DVector::from_vec(prior_mean);
         let mut covariance = DMatrix::from_diagonal(&DVector::from_vec(prior_var));
@@ -344,7 +372,7 @@ impl UkfEstimator {
                 updated |= b.updated;
                 let belief = match (b.time_secs, time_secs) {
                     (Some(from), Some(to)) => self
-                        .predict_belief(b, &b.belief, from, to)
+                        .predict_belief(model, b, &b.belief, from, to)
                         .unwrap_or_else(|_| b.belief.clone()),
                     _ => b.belief.clone(),
                 };
@@ -389,7 +417,9 @@ impl UkfEstimator {
             spec,
             vars,
             angles,
+            per_distance: distance_var.iter().any(|v| *v > 0.0),
             process_var: DVector::from_vec(process_var),
+            distance_var: DVector::from_vec(distance_var),
             weights: self.parameters.weights(n),
             belief: Gaussian { mean, covariance },
             time_secs,
@@ -398,8 +428,117 @@ impl UkfEstimator {
         }
     }
 
+    /// The path length, in metres, of sensor-given relation `rid`'s translation (`to`'s
+    /// origin in `from`) between two stamps: its value at `from_secs`, at each of its
+    /// samples in between and at `to_secs`, joined by straight segments. Zero without data.
+    fn travelled_m(&self, model: &Model, rid: RelationId, from_secs: f64, to_secs: f64) -> f64 {
+        let Some(history) = self
+            .layout
+            .stand_in
+            .get(&rid)
+            .and_then(|oid| self.sensors.get(oid.0 as usize))
+            .and_then(Option::as_ref)
+        else {
+            return 0.0;
+        };
+        let at = |t: f64| {
+            self.sensor_given(model, rid, t)
+                .map(|(p, _)| p.translation.vector)
+        };
+        let Some(mut last) = at(from_secs) else {
+            return 0.0;
+        };
+        let mut d = 0.0;
+        let inner = history.stamps().filter(|t| *t > from_secs && *t < to_secs);
+        for t in inner.chain(std::iter::once(to_secs)) {
+            if let Some(p) = at(t) {
+                d += (p - last).norm();
+                last = p;
+            }
+        }
+        d
+    }
+
+    /// The covariance growth of `block` from `from_secs` to `to_secs` from the distance its
+    /// variables' odometry travelled: `G·diag(process_noise_per_m²)·Gᵀ·d`. For a planar
+    /// placement whose child frame is the odometry's parent (map → odom with odom → base)
+    /// the noise is a perturbation `(δx, δy, δyaw)` of the odometry at the robot, in the
+    /// robot's frame (where wheel slip happens), carried to the placement's `x, y, yaw` by
+    /// the odometry's pose `(p, θ)` at `to_secs` and the placement's mean yaw `ψ`:
+    /// `G = [[R(ψ+θ), R(ψ)·(p_y, −p_x)ᵀ], [0, 0, 1]]` (a yaw slip at the robot swings the
+    /// odom frame about the robot). Otherwise `G = I`: the noise is in the relation's own
+    /// variables.
+    fn distance_growth(
+        &self,
+        model: &Model,
+        block: &Block,
+        mean: &DVector<f64>,
+        from_secs: f64,
+        to_secs: f64,
+    ) -> DMatrix<f64> {
+        let n = mean.len();
+        let mut q = DMatrix::zeros(n, n);
+        for v in &block.vars {
+            let d: f64 = v
+                .odometry
+                .iter()
+                .map(|rid| self.travelled_m(model, *rid, from_secs, to_secs))
+                .sum();
+            if d <= 0.0 {
+                continue;
+            }
+            let o = v.offset;
+            let lever = match (&v.model, v.odometry.as_slice(), model.relation(v.rid)) {
+                (measure::StateModel::Planar { .. }, [odo], Some(r)) if v.dim == 3 => model
+                    .relation(*odo)
+                    .filter(|ro| ro.from == r.to)
+                    .and_then(|_| self.sensor_given(model, *odo, to_secs))
+                    .map(|(pose, _)| pose),
+                _ => None,
+            };
+            match lever {
+                Some(odom_from_base) => {
+                    let p = odom_from_base.translation.vector;
+                    let theta = measure::fast_yaw(&odom_from_base);
+                    let psi = mean[o + 2];
+                    let (s1, c1) = (psi + theta).sin_cos();
+                    let (s0, c0) = psi.sin_cos();
+                    let g = nalgebra::Matrix3::new(
+                        c1,
+                        -s1,
+                        c0 * p.y + s0 * p.x,
+                        s1,
+                        c1,
+                        s0 * p.y - c0 * p.x,
+                        0.0,
+                        0.0,
+                        1.0,
+                    );
+                    let s = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(
+                        block.distance_var[o],
+                        block.distance_var[o + 1],
+                        block.distance_var[o + 2],
+                    ));
+                    let block_q = g * s * g.transpose() * d;
+                    for r in 0..3 {
+                        for c in 0..3 {
+                            q[(o + r, o + c)] += block_q[(r, c)];
+                        }
+                    }
+                }
+                None => {
+                    for i in o..o + v.dim {
+                        q[(i, i)] += block.distance_var[i] * d;
+                    }
+                }
+            }
+        }
+        q
+    }
+
     fn predict_belief(
         &self,
+        model: &Model,
         block: &Block,
         belief: &Gaussian,
         from_secs: f64,
@@ -409,20 +548,25 @@ impl UkfEstimator {
         if dt <= 0.0 {
             return Ok(belief.clone());
         }
-        if !block.dynamic {
+        let mut g = if block.dynamic {
+            let q = &block.process_var * dt;
+            unscented::predict(belief, &block.weights, &block.angles, &q, |x| {
+                for v in &block.vars {
+                    v.model.transition(&mut x[v.offset..v.offset + v.dim], dt);
+                }
+            })?
+        } else {
             // The transition is the identity: the mean stays, the covariance grows by Q.
             let mut g = belief.clone();
             for (i, q) in block.process_var.iter().enumerate() {
                 g.covariance[(i, i)] += q * dt;
             }
-            return Ok(g);
+            g
+        };
+        if block.per_distance {
+            g.covariance += self.distance_growth(model, block, &belief.mean, from_secs, to_secs);
         }
-        let q = &block.process_var * dt;
-        unscented::predict(belief, &block.weights, &block.angles, &q, |x| {
-            for v in &block.vars {
-                v.model.transition(&mut x[v.offset..v.offset + v.dim], dt);
-            }
-        })
+        Ok(g)
     }
 }
 
@@ -580,5 +724,165 @@ mod tests {
             .is_ok()
         );
         assert!(ukf.blocks[0].belief.mean.iter().all(|v| v.is_finite()));
+    }
+
+    /// Origin → Start (planar placement, noise per metre) → youBot (odometry, sensor-given);
+    /// a compass on Origin → youBot puts the odometry on the placement's observation path.
+    fn odometry_model(per_m: Vec<f64>) -> Model {
+        let mut m = Model::new();
+        m.add_system("robot").unwrap();
+        for f in ["Origin", "Start", "Base"] {
+            m.add_frame(f).unwrap();
+        }
+        m.add_relation_with_noise(
+            "Origin",
+            "Start",
+            RelationKind::Placement {
+                dof: PlacementDof::Planar,
+                prior: None,
+            },
+            Some(crate::RelationNoise {
+                prior_std: vec![1.0, 1.0, 1.0],
+                process_noise: vec![1e-3, 1e-3, 1e-3],
+                process_noise_per_m: per_m,
+            }),
+        )
+        .unwrap();
+        m.add_relation(
+            "Start",
+            "Base",
+            RelationKind::Dynamic {
+                motion: crate::MotionModel::OmniBase,
+            },
+        )
+        .unwrap();
+        m.observe(
+            "odometry",
+            ObservationKind::Pose,
+            "Start",
+            "Base",
+            vec![0.01; 6],
+            &["robot"],
+        )
+        .unwrap();
+        m.observe(
+            "compass",
+            ObservationKind::Yaw,
+            "Origin",
+            "Base",
+            vec![0.02],
+            &["robot"],
+        )
+        .unwrap();
+        m
+    }
+
+    fn odometry(t: f64, x: f64, y: f64, yaw: f64) -> Sample {
+        Sample::new(
+            t,
+            "odometry",
+            Measurement::Pose(crate::planar_pose(x, y, yaw)),
+        )
+    }
+
+    /// The covariance growth of the placement over `[0, 0.1]` s after the given odometry,
+    /// with the placement's mean yaw set to `psi`.
+    fn growth_after(per_m: Vec<f64>, psi: f64, odometry_samples: &[Sample]) -> DMatrix<f64> {
+        let model = odometry_model(per_m);
+        let mut ukf = UkfEstimator::new(&model, "robot");
+        ukf.on_samples(
+            &model,
+            &[
+                odometry(0.0, 0.0, 0.0, 0.0),
+                Sample::new(0.0, "compass", Measurement::Yaw(0.0)),
+            ],
+        )
+        .unwrap();
+        for s in odometry_samples {
+            ukf.on_sample(&model, s).unwrap();
+        }
+        ukf.blocks[0].belief.mean[2] = psi;
+        let block = &ukf.blocks[0];
+        assert_eq!(block.time_secs, Some(0.0));
+        let predicted = ukf
+            .predict_belief(&model, block, &block.belief, 0.0, 0.1)
+            .unwrap();
+        predicted.covariance - &block.belief.covariance
+    }
+
+    /// `d·(diag(σx², σy², 0) + σyaw²·c·cᵀ)` plus the time term on the diagonal.
+    fn hand(d: f64, s: [f64; 3], c: [f64; 3], time: f64) -> DMatrix<f64> {
+        let mut q = DMatrix::zeros(3, 3);
+        for r in 0..3 {
+            for k in 0..3 {
+                q[(r, k)] = d * s[2] * s[2] * c[r] * c[k];
+            }
+        }
+        q[(0, 0)] += d * s[0] * s[0] + time;
+        q[(1, 1)] += d * s[1] * s[1] + time;
+        q[(2, 2)] += time;
+        q
+    }
+
+    #[test]
+    fn noise_per_metre_grows_the_placement_by_sigma_squared_times_the_distance_driven() {
+        use std::f64::consts::FRAC_PI_2;
+        let time = 1e-6 * 0.1; // process_noise² · dt
+        let close = |g: &DMatrix<f64>, e: &DMatrix<f64>| {
+            assert!((g - e).amax() < 1e-15, "got {g} expected {e}");
+        };
+        // Odometry moved (0.3, 0.4) without turning: 0.5 m. No yaw slip: exactly
+        // diag(σ²) · 0.5 (the robot's axes are the placement's).
+        let g = growth_after(vec![0.1, 0.2, 0.0], 0.0, &[odometry(0.1, 0.3, 0.4, 0.0)]);
+        close(&g, &hand(0.5, [0.1, 0.2, 0.0], [0.0; 3], time));
+        // A yaw slip at the robot, at (0.3, 0.4) in odom, swings
+        // the odom frame about the robot: δx = 0.4·δyaw, δy = −0.3·δyaw.
+        let g = growth_after(vec![0.1, 0.2, 0.03], 0.0, &[odometry(0.1, 0.3, 0.4, 0.0)]);
+        close(&g, &hand(0.5, [0.1, 0.2, 0.03], [0.4, -0.3, 1.0], time));
+        // Placement turned by +90°, robot by −90° in it: the robot's axes are the placement's
+        // again; the lever arm (0.4, −0.3) turns by the placement's 90° to (0.3, 0.4).
+        let g = growth_after(
+            vec![0.1, 0.2, 0.03],
+            FRAC_PI_2,
+            &[odometry(0.1, 0.3, 0.4, -FRAC_PI_2)],
+        );
+        close(&g, &hand(0.5, [0.1, 0.2, 0.03], [0.3, 0.4, 1.0], time));
+        // Via (0.3, 0) at 0.05 s: the path is 0.3 + 0.4 = 0.7 m, not the 0.5 m chord.
+        let g = growth_after(
+            vec![0.1, 0.2, 0.0],
+            0.0,
+            &[odometry(0.05, 0.3, 0.0, 0.0), odometry(0.1, 0.3, 0.4, 0.0)],
+        );
+        close(&g, &hand(0.7, [0.1, 0.2, 0.0], [0.0; 3], time));
+        // Without the key only the time term remains (0.5 m driven).
+        let g = growth_after(Vec::new(), 0.0, &[odometry(0.1, 0.3, 0.4, 0.0)]);
+        close(&g, &hand(0.0, [0.0; 3], [0.0; 3], time));
+    }
+
+    #[test]
+    fn a_negative_or_short_noise_per_metre_is_a_typed_error() {
+        let mut m = Model::new();
+        m.add_frame("Origin").unwrap();
+        m.add_frame("Start").unwrap();
+        for per_m in [vec![0.1, -0.1, 0.1], vec![0.1, 0.1], vec![f64::NAN; 3]] {
+            let result = m.add_relation_with_noise(
+                "Origin",
+                "Start",
+                RelationKind::Placement {
+                    dof: PlacementDof::Planar,
+                    prior: None,
+                },
+                Some(crate::RelationNoise {
+                    prior_std: vec![1.0; 3],
+                    process_noise: vec![1e-3; 3],
+                    process_noise_per_m: per_m,
+                }),
+            );
+            assert!(
+                matches!(&result, Err(Error::CovarianceNotPositiveDefinite { what } | Error::NonFinite { what }) if what.contains("process_noise_per_m")),
+                "{result:?}"
+            );
+        }
+        assert!(m.relation_between_names("Origin", "Start").is_err());
     }
 }
