@@ -209,7 +209,12 @@ mod tests {
             DVector::from_vec(vec![v[1] - 1.0, v[0] + v[1] - 3.0, 2.0 * v[0] + v[1] - 4.0])
         };
         let out = levenberg_marquardt(&line, DVector::zeros(2), &[true, true], 50);
-        assert!((out.x[0] - 1.5).abs() < 1e-9 && (out.x[1] - 7.0 / 6.0).abs() < 1e-9, "{:?} {:?}", out.x, out.iterations);
+        assert!(
+            (out.x[0] - 1.5).abs() < 1e-9 && (out.x[1] - 7.0 / 6.0).abs() < 1e-9,
+            "{:?} {:?}",
+            out.x,
+            out.iterations
+        );
         let j = jacobian(&line, &out.x, &[true, true]);
         let c = covariance(&j, &[true, true]).unwrap();
         assert!((c[(0, 0)] - 0.5).abs() < 1e-6 && (c[(1, 1)] - 5.0 / 6.0).abs() < 1e-6);
