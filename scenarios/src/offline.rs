@@ -16,4 +16,4 @@ pub(crate) use log::snapshot;
 pub use log::{
     LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors, LogRecord, LogWriter, SensorLog,
 };
-pub use replay::{ReplayCheckpoint, ReplayMetrics, ReplaySettings, replay};
+pub use replay::{ReplayCheckpoint, ReplayMetrics, ReplaySettings, replay, replay_recorded};

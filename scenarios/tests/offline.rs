@@ -581,3 +581,46 @@ fn a_malformed_log_names_file_line_and_column_and_an_empty_one_is_refused() {
     let empty = SensorLog::parse("", "empty.csv", &model).unwrap_err();
     assert_eq!(empty.to_string(), "empty.csv: the log has no rows");
 }
+
+// ---------------------------------------------------------------------------------------
+// Replay with `--save`: the estimates, the truth and the errors in a recording.
+
+#[cfg(feature = "rerun")]
+#[test]
+fn a_replay_saves_each_views_estimates_the_truth_and_the_errors() {
+    let model = model_of(&multilateration_text());
+    let text = multilateration_log(11, 3.0, [-2.5, 6.0, 0.4], &SENDERS, true);
+    let log = SensorLog::parse(&text, "generated.csv", &model).unwrap();
+    let truth_rows = log
+        .entries
+        .iter()
+        .filter(|e| matches!(&e.record, LogRecord::Truth { to, .. } if to == "Start Position"))
+        .count();
+    assert!(truth_rows > 100, "{truth_rows} truth rows");
+    let path = temp("replay.rrd");
+    let mut recorder = Recorder::to_file(&path, "replay-test").unwrap();
+    scenarios::replay_recorded(model, &log, &ReplaySettings::default(), None, &mut recorder)
+        .unwrap();
+    recorder.finish().unwrap();
+    let contents = scenarios::read_rrd(&path).unwrap().recording;
+    let view = scenarios::entity_path(&["views", "youbot", "Start Position"]);
+    let truth = scenarios::entity_path(&["truth", "Start Position"]);
+    let errors = scenarios::entity_path(&["errors", "youbot", "Start Position"]);
+    for entity in [&view, &truth, &errors] {
+        assert!(
+            contents.entities.contains_key(&format!("/{entity}")),
+            "{entity} missing: {:?}",
+            contents.entities.keys().collect::<Vec<_>>()
+        );
+    }
+    // One error per truth row at which the view has an estimate: all but the first few.
+    let scalars = contents
+        .cells
+        .iter()
+        .filter(|c| c.entity == format!("/{errors}") && c.component.contains("calar"))
+        .count();
+    assert!(
+        scalars <= truth_rows && scalars * 10 >= truth_rows * 9,
+        "{scalars} errors for {truth_rows} truth rows"
+    );
+}

@@ -7,7 +7,7 @@ use clap::Args;
 use worldmodel::EstimatorKind;
 
 use super::log::SensorLog;
-use super::replay::{ReplayMetrics, ReplaySettings, replay};
+use super::replay::{ReplayMetrics, ReplaySettings, replay_recorded};
 
 /// The workspace root, against which a relative `--scenario` is tried.
 const WORKSPACE_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
@@ -40,6 +40,10 @@ pub struct ReplayArgs {
     /// JSON to this file.
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
+
+    /// `--save PATH.rrd` / `--spawn`: each view's estimates, the log's truth and the errors.
+    #[command(flatten)]
+    pub recording: crate::RecordingArgs,
 }
 
 fn parse_estimator(text: &str) -> Result<EstimatorKind, String> {
@@ -75,18 +79,22 @@ pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
         estimator: args.estimator,
         out_period_secs: 0.02,
     };
+    let mut recorder = args
+        .recording
+        .recorder(&args.log.display().to_string(), None, 0, 1)?;
     let metrics = match &args.out {
         Some(path) => {
             let file = std::fs::File::create(path)
                 .with_context(|| format!("cannot create {}", path.display()))?;
             let mut out = std::io::BufWriter::new(file);
-            let metrics = replay(model, &log, &settings, Some(&mut out))?;
+            let metrics = replay_recorded(model, &log, &settings, Some(&mut out), &mut recorder)?;
             std::io::Write::flush(&mut out)
                 .with_context(|| format!("cannot write {}", path.display()))?;
             metrics
         }
-        None => replay(model, &log, &settings, None)?,
+        None => replay_recorded(model, &log, &settings, None, &mut recorder)?,
     };
+    recorder.finish()?;
     println!("{}", replay_summary(&metrics));
     if let Some(path) = &args.json {
         write_json(path, &metrics)?;

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use worldmodel::{Error as ModelError, EstimatorKind, FrameId, Sample, World};
 
 use super::log::{LogEntry, LogRecord, SensorLog};
-use crate::{CHECKPOINT_SECS, ErrorAccumulator, ErrorsByView};
+use crate::{CHECKPOINT_SECS, ErrorAccumulator, ErrorsByView, Recorder, entity_path};
 
 /// What to replay: whose view and which estimator.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -153,6 +153,28 @@ impl EstimateWriter<'_> {
     }
 }
 
+/// Logs every view's estimate of every frame (in the model's first frame) at `t_secs`.
+fn record_views(recorder: &mut Recorder, world: &World, views: &[String], t_secs: f64) {
+    if !recorder.is_enabled() {
+        return;
+    }
+    recorder.set_time_secs(t_secs);
+    let model = world.model();
+    let root = FrameId(0);
+    for system in views {
+        let Ok(view) = world.view(system) else {
+            continue;
+        };
+        for f in 1..model.frame_count() {
+            let frame = FrameId(f as u32);
+            if let Ok(pose) = view.pose(model, root, frame) {
+                let path = entity_path(&["views", system, model.frame_name(frame)]);
+                recorder.log_axes(&path, &pose, 0.2);
+            }
+        }
+    }
+}
+
 /// Replays `log` over a world built from `model`; writes the estimates to `out` when given.
 /// Fails on a row the model refuses (naming the log's file and line), not on stale samples.
 pub fn replay(
@@ -160,6 +182,20 @@ pub fn replay(
     log: &SensorLog,
     settings: &ReplaySettings,
     out: Option<&mut dyn Write>,
+) -> anyhow::Result<ReplayMetrics> {
+    replay_recorded(model, log, settings, out, &mut Recorder::disabled())
+}
+
+/// [`replay`], also logging to `recorder` (`--save`): each view's estimate of every frame
+/// as axes under `views/<system>/<frame>` (the pose in the model's first frame), the log's
+/// truth under `truth/<frame>` and each view's position error under
+/// `errors/<system>/<frame>` — at each truth row, else at most every `out_period_secs`.
+pub fn replay_recorded(
+    model: worldmodel::Model,
+    log: &SensorLog,
+    settings: &ReplaySettings,
+    out: Option<&mut dyn Write>,
+    recorder: &mut Recorder,
 ) -> anyhow::Result<ReplayMetrics> {
     let wall = std::time::Instant::now();
     let mut world = World::from_model(model);
@@ -205,6 +241,7 @@ pub fn replay(
     // The time of the truth rows last evaluated, not yet checked against the checkpoints.
     let mut truth_secs: Option<f64> = None;
     let (mut samples, mut stale) = (0usize, 0usize);
+    let mut last_recorded_secs = f64::NEG_INFINITY;
 
     let entries = &log.entries;
     let mut i = 0;
@@ -228,6 +265,7 @@ pub fn replay(
             if let Some(w) = &mut writer {
                 w.write(&world, &views, tt)?;
             }
+            record_views(recorder, &world, &views, tt);
             truth_secs = None;
         }
         match &entry.record {
@@ -280,10 +318,17 @@ pub fn replay(
             LogRecord::Truth { from, to, pose } => {
                 i += 1;
                 let (a, b) = (world.model().frame(from)?, world.model().frame(to)?);
+                if recorder.is_enabled() {
+                    recorder.set_time_secs(t);
+                    recorder.log_axes(&entity_path(&["truth", to]), pose, 0.3);
+                }
                 for system in &views {
                     let view = world.view(system)?;
                     if let Ok(estimate) = view.pose(world.model(), a, b) {
                         let error = (estimate.translation.vector - pose.translation.vector).norm();
+                        if recorder.is_enabled() {
+                            recorder.log_scalar(&entity_path(&["errors", system, to]), error);
+                        }
                         errors.add(system, to, error);
                         latest
                             .entry(system.clone())
@@ -311,6 +356,14 @@ pub fn replay(
         {
             w.write(&world, &views, t)?;
         }
+        if !has_truth
+            && recorder.is_enabled()
+            && entries.get(i).is_none_or(|next| next.t_secs != t)
+            && t >= last_recorded_secs + settings.out_period_secs
+        {
+            last_recorded_secs = t;
+            record_views(recorder, &world, &views, t);
+        }
     }
     if let Some(tt) = truth_secs {
         while CHECKPOINT_SECS
@@ -326,7 +379,9 @@ pub fn replay(
         if let Some(w) = &mut writer {
             w.write(&world, &views, tt)?;
         }
+        record_views(recorder, &world, &views, tt);
     }
+    recorder.flush();
     let wall_secs = wall.elapsed().as_secs_f64();
     Ok(ReplayMetrics {
         log: log.file.clone(),
