@@ -78,15 +78,15 @@ fn record_then_replay_is_bit_identical_for_the_ukf() {
 
 /// Runs the handover of `scenario` for `duration_secs` with a log, replays it, and checks
 /// every view's error statistics are the live run's bit for bit.
-fn handover_record_then_replay(scenario: &str, estimator: &str, duration_secs: f64) {
+fn handover_record_then_replay(scenario: PathBuf, estimator: &str, duration_secs: f64) {
     let log_path = temp(&format!("handover_{estimator}.csv"));
     let options = HandoverOptions {
-        scenario: asset(scenario),
+        scenario: scenario.clone(),
         seed: Some(3),
         duration_secs: Some(duration_secs),
     };
     let live = run_handover_logged(&options, &mut Recorder::disabled(), Some(&log_path)).unwrap();
-    let model = worldmodel::load_model_file(&asset(scenario)).unwrap();
+    let model = worldmodel::load_model_file(&scenario).unwrap();
     let log = SensorLog::read(&log_path, &model).unwrap();
     // The run reached the grasp: the log carries its topology change, and the replay
     // follows it.
@@ -119,12 +119,18 @@ fn handover_record_then_replay(scenario: &str, estimator: &str, duration_secs: f
 
 #[test]
 fn record_then_replay_is_bit_identical_for_the_cycle_estimator() {
-    handover_record_then_replay("handover.toml", "cycle", 12.0);
+    // The shipped file runs the time-aware estimator: the same file on the cycle estimator.
+    let text = std::fs::read_to_string(asset("handover.toml")).unwrap();
+    let cycle = text.replace("estimator = \"time_aware\"", "estimator = \"cycle\"");
+    assert_ne!(text, cycle, "the shipped file names its estimator");
+    let path = temp("handover_cycle.toml");
+    std::fs::write(&path, cycle).unwrap();
+    handover_record_then_replay(path, "cycle", 12.0);
 }
 
 #[test]
 fn record_then_replay_is_bit_identical_for_the_time_aware_estimator() {
-    handover_record_then_replay("handover_time_aware.toml", "time_aware", 12.0);
+    handover_record_then_replay(asset("handover_time_aware.toml"), "time_aware", 12.0);
 }
 
 // ---------------------------------------------------------------------------------------

@@ -86,7 +86,7 @@ fn handover_recording_holds_its_layout_the_arms_and_both_views() {
     let options = HandoverOptions {
         scenario: shipped(),
         seed: Some(3),
-        duration_secs: Some(30.0),
+        duration_secs: None,
     };
     let m = run_handover(&options, &mut recorder).unwrap();
     recorder.finish().unwrap();
