@@ -153,6 +153,24 @@ impl EstimateWriter<'_> {
     }
 }
 
+/// Adds a checkpoint at the truth time `tt_secs` (with the latest errors) for each of
+/// [`CHECKPOINT_SECS`] reached by then and not yet taken.
+fn checkpoints_up_to(
+    tt_secs: f64,
+    latest: &BTreeMap<String, BTreeMap<String, f64>>,
+    checkpoints: &mut Vec<ReplayCheckpoint>,
+) {
+    while CHECKPOINT_SECS
+        .get(checkpoints.len())
+        .is_some_and(|c| *c <= tt_secs + 1e-9)
+    {
+        checkpoints.push(ReplayCheckpoint {
+            t_secs: tt_secs,
+            errors: latest.clone(),
+        });
+    }
+}
+
 /// Logs every view's estimate of every frame (in the model's first frame) at `t_secs`.
 fn record_views(recorder: &mut Recorder, world: &World, views: &[String], t_secs: f64) {
     if !recorder.is_enabled() {
@@ -237,7 +255,6 @@ pub fn replay_recorded(
     let mut errors = ErrorAccumulator::new();
     let mut latest: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
     let mut checkpoints = Vec::new();
-    let mut next_checkpoint = 0usize;
     // The time of the truth rows last evaluated, not yet checked against the checkpoints.
     let mut truth_secs: Option<f64> = None;
     let (mut samples, mut stale) = (0usize, 0usize);
@@ -252,16 +269,7 @@ pub fn replay_recorded(
         if let Some(tt) = truth_secs
             && (!is_truth || t != tt)
         {
-            while CHECKPOINT_SECS
-                .get(next_checkpoint)
-                .is_some_and(|c| *c <= tt + 1e-9)
-            {
-                checkpoints.push(ReplayCheckpoint {
-                    t_secs: tt,
-                    errors: latest.clone(),
-                });
-                next_checkpoint += 1;
-            }
+            checkpoints_up_to(tt, &latest, &mut checkpoints);
             if let Some(w) = &mut writer {
                 w.write(&world, &views, tt)?;
             }
@@ -366,16 +374,7 @@ pub fn replay_recorded(
         }
     }
     if let Some(tt) = truth_secs {
-        while CHECKPOINT_SECS
-            .get(next_checkpoint)
-            .is_some_and(|c| *c <= tt + 1e-9)
-        {
-            checkpoints.push(ReplayCheckpoint {
-                t_secs: tt,
-                errors: latest.clone(),
-            });
-            next_checkpoint += 1;
-        }
+        checkpoints_up_to(tt, &latest, &mut checkpoints);
         if let Some(w) = &mut writer {
             w.write(&world, &views, tt)?;
         }
