@@ -1,6 +1,7 @@
 //! The Rerun side of [`super::Recorder`]: a standard [`RecordingStream`] (the SDK's own
 //! batching, ids and sinks) writing to a file or a viewer.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::time::Duration;
 
@@ -18,12 +19,39 @@ use super::{APPLICATION_ID, Layout, SIM_TIMELINE};
 /// How long a flush waits for the file or the viewer.
 const FLUSH_TIMEOUT: Duration = Duration::from_secs(30);
 
+/// How much simulation time of poses and scalars waits in [`Columns`] before it is sent as
+/// one chunk per entity, ns.
+const COLUMN_SPAN_NANOS: i64 = 10_000_000_000;
+
 /// An open Rerun recording.
 pub(super) struct Stream {
     recording: RecordingStream,
     /// While set, rows are logged static (timeless).
     is_static: bool,
+    /// The current time on [`SIM_TIMELINE`], ns.
+    now_nanos: i64,
+    columns: Columns,
+    /// Paths whose axes (a static length) have been logged.
+    axes_logged: BTreeSet<String>,
     first_error: Option<anyhow::Error>,
+}
+
+/// Poses and scalars logged over time, per entity, not yet sent. They go out with
+/// `send_columns`, one chunk per entity and span: a recorded frame logs some sixty poses,
+/// and a row each through the SDK's batcher cost several times the simulation itself.
+#[derive(Default)]
+struct Columns {
+    /// Time of the oldest value waiting, ns.
+    since_nanos: Option<i64>,
+    poses: BTreeMap<String, PoseColumn>,
+    scalars: BTreeMap<String, (Vec<i64>, Vec<f64>)>,
+}
+
+#[derive(Default)]
+struct PoseColumn {
+    nanos: Vec<i64>,
+    translations: Vec<[f32; 3]>,
+    quaternions: Vec<rerun::Quaternion>,
 }
 
 fn builder(recording_id: &str) -> RecordingStreamBuilder {
@@ -56,6 +84,9 @@ impl Stream {
         let mut stream = Self {
             recording,
             is_static: false,
+            now_nanos: 0,
+            columns: Columns::default(),
+            axes_logged: BTreeSet::new(),
             first_error: None,
         };
         stream.set_time_secs(0.0);
@@ -104,14 +135,75 @@ impl Stream {
         let nanos = (t_secs * 1e9).round();
         // Clamped: i64::MIN is not a valid time.
         let nanos = nanos.clamp(-9.2e18, 9.2e18) as i64;
+        self.now_nanos = nanos;
         self.recording
             .set_time(SIM_TIMELINE, rerun::TimeCell::from_duration_nanos(nanos));
+        if self
+            .columns
+            .since_nanos
+            .is_some_and(|since| nanos.saturating_sub(since) >= COLUMN_SPAN_NANOS)
+        {
+            self.send_columns();
+        }
+    }
+
+    fn mark_pending(&mut self) {
+        if self.columns.since_nanos.is_none() {
+            self.columns.since_nanos = Some(self.now_nanos);
+        }
+    }
+
+    /// Sends the poses and scalars waiting in [`Columns`], one chunk per entity.
+    fn send_columns(&mut self) {
+        let columns = std::mem::take(&mut self.columns);
+        for (path, c) in columns.poses {
+            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, c.nanos);
+            let result = rerun::Transform3D::update_fields()
+                .with_many_translation(c.translations)
+                .with_many_quaternion(c.quaternions)
+                .columns_of_unit_batches()
+                .map_err(anyhow::Error::new)
+                .and_then(|cols| {
+                    self.recording
+                        .send_columns(path.as_str(), [time], cols)
+                        .map_err(anyhow::Error::new)
+                });
+            if let Err(err) = result {
+                self.keep_error(err.context(format!("cannot log the poses of {path}")));
+            }
+        }
+        for (path, (nanos, values)) in columns.scalars {
+            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, nanos);
+            let result = rerun::Scalars::new(values)
+                .columns_of_unit_batches()
+                .map_err(anyhow::Error::new)
+                .and_then(|cols| {
+                    self.recording
+                        .send_columns(path.as_str(), [time], cols)
+                        .map_err(anyhow::Error::new)
+                });
+            if let Err(err) = result {
+                self.keep_error(err.context(format!("cannot log the scalars of {path}")));
+            }
+        }
     }
 
     pub(super) fn log_pose(&mut self, path: &str, parent_from_child: &Isometry3<f64>) {
         let (t, q) = split(parent_from_child);
-        let transform = rerun::Transform3D::from_translation(t).with_quaternion(q);
-        self.log(path.into(), &transform);
+        if self.is_static {
+            let transform = rerun::Transform3D::from_translation(t).with_quaternion(q);
+            self.log(path.into(), &transform);
+            return;
+        }
+        self.mark_pending();
+        let now = self.now_nanos;
+        let column = match self.columns.poses.get_mut(path) {
+            Some(column) => column,
+            None => self.columns.poses.entry(path.to_string()).or_default(),
+        };
+        column.nanos.push(now);
+        column.translations.push(t);
+        column.quaternions.push(q);
     }
 
     pub(super) fn log_axes(
@@ -121,7 +213,13 @@ impl Stream {
         length_m: f64,
     ) {
         self.log_pose(path, parent_from_child);
-        self.log(path.into(), &rerun::TransformAxes3D::new(length_m as f32));
+        // The length never changes: logged once, static.
+        if !self.axes_logged.contains(path) {
+            let was_static = std::mem::replace(&mut self.is_static, true);
+            self.log(path.into(), &rerun::TransformAxes3D::new(length_m as f32));
+            self.is_static = was_static;
+            self.axes_logged.insert(path.to_string());
+        }
     }
 
     pub(super) fn log_boxes(
@@ -263,7 +361,18 @@ impl Stream {
     }
 
     pub(super) fn log_scalar(&mut self, path: &str, value: f64) {
-        self.log(path.into(), &rerun::Scalars::single(value));
+        if self.is_static {
+            self.log(path.into(), &rerun::Scalars::single(value));
+            return;
+        }
+        self.mark_pending();
+        let now = self.now_nanos;
+        let (nanos, values) = match self.columns.scalars.get_mut(path) {
+            Some(column) => column,
+            None => self.columns.scalars.entry(path.to_string()).or_default(),
+        };
+        nanos.push(now);
+        values.push(value);
     }
 
     pub(super) fn log_text(&mut self, path: &str, level: &str, text: &str) {
@@ -273,6 +382,7 @@ impl Stream {
 
     /// Sends everything logged so far and waits for the sink.
     pub(super) fn flush(&mut self) {
+        self.send_columns();
         if let Err(err) = self.recording.flush_with_timeout(FLUSH_TIMEOUT) {
             self.keep_error(anyhow::Error::new(err).context("cannot flush the Rerun recording"));
         }
@@ -281,6 +391,13 @@ impl Stream {
     /// The first error met so far, if any (and forgets it).
     pub(super) fn take_error(&mut self) -> Option<anyhow::Error> {
         self.first_error.take()
+    }
+}
+
+impl Drop for Stream {
+    /// What still waits in [`Columns`] goes out before the recording closes.
+    fn drop(&mut self) {
+        self.send_columns();
     }
 }
 
