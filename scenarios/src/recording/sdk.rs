@@ -45,6 +45,18 @@ struct Columns {
     since_nanos: Option<i64>,
     poses: BTreeMap<String, PoseColumn>,
     scalars: BTreeMap<String, (Vec<i64>, Vec<f64>)>,
+    boxes: BTreeMap<String, BoxColumn>,
+}
+
+/// Solid boxes over time: a batch of `lengths[i]` boxes at `nanos[i]`, in `colours[i]`.
+#[derive(Default)]
+struct BoxColumn {
+    nanos: Vec<i64>,
+    lengths: Vec<usize>,
+    centres: Vec<[f32; 3]>,
+    half_sizes: Vec<[f32; 3]>,
+    quaternions: Vec<rerun::Quaternion>,
+    colours: Vec<rerun::Color>,
 }
 
 #[derive(Default)]
@@ -186,6 +198,30 @@ impl Stream {
                 self.keep_error(err.context(format!("cannot log the scalars of {path}")));
             }
         }
+        for (path, c) in columns.boxes {
+            let rows = c.nanos.len();
+            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, c.nanos);
+            let shapes = rerun::Boxes3D::update_fields()
+                .with_centers(c.centres)
+                .with_half_sizes(c.half_sizes)
+                .with_quaternions(c.quaternions)
+                .columns(c.lengths);
+            let styles = rerun::Boxes3D::update_fields()
+                .with_colors(c.colours)
+                .with_many_fill_mode(vec![rerun::components::FillMode::Solid; rows])
+                .columns_of_unit_batches();
+            let result = shapes
+                .and_then(|shapes| Ok(shapes.chain(styles?)))
+                .map_err(anyhow::Error::new)
+                .and_then(|cols| {
+                    self.recording
+                        .send_columns(path.as_str(), [time], cols)
+                        .map_err(anyhow::Error::new)
+                });
+            if let Err(err) = result {
+                self.keep_error(err.context(format!("cannot log the boxes of {path}")));
+            }
+        }
     }
 
     pub(super) fn log_pose(&mut self, path: &str, parent_from_child: &Isometry3<f64>) {
@@ -228,6 +264,24 @@ impl Stream {
         boxes: &[(Isometry3<f64>, [f64; 3])],
         color: [u8; 4],
     ) {
+        if !self.is_static {
+            self.mark_pending();
+            let now = self.now_nanos;
+            let column = match self.columns.boxes.get_mut(path) {
+                Some(column) => column,
+                None => self.columns.boxes.entry(path.to_string()).or_default(),
+            };
+            column.nanos.push(now);
+            column.lengths.push(boxes.len());
+            for (pose, half) in boxes {
+                let (t, q) = split(pose);
+                column.centres.push(t);
+                column.quaternions.push(q);
+                column.half_sizes.push(to_f32(*half));
+            }
+            column.colours.push(rerun::Color::from(color));
+            return;
+        }
         let (centres, rotations) = placements(boxes.iter().map(|(p, _)| p));
         let boxes = rerun::Boxes3D::from_centers_and_half_sizes(
             centres,

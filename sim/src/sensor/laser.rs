@@ -348,24 +348,25 @@ pub fn detect_pole(
     params: &PoleDetectionConfig,
 ) -> Option<Vector3<f64>> {
     let expected = Vector3::new(expected_in_sensor.x, expected_in_sensor.y, 0.0);
-    let mut clusters: Vec<Vec<(usize, Vector3<f64>)>> = Vec::new();
-    let mut current: Vec<(usize, Vector3<f64>)> = Vec::new();
-    for (i, p) in scan.points_in_sensor() {
-        let joins = current
-            .last()
-            .is_some_and(|(j, q)| *j + 1 == i && (p - q).norm() <= params.cluster_gap_m);
-        if !joins && !current.is_empty() {
-            clusters.push(std::mem::take(&mut current));
+    // The hit points, and the clusters as index ranges into them (two allocations a scan).
+    let points: Vec<(usize, Vector3<f64>)> = scan.points_in_sensor().collect();
+    let mut clusters: Vec<std::ops::Range<usize>> = Vec::new();
+    let mut start = 0;
+    for k in 1..=points.len() {
+        let joins = match (points.get(k - 1), points.get(k)) {
+            (Some((j, q)), Some((i, p))) => *j + 1 == *i && (p - q).norm() <= params.cluster_gap_m,
+            _ => false,
+        };
+        if !joins {
+            clusters.push(start..k);
+            start = k;
         }
-        current.push((i, p));
-    }
-    if !current.is_empty() {
-        clusters.push(current);
     }
     let radius = 0.5 * diameter_m;
     clusters
         .iter()
-        .filter(|c| c.len() >= params.min_points)
+        .filter_map(|range| points.get(range.clone()))
+        .filter(|c| !c.is_empty() && c.len() >= params.min_points)
         .filter(|c| {
             c.iter()
                 .all(|(_, p)| (p - expected).norm() <= params.search_radius_m)
