@@ -58,8 +58,21 @@ fn recorded_frame(c: &mut Criterion) {
     let path = std::env::temp_dir().join("scenarios_bench_recorded_frame.rrd");
     let mut recorder = Recorder::to_file(&path, "bench").unwrap();
     let mut run = run_until(20.0, &mut recorder);
-    c.bench_function("handover recorded frame", |b| {
-        b.iter(|| run.record_frame(&mut recorder));
+    // The recorder sends poses, scalars and boxes as columns once per 10 s of simulated time
+    // (100 frames at 10 Hz); here the time stands still, so every 100 frames end with a
+    // flush, which sends them and waits for the file: the per-frame figure includes that
+    // share of the sending and encoding.
+    c.bench_function("handover recorded frame (sent and written)", |b| {
+        b.iter_custom(|iters| {
+            let start = std::time::Instant::now();
+            for i in 0..iters {
+                run.record_frame(&mut recorder);
+                if (i + 1) % 100 == 0 || i + 1 == iters {
+                    recorder.flush();
+                }
+            }
+            start.elapsed()
+        });
     });
     recorder.finish().unwrap();
 }
