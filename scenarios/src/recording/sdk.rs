@@ -19,8 +19,8 @@ use super::{APPLICATION_ID, Layout, SIM_TIMELINE};
 /// How long a flush waits for the file or the viewer.
 const FLUSH_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// How much simulation time of poses and scalars waits in [`Columns`] before it is sent as
-/// one chunk per entity, ns.
+/// How much simulation time of poses, scalars and boxes waits in [`Columns`] before it is
+/// sent as one chunk per entity, ns.
 const COLUMN_SPAN_NANOS: i64 = 10_000_000_000;
 
 /// An open Rerun recording.
@@ -36,7 +36,8 @@ pub(super) struct Stream {
     first_error: Option<anyhow::Error>,
 }
 
-/// Poses and scalars logged over time, per entity, not yet sent. They go out with
+/// Poses, scalars and boxes logged over time, per entity, not yet sent (static rows go out
+/// at once). They go out with
 /// `send_columns`, one chunk per entity and span: a recorded frame logs some sixty poses,
 /// and a row each through the SDK's batcher cost several times the simulation itself.
 #[derive(Default)]
@@ -165,7 +166,7 @@ impl Stream {
         }
     }
 
-    /// Sends the poses and scalars waiting in [`Columns`], one chunk per entity.
+    /// Sends the poses, scalars and boxes waiting in [`Columns`], one chunk per entity.
     fn send_columns(&mut self) {
         let columns = std::mem::take(&mut self.columns);
         for (path, c) in columns.poses {
