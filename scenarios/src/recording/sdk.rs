@@ -19,7 +19,7 @@ use super::{APPLICATION_ID, Layout, SIM_TIMELINE};
 /// How long a flush waits for the file or the viewer.
 const FLUSH_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// How much simulation time of poses, scalars and boxes waits in [`Columns`] before it is
+/// How much simulation time of poses, scalars, boxes and points waits in [`Columns`] before it is
 /// sent as one chunk per entity, ns.
 const COLUMN_SPAN_NANOS: i64 = 10_000_000_000;
 
@@ -36,7 +36,7 @@ pub(super) struct Stream {
     first_error: Option<anyhow::Error>,
 }
 
-/// Poses, scalars and boxes logged over time, per entity, not yet sent (static rows go out
+/// Poses, scalars, boxes and points logged over time, per entity, not yet sent (static rows go out
 /// at once). They go out with
 /// `send_columns`, one chunk per entity and span: a recorded frame logs some sixty poses,
 /// and a row each through the SDK's batcher cost several times the simulation itself.
@@ -47,6 +47,17 @@ struct Columns {
     poses: BTreeMap<String, PoseColumn>,
     scalars: BTreeMap<String, (Vec<i64>, Vec<f64>)>,
     boxes: BTreeMap<String, BoxColumn>,
+    points: BTreeMap<String, PointColumn>,
+}
+
+/// Points over time: a batch of `lengths[i]` points at `nanos[i]`.
+#[derive(Default)]
+struct PointColumn {
+    nanos: Vec<i64>,
+    lengths: Vec<usize>,
+    positions: Vec<[f32; 3]>,
+    colours: Vec<rerun::Color>,
+    radii: Vec<f32>,
 }
 
 /// Solid boxes over time: a batch of `lengths[i]` boxes at `nanos[i]`, in `colours[i]`.
@@ -166,7 +177,7 @@ impl Stream {
         }
     }
 
-    /// Sends the poses, scalars and boxes waiting in [`Columns`], one chunk per entity.
+    /// Sends the poses, scalars, boxes and points waiting in [`Columns`], one chunk per entity.
     fn send_columns(&mut self) {
         let columns = std::mem::take(&mut self.columns);
         for (path, c) in columns.poses {
@@ -221,6 +232,27 @@ impl Stream {
                 });
             if let Err(err) = result {
                 self.keep_error(err.context(format!("cannot log the boxes of {path}")));
+            }
+        }
+        for (path, c) in columns.points {
+            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, c.nanos);
+            let positions = rerun::Points3D::update_fields()
+                .with_positions(c.positions)
+                .columns(c.lengths);
+            let styles = rerun::Points3D::update_fields()
+                .with_colors(c.colours)
+                .with_radii(c.radii)
+                .columns_of_unit_batches();
+            let result = positions
+                .and_then(|positions| Ok(positions.chain(styles?)))
+                .map_err(anyhow::Error::new)
+                .and_then(|cols| {
+                    self.recording
+                        .send_columns(path.as_str(), [time], cols)
+                        .map_err(anyhow::Error::new)
+                });
+            if let Err(err) = result {
+                self.keep_error(err.context(format!("cannot log the points of {path}")));
             }
         }
     }
@@ -353,6 +385,20 @@ impl Stream {
         color: [u8; 4],
         radius_m: f64,
     ) {
+        if !self.is_static {
+            self.mark_pending();
+            let now = self.now_nanos;
+            let column = match self.columns.points.get_mut(path) {
+                Some(column) => column,
+                None => self.columns.points.entry(path.to_string()).or_default(),
+            };
+            column.nanos.push(now);
+            column.lengths.push(points.len());
+            column.positions.extend(points.iter().copied().map(to_f32));
+            column.colours.push(rerun::Color::from(color));
+            column.radii.push(radius_m as f32);
+            return;
+        }
         let positions: Vec<[f32; 3]> = points.iter().copied().map(to_f32).collect();
         let points = rerun::Points3D::new(positions)
             .with_colors([rerun::Color::from(color)])
