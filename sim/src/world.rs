@@ -49,6 +49,11 @@ pub(crate) mod groups {
     pub(crate) fn finger() -> InteractionGroups {
         g(FINGER, BATON)
     }
+    /// The fingers of a gripper that holds the baton: the grasp joint stands for the pads'
+    /// contact, so they touch nothing (their own contacts would fight the joint).
+    pub(crate) fn finger_holding() -> InteractionGroups {
+        g(FINGER, Group::NONE)
+    }
     pub(crate) fn arm() -> InteractionGroups {
         g(ARM, BATON)
     }

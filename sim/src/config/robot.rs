@@ -147,6 +147,13 @@ pub struct GripperConfig {
     /// rigid (it never slips).
     #[serde(default)]
     pub grip_friction: Option<f64>,
+    /// Normal stiffness of the two finger pads together, N/m: how far a push along the
+    /// fingers' axis (gripper ±y) moves a held object against them (the paper's robots
+    /// carry bionic soft Fin Ray fingers, a few hundred to a few thousand N/m). The grasp
+    /// joint is then a critically damped spring along ±y instead of rigid there. Absent:
+    /// rigid along ±y too.
+    #[serde(default)]
+    pub pad_stiffness_npm: Option<f64>,
     /// Half extents of the palm box (x, y, z in the gripper frame), m; it sits right behind
     /// the fingers (its front face at the back of the finger boxes). Absent: no palm
     /// collider.

@@ -284,6 +284,9 @@ fn youbot(c: &SimConfig) -> Result<()> {
     if let Some(mu) = g.grip_friction {
         non_negative("sim.youbot.gripper.grip_friction", mu)?;
     }
+    if let Some(k) = g.pad_stiffness_npm {
+        positive("sim.youbot.gripper.pad_stiffness_npm", k)?;
+    }
     if let Some(h) = g.palm_half_extents_m {
         for (k, v) in h.iter().enumerate() {
             positive(&format!("sim.youbot.gripper.palm_half_extents_m[{k}]"), *v)?;

@@ -11,13 +11,31 @@
 //! may hold the baton at once (a handover); when nobody holds it, the baton is a free
 //! dynamic body again.
 
-use rapier3d::prelude::{ColliderHandle, FixedJointBuilder, PhysicsWorld};
+use rapier3d::prelude::{
+    ColliderHandle, FixedJointBuilder, GenericJoint, GenericJointBuilder, JointAxesMask, JointAxis,
+    MotorModel, PhysicsWorld,
+};
 
 use nalgebra::Vector3;
 
 use crate::baton::Baton;
 use crate::convert::{pose_to_na, vector_to_na};
+use crate::world::groups;
 use crate::youbot::{Robot, YoubotModel};
+
+/// Gives the fingers of `r` their contacts back (`true`) or takes them (while it holds).
+fn finger_contacts(physics: &mut PhysicsWorld, r: &Robot, on: bool) {
+    let g = if on {
+        groups::finger()
+    } else {
+        groups::finger_holding()
+    };
+    for f in r.finger_colliders {
+        if let Some(c) = physics.colliders.get_mut(f) {
+            c.set_collision_groups(g);
+        }
+    }
+}
 
 /// Removes the grasp joint of every gripper commanded to open.
 pub(super) fn release_on_open(physics: &mut PhysicsWorld, robots: &mut [Robot]) {
@@ -26,6 +44,7 @@ pub(super) fn release_on_open(physics: &mut PhysicsWorld, robots: &mut [Robot]) 
             r.slipped = false;
             if let Some(j) = r.grasp.take() {
                 physics.remove_impulse_joint(j);
+                finger_contacts(physics, r, true);
             }
         }
     }
@@ -91,6 +110,7 @@ pub(super) fn slip_beyond_friction(
         {
             physics.remove_impulse_joint(j);
             r.slipped = true;
+            finger_contacts(physics, r, true);
             // The pads lose their hold: they stand off the baton by the contact distance
             // and stay there (Rapier's contact friction of the stalled pads would otherwise
             // hold what the grip cannot).
@@ -127,11 +147,31 @@ pub(super) fn update_contacts_and_grasp(
         ) else {
             continue;
         };
-        let palm_from_baton = palm.position().inv_mul(b.position());
+        // The joint's frames sit at the grasp point between the pads (the palm body's frame),
+        // as the pads hold the baton there: anchored at the baton's own origin (its bottom,
+        // 0.25 m away) the lever made the two-iteration solver ring and spin the baton.
+        let baton_from_palm = b.position().inv_mul(palm.position());
         // The palm does not push the baton it holds (the joint carries that).
-        let joint = FixedJointBuilder::new()
-            .local_frame1(palm_from_baton)
-            .contacts_enabled(false);
+        let joint: GenericJoint = match model.gripper.pad_stiffness_npm {
+            // Soft pads: along the fingers' axis a critically damped spring (force-based,
+            // N/m), elsewhere rigid.
+            Some(k) => {
+                let damping = 2.0 * (k * f64::from(b.mass())).sqrt();
+                #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
+                GenericJointBuilder::new(JointAxesMask::LOCKED_FIXED_AXES ^ JointAxesMask::LIN_Y)
+                    .local_frame2(baton_from_palm)
+                    .motor_model(JointAxis::LinY, MotorModel::ForceBased)
+                    .motor_position(JointAxis::LinY, 0.0, k as f32, damping as f32)
+                    .contacts_enabled(false)
+                    .build()
+            }
+            None => FixedJointBuilder::new()
+                .local_frame2(baton_from_palm)
+                .contacts_enabled(false)
+                .build()
+                .into(),
+        };
         r.grasp = Some(physics.insert_impulse_joint(r.palm_body, baton.body, joint));
+        finger_contacts(physics, r, false);
     }
 }

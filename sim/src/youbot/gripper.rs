@@ -82,6 +82,7 @@ mod tests {
                 contact_distance_m: 0.001,
                 grip_force_n: Some(10.0),
                 grip_friction: Some(0.5),
+                pad_stiffness_npm: None,
                 palm_half_extents_m: None,
             },
             None,
