@@ -100,15 +100,12 @@ fn gripper_from_baton(world: &World, gripper: &str) -> Pose {
 }
 
 #[test]
-fn base_drives_one_metre_forward_then_sideways_within_two_centimetres_and_odometry_drifts_as_derived()
- {
+fn base_drives_one_metre_forward_then_sideways_within_two_centimetres() {
     let mut c = config();
     c.baton.pose_in_origin.xyz = [3.0, -3.0, 0.0]; // out of the way
-    let radius_error = c.robots[0].odometry.as_ref().unwrap().radius_error;
     let mut world = World::new(&c).unwrap();
     let a = world.robot_index("youbot_a").unwrap();
-    let mut last_odometry = None;
-    let mut drive_leg = |world: &mut World, target: [f64; 2]| {
+    let drive_leg = |world: &mut World, target: [f64; 2]| {
         let end = world.time_secs() + 8.0;
         while world.time_secs() < end {
             let p = world.truth_pose("youBot A").unwrap();
@@ -125,64 +122,136 @@ fn base_drives_one_metre_forward_then_sideways_within_two_centimetres_and_odomet
             world
                 .set_base_twist(a, v.x, v.y, -2.0 * yaw_of(&p))
                 .unwrap();
-            for d in world.step().samples {
-                if d.sample.sensor == "odometry_a" {
-                    last_odometry = Some(d.sample);
-                }
-            }
+            world.step();
         }
     };
     drive_leg(&mut world, [1.0, 0.0]);
     drive_leg(&mut world, [1.0, 1.0]);
     let truth = world.truth_pose("youBot A").unwrap();
     let error = (truth.translation.vector - Vector3::new(1.0, 1.0, 0.0)).norm();
+    println!("drive: end error {error:.5} m");
     assert!(error < 0.02, "ground truth ends {error} m from the target");
+}
 
-    // Odometry drift. Expected figure, derived by hand from the radius errors ε_i: odometry
-    // scales each wheel's travel by (1 + ε_i); integrate the mecanum forward kinematics of
-    // the ideal wheel increments (forward leg: every wheel +1/r; sideways leg: σ_i/r with
-    // σ = [−1, 1, 1, −1]) in 10 000 small steps. Encoder noise (0.002 rad per reading)
-    // telescopes in the increments and adds only ~r·σ ≈ 0.1 mm; physical slip during
-    // acceleration cancels over a rest-to-rest leg. So the drift must match the prediction.
-    let e = radius_error;
-    let l = 0.228 + 0.158;
-    let (mut x, mut y, mut yaw) = (0.0_f64, 0.0_f64, 0.0_f64);
-    for leg in [[1.0, 1.0, 1.0, 1.0], [-1.0, 1.0, 1.0, -1.0]] {
-        let n = 10_000;
-        for _ in 0..n {
-            // Wheel travel (m) per small step, scaled by the radius error.
-            let d: Vec<f64> = (0..4).map(|i| leg[i] * (1.0 + e[i]) / n as f64).collect();
-            let dx = (d[0] + d[1] + d[2] + d[3]) / 4.0;
-            let dy = (-d[0] + d[1] + d[2] - d[3]) / 4.0;
-            let dyaw = (-d[0] + d[1] - d[2] + d[3]) / (4.0 * l);
-            let mid = yaw + 0.5 * dyaw;
-            x += dx * mid.cos() - dy * mid.sin();
-            y += dx * mid.sin() + dy * mid.cos();
-            yaw += dyaw;
-        }
+/// Planar pose `(x, y, yaw)` after moving with a constant body twist whose integral is
+/// `(u, v, w)` (metres, metres, radians), from the identity: the closed form of the
+/// exponential map of SE(2).
+fn constant_twist_pose(u: f64, v: f64, w: f64) -> [f64; 3] {
+    if w.abs() < 1e-12 {
+        return [u, v, 0.0];
     }
-    let predicted = Vector3::new(x - 1.0, y - 1.0, 0.0);
-    let Measurement::Pose(odo) = last_odometry.unwrap().value else {
-        panic!("odometry is a pose")
-    };
-    let start = world.truth_pose("Start Position A").unwrap();
-    let truth_in_start = start.inverse() * truth;
-    let drift = odo.translation.vector - truth_in_start.translation.vector;
-    let drift = Vector3::new(drift.x, drift.y, 0.0);
+    let (s, c) = w.sin_cos();
+    [(u * s - v * (1.0 - c)) / w, (u * (1.0 - c) + v * s) / w, w]
+}
+
+/// `a ∘ b` of planar poses.
+fn compose(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    let (s, c) = a[2].sin_cos();
+    [
+        a[0] + c * b[0] - s * b[1],
+        a[1] + s * b[0] + c * b[1],
+        a[2] + b[2],
+    ]
+}
+
+#[test]
+fn odometry_of_three_open_loop_legs_matches_the_closed_form_of_the_wheel_kinematics() {
+    // Independent reference, by hand. youBot mecanum wheels (FL, FR, RL, RR), radius r,
+    // l = half wheelbase + half track. Inverse kinematics of a body twist (vx, vy, wz):
+    //   ω_FL = (vx − vy − l·wz)/r, ω_FR = (vx + vy + l·wz)/r,
+    //   ω_RL = (vx + vy − l·wz)/r, ω_RR = (vx − vy + l·wz)/r;
+    // forward kinematics of wheel travels d_i = r·Δθ_i:
+    //   Δx = (d_FL + d_FR + d_RL + d_RR)/4, Δy = (−d_FL + d_FR + d_RL − d_RR)/4,
+    //   Δψ = (−d_FL + d_FR − d_RL + d_RR)/(4·l).
+    // Each leg commands a twist whose four wheel speeds have the same magnitude, 6 rad/s
+    // (forward 0.3 m/s, turning 6·r/l rad/s, sideways 0.3 m/s), for N = 360 steps, then
+    // zero until the wheels stand. The motors ramp at 20 rad/s² = 1/6 rad/s per step, all
+    // four alike: 36 steps up, 36 down, the trapezoid integration of the ramps adding
+    // exactly what a jump would: each wheel turns σ_i · 6 rad/s · N·dt = σ_i · 18 rad.
+    // Odometry takes each increment × (1 + ε_i) (its radius errors): within a leg the
+    // increments keep their ratios, so its body twist is constant and the leg's pose is the
+    // closed form of a constant twist; the legs compose. Encoder noise (0.002 rad a reading)
+    // telescopes: ≈ r · 0.002 = 0.1 mm.
+    let mut c = config();
+    c.baton.pose_in_origin.xyz = [3.0, -3.0, 0.0]; // out of the way
+    c.robots[1].start_in_origin.xyz = [-4.0, 4.0, 0.0];
+    let eps = c.robots[0].odometry.as_ref().unwrap().radius_error;
+    let w = &c.youbot.wheels;
+    let (r, l) = (w.radius_m, w.half_wheelbase_m + w.half_track_m);
+    assert_eq!(w.max_accel_radps2, 20.0, "the ramp assumed above");
+    assert!(
+        (c.dt_secs - 1.0 / 120.0).abs() < 1e-15,
+        "120 Hz assumed above"
+    );
+    let omega = 6.0;
+    let legs = [
+        [omega * r, 0.0, 0.0],
+        [0.0, 0.0, omega * r / l],
+        [0.0, omega * r, 0.0],
+    ];
+    let n_steps = 360;
+    let mut world = World::new(&c).unwrap();
+    let a = world.robot_index("youbot_a").unwrap();
+    let mut expected = [0.0; 3];
+    let mut ideal = [0.0; 3];
+    for [vx, vy, wz] in legs {
+        let speeds = [
+            (vx - vy - l * wz) / r,
+            (vx + vy + l * wz) / r,
+            (vx + vy - l * wz) / r,
+            (vx - vy + l * wz) / r,
+        ];
+        assert!(speeds.iter().all(|s| (s.abs() - omega).abs() < 1e-12));
+        let before = world.wheel_angles_rad(a).unwrap();
+        world.set_base_twist(a, vx, vy, wz).unwrap();
+        for _ in 0..n_steps {
+            world.step();
+        }
+        world.set_base_twist(a, 0.0, 0.0, 0.0).unwrap();
+        run_for(&mut world, 0.5);
+        let after = world.wheel_angles_rad(a).unwrap();
+        let turned: Vec<f64> = speeds
+            .iter()
+            .map(|s| s * n_steps as f64 * c.dt_secs)
+            .collect();
+        for i in 0..4 {
+            assert!(
+                ((after[i] - before[i]) - turned[i]).abs() < 1e-9,
+                "wheel {i} turned {} rad, by hand {}",
+                after[i] - before[i],
+                turned[i]
+            );
+        }
+        let travel = |scale: &dyn Fn(usize) -> f64| -> [f64; 3] {
+            let d: Vec<f64> = (0..4).map(|i| r * turned[i] * scale(i)).collect();
+            constant_twist_pose(
+                (d[0] + d[1] + d[2] + d[3]) / 4.0,
+                (-d[0] + d[1] + d[2] - d[3]) / 4.0,
+                (-d[0] + d[1] - d[2] + d[3]) / (4.0 * l),
+            )
+        };
+        expected = compose(expected, travel(&|i| 1.0 + eps[i]));
+        ideal = compose(ideal, travel(&|_| 1.0));
+    }
+    let odo = world.truth_odometry(a).unwrap();
+    let got = [odo.translation.x, odo.translation.y, yaw_of(&odo)];
+    let error = (got[0] - expected[0]).hypot(got[1] - expected[1]);
+    let drift = (expected[0] - ideal[0]).hypot(expected[1] - ideal[1]);
     println!(
-        "drive: end error {:.4} m; odometry drift {:.4} m (predicted {:.4} m), yaw drift {:.5} rad",
-        error,
-        drift.norm(),
-        predicted.norm(),
-        yaw_of(&odo) - yaw_of(&truth_in_start)
+        "odometry: ({:.5}, {:.5}, {:.5}) vs closed form ({:.5}, {:.5}, {:.5}): {error:.6} m; \
+         radius errors drift it {drift:.4} m from the ideal ({:.4}, {:.4}, {:.4})",
+        got[0], got[1], got[2], expected[0], expected[1], expected[2], ideal[0], ideal[1], ideal[2]
+    );
+    assert!(drift > 0.005, "the radius errors must make it drift");
+    assert!(
+        error < 0.001,
+        "odometry {got:?} vs closed form {expected:?}"
     );
     assert!(
-        predicted.norm() > 0.005,
-        "the configured radius errors must make it drift"
-    );
-    assert!(
-        (drift - predicted).norm() < 0.3 * predicted.norm() + 0.002,
-        "drift {drift:?} vs predicted {predicted:?}"
+        (got[2] - expected[2]).abs() < 0.001,
+        "yaw {} vs {}",
+        got[2],
+        expected[2]
     );
 }
 
@@ -286,20 +355,43 @@ fn grasped_baton_is_lifted_carried_without_slipping_then_released_and_falls() {
     assert!((lifted - 0.1).abs() < 0.01, "baton bottom at {lifted} m");
     assert!(!world.baton_on_floor());
 
-    // 10 s at 0.3 m/s.
+    // 10 s at 0.3 m/s, from rest and back to rest. The grasp is the shipped friction grasp:
+    // it lets go when the force it transmits exceeds 2·μ·F, so this can fail.
+    let limit = c
+        .youbot
+        .gripper
+        .friction_limit_n()
+        .expect("the shipped grasp can slip");
     let held = gripper_from_baton(&world, "Gripper A");
     let start_x = world.truth_pose("youBot A").unwrap().translation.x;
     world.set_base_twist(a, 0.3, 0.0, 0.0).unwrap();
     let mut slip: f64 = 0.0;
+    let mut peak: f64 = 0.0;
     let end = world.time_secs() + 10.0;
     while world.time_secs() < end {
+        if world.time_secs() > end - 1.0 {
+            world.set_base_twist(a, 0.0, 0.0, 0.0).unwrap();
+        }
         world.step();
+        peak = peak.max(world.grasp_force_n(a).unwrap());
         let now = gripper_from_baton(&world, "Gripper A");
         slip = slip.max((now.translation.vector - held.translation.vector).norm());
     }
     let travelled = world.truth_pose("youBot A").unwrap().translation.x - start_x;
-    println!("carry: travelled {travelled:.3} m, max slip {slip:.5} m");
-    assert!(travelled > 2.8, "travelled {travelled}");
+    // By hand: the wheels ramp at 20 rad/s² (1 m/s² at the rim), so the baton needs at
+    // most m·√(g² + a²) = 0.2 · √(9.81² + 1²) = 1.97 N from the grasp, far below the limit.
+    let m = c.baton.mass_kg;
+    let by_hand = m * c.gravity_mps2.hypot(1.0);
+    println!(
+        "carry: travelled {travelled:.3} m, max slip {slip:.5} m, peak grasp force {peak:.3} N \
+         (by hand {by_hand:.3} N, limit {limit:.1} N)"
+    );
+    assert!(travelled > 2.6, "travelled {travelled}");
+    assert!(
+        peak < by_hand + 0.1 * m * c.gravity_mps2,
+        "peak {peak} N against {by_hand} N"
+    );
+    assert!(!world.slipped(a).unwrap(), "it slipped");
     assert!(slip < 0.005, "slip {slip}");
     assert_eq!(world.holder(), Some(a));
 
@@ -319,11 +411,27 @@ fn grasped_baton_is_lifted_carried_without_slipping_then_released_and_falls() {
     );
 }
 
+/// Sets `robot`'s arm so that its grasp point goes to `p_in_origin` (horizontal approach),
+/// from the base pose as it is now.
+fn aim_at(world: &mut World, robot: usize, base: &str, p_in_origin: &Vector3<f64>) {
+    let p = in_base(world, base, p_in_origin);
+    let q = world
+        .arm_model()
+        .horizontal_grasp_angles(&p)
+        .expect("reachable");
+    world.set_arm_targets(robot, q).unwrap();
+}
+
 #[test]
-fn handover_while_both_bases_move_leaves_the_baton_with_b() {
+fn handover_while_the_bases_pass_each_other_leaves_the_baton_with_b() {
     let mut c = config();
     c.baton.pose_in_origin.xyz = [0.62, 0.0, 0.0];
-    c.robots[1].start_in_origin.xyz = [1.24, 0.0, 0.0];
+    c.robots[1].start_in_origin.xyz = [1.24, 0.0, 0.0]; // facing A (yaw π in the file)
+    let limit = c
+        .youbot
+        .gripper
+        .friction_limit_n()
+        .expect("the shipped grasp can slip");
     let mut world = World::new(&c).unwrap();
     let (a, b) = (
         world.robot_index("youbot_a").unwrap(),
@@ -336,32 +444,100 @@ fn handover_while_both_bases_move_leaves_the_baton_with_b() {
         &world.truth_pose("Gripper A").unwrap().translation.vector,
     );
     move_gripper(&mut world, a, g, g + Vector3::new(0.0, 0.0, 0.1), 0.05);
+    // The handover points stay put in Origin while the bases pass each other: A keeps its
+    // grasp point where it is, B reaches in 8 cm higher on the baton, 1 cm beside its axis
+    // (an imprecise estimate), along its approach (Origin −x).
+    let h_a = world.truth_pose("Gripper A").unwrap().translation.vector;
+    let h_b = baton_point(&world, 0.38) + Vector3::new(0.0, 0.01, 0.0);
+    let pre_b = h_b + Vector3::new(0.08, 0.0, 0.0);
+    world.open_gripper(b).unwrap();
+    aim_at(&mut world, b, "youBot B", &pre_b);
+    run_for(&mut world, 2.5);
 
-    // Both drive along +y of Origin at 0.2 m/s (B faces −x: its +y is Origin's −y).
-    world.set_base_twist(a, 0.0, 0.2, 0.0).unwrap();
-    world.set_base_twist(b, 0.0, -0.2, 0.0).unwrap();
-    run_for(&mut world, 1.0);
-    // B's grasp point is 1 cm beside the axis: its first finger stalls on the baton, the
-    // other closes; A's hold is not disturbed.
+    // A drives along Origin +y, B (facing −x, so its +y is Origin's −y) along Origin −y:
+    // 0.08 m/s relative. Each arm holds its handover point against its own base's motion.
+    world.set_base_twist(a, 0.0, 0.04, 0.0).unwrap();
+    world.set_base_twist(b, 0.0, 0.04, 0.0).unwrap();
+    let gap_y = |w: &World| {
+        w.truth_pose("youBot A").unwrap().translation.y
+            - w.truth_pose("youBot B").unwrap().translation.y
+    };
+    let gap_start = gap_y(&world);
+    let mut peak: [f64; 2] = [0.0; 2];
+    let mut on_floor = false;
+    let mut step = |world: &mut World, b_target: &Vector3<f64>| {
+        aim_at(world, a, "youBot A", &h_a);
+        aim_at(world, b, "youBot B", b_target);
+        world.step();
+        for (k, r) in [a, b].into_iter().enumerate() {
+            peak[k] = peak[k].max(world.grasp_force_n(r).unwrap());
+        }
+        on_floor |= world.baton_on_floor();
+    };
+    // B reaches in over 1.6 s (5 cm/s), settles 0.3 s.
+    let reach_steps = (0.08 / (0.05 * world.dt_secs())).ceil() as usize;
+    for k in 1..=reach_steps {
+        let t = k as f64 / reach_steps as f64;
+        step(&mut world, &(pre_b + (h_b - pre_b) * t));
+    }
+    let settle_end = world.time_secs() + 0.3;
+    while world.time_secs() < settle_end {
+        step(&mut world, &h_b);
+    }
+    // B closes: its first finger stalls on the baton, the other closes; A's hold is not
+    // disturbed.
     let in_a = gripper_from_baton(&world, "Gripper A");
-    grasp_baton_off_centre(&mut world, b, "youBot B", 0.38, 0.0, 0.01);
+    let gap_close = gap_y(&world);
+    world.close_gripper(b).unwrap();
+    let end = world.time_secs() + 3.0;
+    while world.time_secs() < end && world.holders() != vec![a, b] {
+        step(&mut world, &h_b);
+    }
+    assert_eq!(world.holders(), vec![a, b], "both hold it");
     let pushed = (gripper_from_baton(&world, "Gripper A").translation.vector
         - in_a.translation.vector)
         .norm();
+    world.open_gripper(a).unwrap();
+    let end = world.time_secs() + 0.5;
+    while world.time_secs() < end {
+        step(&mut world, &h_b);
+    }
+    let relative_m = (gap_y(&world) - gap_start).abs();
+    let during_handover_m = (gap_y(&world) - gap_close).abs();
+    println!(
+        "handover: bases moved {relative_m:.3} m relative to each other ({during_handover_m:.3} m \
+         while B closed and A let go); B's grasp moved the baton in A's gripper by {pushed:.5} m; \
+         peak grasp forces A {:.2} N, B {:.2} N (limit {limit:.1} N)",
+        peak[0], peak[1]
+    );
+    assert!(
+        during_handover_m > 0.05,
+        "the bases must move relative to each other"
+    );
+    assert!(relative_m > 0.15, "relative motion {relative_m} m");
     assert!(
         pushed < 0.002,
         "B's grasp moved the baton in A's gripper by {pushed} m"
     );
-    assert_eq!(world.holders(), vec![a, b]);
-    assert_eq!(world.holder(), None, "both hold it");
-    world.open_gripper(a).unwrap();
-    run_for(&mut world, 0.5);
     assert_eq!(world.holder(), Some(b));
+    assert!(!world.slipped(a).unwrap() && !world.slipped(b).unwrap());
+    assert!(peak[0] < limit && peak[1] < limit, "peaks {peak:?} N");
+    assert!(!on_floor, "never on the floor");
 
-    // A stops and B drives on: the baton goes with B.
+    // Both stop; A's open gripper backs off 10 cm; B drives off at 0.2 m/s: the baton goes
+    // with B.
     world.set_base_twist(a, 0.0, 0.0, 0.0).unwrap();
+    world.set_base_twist(b, 0.0, 0.0, 0.0).unwrap();
+    run_for(&mut world, 0.5);
+    let g = in_base(
+        &world,
+        "youBot A",
+        &world.truth_pose("Gripper A").unwrap().translation.vector,
+    );
+    move_gripper(&mut world, a, g, g - Vector3::new(0.1, 0.0, 0.0), 0.1);
     let held = gripper_from_baton(&world, "Gripper B");
     let before = world.truth_pose("Baton").unwrap().translation.vector;
+    world.set_base_twist(b, 0.0, 0.2, 0.0).unwrap();
     run_for(&mut world, 3.0);
     let moved = world.truth_pose("Baton").unwrap().translation.vector - before;
     let slip = (gripper_from_baton(&world, "Gripper B").translation.vector
@@ -371,8 +547,9 @@ fn handover_while_both_bases_move_leaves_the_baton_with_b() {
         "handover: baton moved {:.3} m with B, slip {slip:.5} m",
         moved.y
     );
-    assert!(moved.y > 0.5, "baton moved {moved:?}");
-    assert!(slip < 0.005);
+    assert!(moved.y < -0.5, "baton moved {moved:?}");
+    assert!(slip < 0.005, "slip {slip}");
+    assert_eq!(world.holder(), Some(b));
     assert!(!world.baton_on_floor());
 }
 
@@ -588,7 +765,9 @@ fn truth_twists_match_finite_differences_of_truth_poses() {
         .set_arm_targets(0, [1.0, 0.8, 0.9, -0.6, 1.2])
         .unwrap();
     world.open_gripper(0).unwrap();
-    run_for(&mut world, 0.4); // base at speed, every joint moving at its rate limit until 1 s
+    // Every joint past its acceleration ramp (75 ms) and moving at its rate limit, none yet
+    // braking (the nearest target, joint 4's 0.6 rad, is reached at ≈ 0.45 s).
+    run_for(&mut world, 0.3);
     let dt = world.dt_secs();
     let mut checked = 0;
     for frame in [
@@ -664,10 +843,9 @@ fn pitch_shoulder(world: &mut World, delta_rad: f64) -> (f64, bool) {
 
 #[test]
 fn grasp_holds_by_friction_and_a_jerk_beyond_the_limit_drops_the_baton() {
-    // The shipped handover keeps the rigid grasp and ideal servos; switch the friction
-    // limit (youBot finger force 10 N, μ 0.5) and servo acceleration limits (5 rad/s²) on.
+    // The friction limit at 10 N (youBot finger force 10 N, μ 0.5; the shipped file has
+    // μ 0.8) and slow servos (5 rad/s²; the shipped file has 20 rad/s²).
     let mut c = config();
-    assert_eq!(c.youbot.gripper.friction_limit_n(), None, "off by default");
     c.youbot.gripper.grip_force_n = Some(10.0);
     c.youbot.gripper.grip_friction = Some(0.5);
     for j in &mut c.youbot.arm.joints {
