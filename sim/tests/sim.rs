@@ -765,8 +765,8 @@ fn truth_twists_match_finite_differences_of_truth_poses() {
         .set_arm_targets(0, [1.0, 0.8, 0.9, -0.6, 1.2])
         .unwrap();
     world.open_gripper(0).unwrap();
-    // Every joint past its acceleration ramp (75 ms) and moving at its rate limit, none yet
-    // braking (the nearest target, joint 4's 0.6 rad, is reached at ≈ 0.45 s).
+    // Every joint past its acceleration ramp (60 ms) and moving at its rate limit, none yet
+    // braking (the nearest target, joint 4's 0.6 rad, starts braking at ≈ 0.40 s).
     run_for(&mut world, 0.3);
     let dt = world.dt_secs();
     let mut checked = 0;
@@ -844,7 +844,7 @@ fn pitch_shoulder(world: &mut World, delta_rad: f64) -> (f64, bool) {
 #[test]
 fn grasp_holds_by_friction_and_a_jerk_beyond_the_limit_drops_the_baton() {
     // The friction limit at 10 N (youBot finger force 10 N, μ 0.5; the shipped file has
-    // μ 0.8) and slow servos (5 rad/s²; the shipped file has 20 rad/s²).
+    // μ 1.0) and slow servos (5 rad/s²; the shipped file has 25 rad/s²).
     let mut c = config();
     c.youbot.gripper.grip_force_n = Some(10.0);
     c.youbot.gripper.grip_friction = Some(0.5);
