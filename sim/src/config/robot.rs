@@ -143,7 +143,8 @@ pub struct GripperConfig {
     #[serde(default)]
     pub grip_force_n: Option<f64>,
     /// Coulomb friction coefficient μ between the finger pads and the grasped object
-    /// (rubber-coated pads on a plastic or aluminium pole: about 0.5). Absent: the grasp is
+    /// (rubber-coated pads on a plastic or aluminium pole: 0.5–1.0; silicone Fin Ray pads,
+    /// the shipped files: 1.0). Absent: the grasp is
     /// rigid (it never slips).
     #[serde(default)]
     pub grip_friction: Option<f64>,

@@ -1,9 +1,11 @@
 //! Grasps decided by real contacts, held by friction.
 //!
 //! A grasp is made when *both* fingers of a gripper have a Rapier contact with the baton
-//! closer than `contact_distance_m` (read from the narrow phase after the step): then a
-//! fixed impulse joint between the palm body and the baton keeps their relative pose of
-//! that moment, and the fingers stall where they are. The joint holds only while the force
+//! closer than `contact_distance_m` (read from the narrow phase after the step): then an
+//! impulse joint between the palm body and the baton, its frames at the grasp point, keeps
+//! their relative pose of that moment (rigid, or with `pad_stiffness_npm` a damped spring
+//! along the fingers' axis), the fingers stall where they are and stop touching anything
+//! (the joint stands for the pads' contact). The joint holds only while the force
 //! it transmits in the plane of the finger pads stays within the pads' friction limit
 //! ([`crate::GripperConfig::friction_limit_n`]); beyond it the joint is removed and the
 //! baton slips free (no new grasp until the gripper is commanded to open). The joint is
@@ -71,8 +73,10 @@ fn touches(
 /// The force the grippers exert on the baton follows from its dynamics over the step:
 /// `F = m · Δv / dt − m · g` (Δv of its centre of mass; Rapier only writes back a joint's
 /// impulse of the last solver substep, which misses a jerk taken up in the first). With
-/// two holders (a handover) each is taken to carry half. Contacts besides the grippers'
-/// (the floor, an arm link) count as grasp load: conservative. Without a friction limit
+/// two holders (a handover) each is taken to carry half. The baton's other contacts (the
+/// floor, another gripper's finger, an arm link) are not separated out: what they push with
+/// is read as grasp load (the floor's support of a baton still standing counts as carried).
+/// Without a friction limit
 /// (no `grip_force_n`/`grip_friction`) the force is only measured: the grasp never slips.
 pub(super) fn slip_beyond_friction(
     physics: &mut PhysicsWorld,
