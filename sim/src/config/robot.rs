@@ -143,10 +143,18 @@ pub struct GripperConfig {
     #[serde(default)]
     pub grip_force_n: Option<f64>,
     /// Coulomb friction coefficient μ between the finger pads and the grasped object
-    /// (rubber-coated pads on a plastic or aluminium pole: about 0.5). Absent: the grasp is
+    /// (rubber-coated pads on a plastic or aluminium pole: 0.5–1.0; silicone Fin Ray pads,
+    /// the shipped files: 1.0). Absent: the grasp is
     /// rigid (it never slips).
     #[serde(default)]
     pub grip_friction: Option<f64>,
+    /// Normal stiffness of the two finger pads together, N/m: how far a push along the
+    /// fingers' axis (gripper ±y) moves a held object against them (the paper's robots
+    /// carry bionic soft Fin Ray fingers, a few hundred to a few thousand N/m). The grasp
+    /// joint is then a critically damped spring along ±y instead of rigid there. Absent:
+    /// rigid along ±y too.
+    #[serde(default)]
+    pub pad_stiffness_npm: Option<f64>,
     /// Half extents of the palm box (x, y, z in the gripper frame), m; it sits right behind
     /// the fingers (its front face at the back of the finger boxes). Absent: no palm
     /// collider.
