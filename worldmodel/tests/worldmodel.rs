@@ -925,21 +925,14 @@ mod properties {
         }
 
         /// Algorithm 1 is greedy and an incremental reaction re-examines only the lseqs
-        /// through what changed; a chain of preemptions among equally good cycles used to
-        /// end differently from a fresh derivation (minimal counterexample, observer view,
-        /// no observation left: add placements `youBot -> Start Position`, remove `vicon`,
-        /// add `Baton -> Marker`, `Baton -> Marker B`, `Marker -> Start Position`; the
-        /// cycle `youBot B -> Marker B` over [Start B -> youBot B, Origin -> Start B,
-        /// Origin -> Baton, Baton -> Marker B] existed only freshly). A reaction that
-        /// preempts an estimate now ends with the full derivation (that case passes).
-        /// Still known to fail, another cause: the gseq search (`shortest_path_through`)
-        /// gives up when the fewest-hop walk with a non-estimate step repeats a frame, so
-        /// a fresh derivation of placements `Gripper A -> Baton`, `Gripper B -> Baton`,
-        /// `Gripper B -> Gripper A` (in that order) leaves `Gripper B -> Baton` without the
-        /// estimate the incremental one found before the third existed (last line of
-        /// `worldmodel.proptest-regressions`).
+        /// through what changed; the result must not depend on the order the model was built
+        /// in. Two counterexamples of earlier code (last lines of
+        /// `worldmodel.proptest-regressions`, and `regressions` below): a chain of
+        /// preemptions among equally good cycles whose rank depended on which estimates
+        /// existed, and a gseq search that gave up when the fewest-hop walk with a
+        /// non-estimate step repeated a frame. Passes 3000 cases (run with the case count
+        /// raised in this file).
         #[test]
-        #[ignore = "fresh derivation misses cycles whose fewest-hop walk repeats a frame (see doc comment)"]
         fn incremental_equals_fresh(
             ops in proptest::collection::vec(op(), 1..20),
             truth in truth_strategy(),
@@ -1686,6 +1679,117 @@ mod algorithm1_exact {
             world.pose("robot", "M", "Y"),
             Err(Error::NoData { .. })
         ));
+    }
+}
+
+/// Incremental equals fresh: the two minimal counterexamples the property test found, each
+/// with the estimates derived by hand.
+mod canonical_derivation {
+    use super::*;
+
+    /// The view's estimates as `(from, to, logical relations)`, sorted.
+    fn cycles(world: &World, system: &str) -> Vec<(String, String, Vec<String>)> {
+        let mut v: Vec<_> = world
+            .view(system)
+            .unwrap()
+            .estimates(world.model())
+            .into_iter()
+            .map(|e| (e.from, e.to, e.logical))
+            .collect();
+        v.sort();
+        v
+    }
+
+    fn names(list: &[(&str, &str, &[&str])]) -> Vec<(String, String, Vec<String>)> {
+        let mut v: Vec<_> = list
+            .iter()
+            .map(|(a, b, l)| {
+                (
+                    a.to_string(),
+                    b.to_string(),
+                    l.iter().map(|x| x.to_string()).collect(),
+                )
+            })
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// Three placements among the two grippers and the baton: each pair is joined by base
+    /// hops (Gripper B - youBot B - Marker B - vicon_b - Tracking Origin - vicon - Marker -
+    /// youBot - Gripper A, and the laser to the baton), so each single placement is its own
+    /// cycle, whatever the order. The fresh derivation used to miss `Gripper B -> Baton`: its
+    /// fewest-hop walk over the two other estimates and one Fixed Position repeats a frame.
+    #[test]
+    fn three_placements_among_grippers_and_baton_are_each_estimated() {
+        let mut world = two_gripper_world();
+        for (a, b) in [
+            ("Gripper A", "Baton"),
+            ("Gripper B", "Baton"),
+            ("Gripper B", "Gripper A"),
+        ] {
+            world.add_relation(a, b, full()).unwrap();
+        }
+        let fresh = World::from_model(world.model().clone());
+        let expected = names(&[
+            ("Gripper A", "Baton", &["placement Gripper A -> Baton"]),
+            ("Gripper B", "Baton", &["placement Gripper B -> Baton"]),
+            (
+                "Gripper B",
+                "Gripper A",
+                &["placement Gripper B -> Gripper A"],
+            ),
+            ("Origin", "Baton", &["placement Origin -> Baton"]),
+            (
+                "Origin",
+                "Start Position",
+                &["placement Origin -> Start Position"],
+            ),
+            (
+                "Start Position",
+                "youBot",
+                &["dynamic Start Position -> youBot"],
+            ),
+            (
+                "Origin",
+                "youBot B",
+                &["placement Origin -> Start B", "dynamic Start B -> youBot B"],
+            ),
+        ]);
+        assert_eq!(cycles(&world, "youbot"), expected);
+        assert_eq!(cycles(&fresh, "youbot"), expected);
+    }
+
+    /// The observer view (Vicon only) with placements `Sensor -> Baton`, then `Baton ->
+    /// Marker`. Three lseqs of two relations reach the baton: Origin..Marker (2 base hops:
+    /// Tracking Origin, vicon), Sensor..Marker (2 base hops over the youBot, but its sorted
+    /// relation ids are larger) and Origin..Sensor (4 base hops). Origin..Marker ranks first
+    /// and takes both of the others' shared relations. Incrementally, Origin..Sensor came
+    /// first and looked as short (2 hops over the estimate Origin -> youBot) as the later
+    /// Origin..Marker, so it stayed.
+    #[test]
+    fn equally_long_lseqs_rank_by_base_hops_whatever_the_order() {
+        let mut world = two_gripper_world();
+        world.add_relation("Sensor", "Baton", full()).unwrap();
+        world.add_relation("Baton", "Marker", full()).unwrap();
+        let fresh = World::from_model(world.model().clone());
+        let expected = names(&[
+            (
+                "Origin",
+                "Marker",
+                &["placement Origin -> Baton", "placement Baton -> Marker"],
+            ),
+            (
+                "Origin",
+                "youBot",
+                &[
+                    "placement Origin -> Start Position",
+                    "dynamic Start Position -> youBot",
+                ],
+            ),
+        ]);
+        assert_eq!(cycles(&world, "observer"), expected);
+        assert_eq!(cycles(&fresh, "observer"), expected);
     }
 }
 

@@ -112,10 +112,13 @@ pub(crate) fn shortest_path(
     None
 }
 
-/// The fewest-hop path `a → b` holding at least one step for which `counts` is true
-/// (Algorithm 1, line 10: a gseq not made of estimates alone). A breadth-first search over
-/// (frame, counted yet) states; `None` when the fewest-hop such walk repeats a frame (it
-/// would not be a cycle).
+/// The fewest-hop *simple* path `a → b` (no frame twice) holding at least one step for which
+/// `counts` is true (Algorithm 1, line 10: a gseq not made of estimates alone).
+///
+/// A breadth-first search over (frame, counted yet) states finds the fewest-hop such walk;
+/// when that walk repeats a frame (it would not be a cycle), an iterative-deepening search
+/// over simple paths takes over, bounded below by the walk distances to `b`, so it finds the
+/// fewest-hop simple path whenever one exists (within [`SIMPLE_PATH_BUDGET`] expansions).
 pub(crate) fn shortest_path_through(
     a: FrameId,
     b: FrameId,
@@ -129,7 +132,8 @@ pub(crate) fn shortest_path_through(
     let mut parent: HashMap<State, Option<(State, Hop)>> = HashMap::from([((a, false), None)]);
     let mut queue = std::collections::VecDeque::from([(a, false)]);
     let mut hops = Vec::new();
-    while let Some(state) = queue.pop_front() {
+    let mut walk_repeats = false;
+    'search: while let Some(state) = queue.pop_front() {
         let (frame, counted) = state;
         hops.clear();
         neighbours(frame, &mut hops);
@@ -146,7 +150,8 @@ pub(crate) fn shortest_path_through(
                 while let Some(Some((prev, hop))) = parent.get(&s) {
                     steps.push((hop.step, hop.forward));
                     if frames.contains(&prev.0) {
-                        return None;
+                        walk_repeats = true;
+                        break 'search;
                     }
                     frames.push(prev.0);
                     s = *prev;
@@ -158,6 +163,132 @@ pub(crate) fn shortest_path_through(
                 queue.push_back(next);
             }
         }
+    }
+    if !walk_repeats {
+        return None;
+    }
+    shortest_simple_path_through(a, b, neighbours, counts)
+}
+
+/// How many frames the iterative-deepening search of [`shortest_path_through`] may expand
+/// before it gives up (deterministic: the same graph gives the same answer).
+pub(crate) const SIMPLE_PATH_BUDGET: usize = 200_000;
+
+/// The fewest-hop simple path `a → b` with a counted step, by iterative deepening with the
+/// walk distances to `b` as lower bounds (IDA*). Ties go to the first path in hop order.
+fn shortest_simple_path_through(
+    a: FrameId,
+    b: FrameId,
+    mut neighbours: impl FnMut(FrameId, &mut Vec<Hop>),
+    counts: impl Fn(&Step) -> bool,
+) -> Option<Vec<(Step, bool)>> {
+    // The edges of every frame reachable from `b` (edges are listed at both ends).
+    let mut adjacency: HashMap<FrameId, Vec<Hop>> = HashMap::new();
+    let mut order = std::collections::VecDeque::from([b]);
+    while let Some(f) = order.pop_front() {
+        if adjacency.contains_key(&f) {
+            continue;
+        }
+        let mut out = Vec::new();
+        neighbours(f, &mut out);
+        for hop in &out {
+            if !adjacency.contains_key(&hop.other) {
+                order.push_back(hop.other);
+            }
+        }
+        adjacency.insert(f, out);
+    }
+    if !adjacency.contains_key(&a) {
+        return None;
+    }
+    // Walk distances to `b`: `to_b[(f, has)]`, the fewest hops of a walk `f → b` whose steps
+    // hold a counted one (`has`) or not.
+    let mut to_b: HashMap<(FrameId, bool), usize> = HashMap::from([((b, false), 0)]);
+    let mut queue = std::collections::VecDeque::from([(b, false)]);
+    while let Some((g, has)) = queue.pop_front() {
+        let d = to_b.get(&(g, has)).copied().unwrap_or(0);
+        for hop in adjacency.get(&g).into_iter().flatten() {
+            let state = (hop.other, has || counts(&hop.step));
+            if let std::collections::hash_map::Entry::Vacant(slot) = to_b.entry(state) {
+                slot.insert(d + 1);
+                queue.push_back(state);
+            }
+        }
+    }
+    let bound = |f: FrameId, counted: bool| -> Option<usize> {
+        let with = to_b.get(&(f, true)).copied();
+        if counted {
+            match (with, to_b.get(&(f, false)).copied()) {
+                (Some(x), Some(y)) => Some(x.min(y)),
+                (x, y) => x.or(y),
+            }
+        } else {
+            with
+        }
+    };
+    let first = bound(a, false)?;
+    struct Search<'a, C> {
+        adjacency: &'a HashMap<FrameId, Vec<Hop>>,
+        counts: C,
+        a: FrameId,
+        b: FrameId,
+        limit: usize,
+        budget: usize,
+        frames: Vec<FrameId>,
+        steps: Vec<(Step, bool)>,
+    }
+    fn dfs<C: Fn(&Step) -> bool>(
+        s: &mut Search<'_, C>,
+        bound: &dyn Fn(FrameId, bool) -> Option<usize>,
+        frame: FrameId,
+        counted: bool,
+    ) -> bool {
+        if s.budget == 0 {
+            return false;
+        }
+        s.budget -= 1;
+        let depth = s.steps.len();
+        let adjacency = s.adjacency;
+        for hop in adjacency.get(&frame).into_iter().flatten() {
+            let next = counted || (s.counts)(&hop.step);
+            if hop.other == s.a || s.frames.contains(&hop.other) {
+                continue;
+            }
+            if hop.other == s.b {
+                if next && depth + 1 == s.limit {
+                    s.steps.push((hop.step, hop.forward));
+                    return true;
+                }
+                continue;
+            }
+            if bound(hop.other, next).is_none_or(|h| depth + 1 + h > s.limit) {
+                continue;
+            }
+            s.frames.push(hop.other);
+            s.steps.push((hop.step, hop.forward));
+            if dfs(s, bound, hop.other, next) {
+                return true;
+            }
+            s.frames.pop();
+            s.steps.pop();
+        }
+        false
+    }
+    let mut search = Search {
+        adjacency: &adjacency,
+        counts,
+        a,
+        b,
+        limit: first,
+        budget: SIMPLE_PATH_BUDGET,
+        frames: vec![a],
+        steps: Vec::new(),
+    };
+    while search.limit < adjacency.len() && search.budget > 0 {
+        if dfs(&mut search, &bound, a, false) {
+            return Some(search.steps);
+        }
+        search.limit += 1;
     }
     None
 }
@@ -220,5 +351,48 @@ mod tests {
         assert_eq!(back.len(), 96);
         assert!(back.iter().all(|(_, forward)| !*forward));
         assert!(shortest_path(FrameId(0), FrameId(150), chain(100)).is_none());
+    }
+
+    #[test]
+    fn a_walk_that_repeats_a_frame_gives_way_to_the_shortest_simple_path() {
+        // Estimates 0-1, 1-3, 5-3; Fixed Positions 1-2, 2-4, 4-5. The fewest-hop walk 0 → 3
+        // with a Fixed Position is 0-1-2-1-3 (4 hops, frame 1 twice); the shortest simple
+        // one is 0-1-2-4-5-3 (5 hops).
+        let e = |i: u32| Step::Estimate(crate::EstimateId(i));
+        let f = |i: u32| Step::Fixed(crate::RelationId(i));
+        let edges = [
+            (0, 1, e(0)),
+            (1, 3, e(1)),
+            (5, 3, e(2)),
+            (1, 2, f(0)),
+            (2, 4, f(1)),
+            (4, 5, f(2)),
+        ];
+        let neighbours = |frame: FrameId, out: &mut Vec<Hop>| {
+            for &(x, y, step) in &edges {
+                if frame.0 == x {
+                    out.push(Hop {
+                        step,
+                        other: FrameId(y),
+                        forward: true,
+                    });
+                } else if frame.0 == y {
+                    out.push(Hop {
+                        step,
+                        other: FrameId(x),
+                        forward: false,
+                    });
+                }
+            }
+        };
+        let counts = |s: &Step| !matches!(s, Step::Estimate(_));
+        let path =
+            shortest_path_through(FrameId(0), FrameId(3), neighbours, counts).unwrap_or_default();
+        let steps: Vec<Step> = path.iter().map(|(s, _)| *s).collect();
+        assert_eq!(steps, vec![e(0), f(0), f(1), f(2), e(2)]);
+        assert_eq!(
+            path.iter().map(|(_, fw)| *fw).collect::<Vec<_>>(),
+            vec![true, true, true, true, true]
+        );
     }
 }

@@ -17,6 +17,19 @@
 //! - A Placement with a prior that no cycle resolves gets the prior as its estimate (marked
 //!   as a prior; it is used by queries, never inside another cycle).
 //! - Estimate ids are never reused within a view.
+//!
+//! **Canonical order.** Algorithm 1 takes the shortest lseq first; among equally long ones
+//! this structure takes the one whose ends the fewest *base* hops join (Fixed Positions and
+//! the view's observations, estimates aside), then the smallest sorted relation ids. Both
+//! the rank and the feasibility of a cycle are functions of the model alone: a gseq with a
+//! non-estimate step exists exactly when the ends are joined over base hops (each estimate
+//! on a path can be replaced by its own gseq), so the result is the greedy choice in that
+//! order — the same whatever order the model was built in. An incremental reaction examines
+//! only the lseqs through what changed; when one of them outranks an existing estimate
+//! (a preemption), or the base graph itself changed (a Fixed Position, an observation, a
+//! State observation's Dynamic Connection), the view is derived anew, which is cheap
+//! (frames without any base hop are never ends, and each length only walks the relations
+//! still uncovered).
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
 
@@ -46,7 +59,16 @@ pub(crate) struct Estimate {
     pub dynamic: bool,
     /// End frames whose rotation no sensor gives (reached through a position observation).
     pub position_only: Vec<FrameId>,
+    /// The fewest base hops (Fixed Positions and observations) joining its ends: its rank
+    /// among equally long lseqs (see the module documentation).
+    pub base_hops: usize,
 }
+
+/// The rank of a candidate cycle: lseq length, base hops, sorted relation ids (smaller first).
+type Rank = (usize, usize, Vec<RelationId>);
+
+/// A candidate cycle: its rank, its ends and its lseq.
+type Candidate = (Rank, FrameId, FrameId, Vec<RelationId>);
 
 /// The cycle structure of one system's view. See the module documentation.
 #[derive(Clone, Debug)]
@@ -63,9 +85,6 @@ pub(crate) struct Structure {
     users: HashMap<Step, Vec<EstimateId>>,
     /// Query paths found since the last change (see [`PathCache`]).
     paths: PathCache,
-    /// An incremental search preempted an estimate (a better cycle replaced it): the
-    /// reaction then ends with a full derivation (see [`Structure::on_change`]).
-    preempted: bool,
 }
 
 /// The fewest-hop query paths `from → to` found since the structure last changed: a query
@@ -153,7 +172,6 @@ impl Structure {
             estimates_at: Vec::new(),
             users: HashMap::new(),
             paths: PathCache::default(),
-            preempted: false,
         };
         s.derive_all(model);
         s
@@ -241,20 +259,6 @@ impl Structure {
                     .iter()
                     .all(|r| self.covered_by.get(r.0 as usize).copied().flatten() == Some(first))
         })
-    }
-
-    /// `ids` and every estimate built on them, transitively.
-    fn with_dependents(&self, ids: &BTreeSet<EstimateId>) -> HashSet<EstimateId> {
-        let mut all: HashSet<EstimateId> = ids.iter().copied().collect();
-        let mut stack: Vec<EstimateId> = ids.iter().copied().collect();
-        while let Some(id) = stack.pop() {
-            for &user in self.users.get(&Step::Estimate(id)).into_iter().flatten() {
-                if all.insert(user) {
-                    stack.push(user);
-                }
-            }
-        }
-        all
     }
 
     /// A logical relation with neither a geometric relation nor a prior estimate.
@@ -375,6 +379,55 @@ impl Structure {
             |f, out| self.hops_between(model, f, (a, b), true, out),
             |step| !matches!(step, Step::Estimate(_)),
         )
+        .or_else(|| shortest_path(a, b, |f, out| self.base_hops(model, f, (a, b), out)))
+    }
+
+    /// Base hops from `frame` on a path `a → b`: Fixed Positions and the view's observations
+    /// (no estimates), a position-only frame only at an end.
+    fn base_hops(
+        &self,
+        model: &Model,
+        frame: FrameId,
+        ends: (FrameId, FrameId),
+        out: &mut Vec<Hop>,
+    ) {
+        let start = out.len();
+        self.hops_between(model, frame, ends, true, out);
+        let mut i = start;
+        while i < out.len() {
+            if matches!(out[i].step, Step::Estimate(_)) {
+                out.swap_remove(i);
+            } else {
+                i += 1;
+            }
+        }
+    }
+
+    /// The fewest base hops joining `a` and `b` (memoised per pair), `None` when no base path
+    /// joins them: then no gseq with a non-estimate step does either (Alg. 1 line 10).
+    fn base_len(
+        &self,
+        model: &Model,
+        a: FrameId,
+        b: FrameId,
+        memo: &mut HashMap<(FrameId, FrameId), Option<usize>>,
+    ) -> Option<usize> {
+        let key = if a <= b { (a, b) } else { (b, a) };
+        if let Some(known) = memo.get(&key) {
+            return *known;
+        }
+        let len = shortest_path(a, b, |f, out| self.base_hops(model, f, (a, b), out))
+            .map(|p| p.len())
+            .filter(|n| *n > 0);
+        memo.insert(key, len);
+        len
+    }
+
+    /// Whether `frame` has any base hop (a lseq can end there only then).
+    fn has_base_hop(&self, model: &Model, frame: FrameId, hops: &mut Vec<Hop>) -> bool {
+        hops.clear();
+        self.hops(model, frame, true, false, hops);
+        hops.iter().any(|h| !matches!(h.step, Step::Estimate(_)))
     }
 
     /// Whether any geometric path (estimates included) joins `a` and `b`.
@@ -430,19 +483,14 @@ impl Structure {
         }
     }
 
-    /// Drops every estimate and derives them all anew (canonical result of Algorithm 1).
-    /// Ids continue from the last one given.
+    /// Drops every estimate and derives them all anew (canonical result of Algorithm 1, see
+    /// the module documentation). Ids continue from the last one given.
     pub(crate) fn derive_all(&mut self, model: &Model) {
         self.paths.clear();
         self.estimates.clear();
         self.covered_by.clear();
         self.estimates_at.clear();
         self.users.clear();
-        let seeds: BTreeSet<FrameId> = model
-            .relations()
-            .filter(|(_, r)| r.fixed_position().is_none())
-            .flat_map(|(_, r)| [r.from, r.to])
-            .collect();
         let mut components = UnionFind::new(model.frame_count());
         for (_, r) in model
             .relations()
@@ -455,11 +503,114 @@ impl Structure {
                 components.union(o.from.0 as usize, o.to.0 as usize);
             }
         }
-        let _ = self.search(model, seeds, Some(&mut components), Vec::new());
+        // A lseq ends at frames with a base hop only: every other frame is passed through.
+        let mut hops = Vec::new();
+        let mut ends: Vec<FrameId> = model
+            .relations()
+            .filter(|(_, r)| r.fixed_position().is_none())
+            .flat_map(|(_, r)| [r.from, r.to])
+            .collect();
+        ends.sort();
+        ends.dedup();
+        ends.retain(|f| self.has_base_hop(model, *f, &mut hops));
+        let mut is_end = vec![false; model.frame_count()];
+        for f in &ends {
+            if let Some(slot) = is_end.get_mut(f.0 as usize) {
+                *slot = true;
+            }
+        }
+        let mut memo = HashMap::new();
+        // Level by level: a lseq of `length` relations, all still uncovered (a covered one is
+        // covered by a shorter lseq, which outranks it), from its lower end to its higher.
+        for length in 1.. {
+            let mut found = Vec::new();
+            let mut any = false;
+            let mut frames = Vec::new();
+            let mut lseq = Vec::new();
+            for &seed in &ends {
+                frames.clear();
+                frames.push(seed);
+                lseq.clear();
+                any |= self.paths_of_length(
+                    model,
+                    length,
+                    &mut frames,
+                    &mut lseq,
+                    &is_end,
+                    &mut components,
+                    &mut found,
+                );
+            }
+            if !any {
+                break;
+            }
+            let mut ranked: Vec<Candidate> = found
+                .into_iter()
+                .filter_map(|(a, b, lseq)| {
+                    let hops = self.base_len(model, a, b, &mut memo)?;
+                    Some(((lseq.len(), hops, canonical(&lseq)), a, b, lseq))
+                })
+                .collect();
+            ranked.sort_by(|x, y| x.0.cmp(&y.0));
+            for (rank, a, b, lseq) in ranked {
+                if !lseq.iter().all(|r| self.is_uncovered(model, *r)) {
+                    continue;
+                }
+                let Some(g) = self.gseq(model, a, b) else {
+                    continue;
+                };
+                self.add_estimate(model, lseq, a, b, g, rank.1);
+            }
+        }
         let all: Vec<RelationId> = model.relations().map(|(id, _)| id).collect();
         self.add_priors(model, all);
-        // The full derivation is the canonical result: nothing left to redo.
-        self.preempted = false;
+    }
+
+    /// Every simple path of `length` uncovered relations extending `frames`/`lseq` (which
+    /// start at a lseq end), ending at a higher lseq end of the same base component, into
+    /// `out`; whether any path of that length exists at all (else no longer one does).
+    #[allow(clippy::too_many_arguments)]
+    fn paths_of_length(
+        &self,
+        model: &Model,
+        length: usize,
+        frames: &mut Vec<FrameId>,
+        lseq: &mut Vec<RelationId>,
+        is_end: &[bool],
+        components: &mut UnionFind,
+        out: &mut Vec<(FrameId, FrameId, Vec<RelationId>)>,
+    ) -> bool {
+        let (Some(&seed), Some(&frame)) = (frames.first(), frames.last()) else {
+            return false;
+        };
+        if lseq.len() == length {
+            if seed < frame
+                && is_end.get(frame.0 as usize).copied().unwrap_or(false)
+                && components.find(seed.0 as usize) == components.find(frame.0 as usize)
+            {
+                out.push((seed, frame, lseq.clone()));
+            }
+            return true;
+        }
+        let mut any = false;
+        for &rid in model.relations_at(frame) {
+            if !self.is_uncovered(model, rid) {
+                continue;
+            }
+            let Some(r) = model.relation(rid) else {
+                continue;
+            };
+            let next = r.other(frame);
+            if frames.contains(&next) {
+                continue;
+            }
+            frames.push(next);
+            lseq.push(rid);
+            any |= self.paths_of_length(model, length, frames, lseq, is_end, components, out);
+            frames.pop();
+            lseq.pop();
+        }
+        any
     }
 
     /// Gives every Placement with a prior among `candidates` that is still without a
@@ -485,139 +636,83 @@ impl Structure {
                         inputs: Vec::new(),
                         dynamic: false,
                         position_only: Vec::new(),
+                        base_hops: 0,
                     },
                 );
             }
         }
     }
 
-    /// Algorithm 1 from `seeds`: take the shortest lseqs of uncovered relations through a
-    /// seed whose ends a non-trivial gseq joins (among equally short ones, the shortest gseq
-    /// first) and make them estimates; repeat from the shortest length while any is found.
-    fn search(
-        &mut self,
-        model: &Model,
-        mut seeds: BTreeSet<FrameId>,
-        mut components: Option<&mut UnionFind>,
-        through: Vec<RelationId>,
-    ) -> Vec<RelationId> {
-        let mut freed = Vec::new();
-        let mut rejected: HashSet<(FrameId, FrameId)> = HashSet::new();
-        'rounds: loop {
-            // Lseqs from the seeds, and (kept over every round) those holding one of the
-            // `through` relations: only these can be new.
-            let mut levels: Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>> = Vec::new();
-            let mut known: HashSet<Vec<RelationId>> = HashSet::new();
-            let mut merge = |more: Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>>| {
-                for (depth, level) in more.into_iter().enumerate() {
-                    if levels.len() <= depth {
-                        levels.resize(depth + 1, Vec::new());
-                    }
-                    for candidate in level {
-                        if known.insert(canonical(&candidate.2)) {
-                            levels[depth].push(candidate);
-                        }
-                    }
-                }
-            };
-            if !seeds.is_empty() {
-                merge(self.lseq_levels(model, &seeds));
+    /// The incremental Algorithm 1 after the relations `through` were added or freed: the
+    /// lseqs holding one of them, in rank order, each made an estimate unless an estimate
+    /// that outranks it covers one of its relations. `false` when one would preempt an
+    /// estimate it outranks (nothing changed then; the caller derives the view anew).
+    fn search_through(&mut self, model: &Model, through: &[RelationId]) -> bool {
+        let mut known: HashSet<Vec<RelationId>> = HashSet::new();
+        let mut ranked: Vec<Candidate> = Vec::new();
+        let mut memo = HashMap::new();
+        for &rid in through {
+            if !self.is_uncovered(model, rid) {
+                continue;
             }
-            for &rid in &through {
-                if self.is_uncovered(model, rid) {
-                    merge(self.lseq_levels_through(model, rid));
-                }
-            }
-            for level in levels {
-                let mut found = Vec::new();
-                for (order, (a, b, lseq)) in level.into_iter().enumerate() {
-                    let pair = if a <= b { (a, b) } else { (b, a) };
-                    if rejected.contains(&pair) {
+            for level in self.lseq_levels_through(model, rid) {
+                for (a, b, lseq) in level {
+                    let key = canonical(&lseq);
+                    if known.contains(&key) || self.is_an_estimate_already(&lseq) {
                         continue;
                     }
-                    if let Some(c) = components.as_deref_mut()
-                        && c.find(a.0 as usize) != c.find(b.0 as usize)
-                    {
-                        continue;
-                    }
-                    if self.is_an_estimate_already(&lseq) {
-                        continue;
-                    }
-                    match self.gseq(model, a, b) {
-                        Some(g) => {
-                            let _ = order;
-                            found.push((g.len(), canonical(&lseq), a, b, lseq))
-                        }
-                        None => {
-                            rejected.insert(pair);
-                        }
-                    }
-                }
-                if found.is_empty() {
-                    continue;
-                }
-                found.sort_by(|x, y| (x.0, &x.1).cmp(&(y.0, &y.1)));
-                let mut accepted = false;
-                for (_, _, a, b, lseq) in found {
-                    if !lseq.iter().all(|r| self.usable(model, *r, lseq.len())) {
-                        continue;
-                    }
-                    let Some(g) = self.gseq(model, a, b) else {
+                    known.insert(key.clone());
+                    let Some(hops) = self.base_len(model, a, b, &mut memo) else {
                         continue;
                     };
-                    let preempted: BTreeSet<EstimateId> = lseq
-                        .iter()
-                        .filter_map(|r| self.covered_by.get(r.0 as usize).copied().flatten())
-                        .filter(|e| self.estimates.get(e).is_some_and(|e| !e.prior))
-                        .collect();
-                    if !preempted.is_empty() {
-                        let key = (lseq.len(), g.len(), canonical(&lseq));
-                        let beaten =
-                            |e: &Estimate| (e.lseq.len(), e.gseq.len(), canonical(&e.lseq)) > key;
-                        if !preempted
-                            .iter()
-                            .all(|id| self.estimate(*id).is_some_and(beaten))
-                        {
-                            continue;
-                        }
-                        // The shorter cycle must not stand on what it replaces.
-                        let gone = self.with_dependents(&preempted);
-                        if g.iter()
-                            .any(|(s, _)| matches!(s, Step::Estimate(e) if gone.contains(e)))
-                        {
-                            continue;
-                        }
-                        self.preempted = true;
-                        let (frames, relations) =
-                            self.drop_estimates(model, preempted.into_iter().collect());
-                        seeds.extend(frames);
-                        freed.extend(relations);
-                    }
-                    for &rid in &lseq {
-                        if let Some(r) = model.relation(rid) {
-                            seeds.insert(r.from);
-                            seeds.insert(r.to);
-                        }
-                    }
-                    if let Some(c) = components.as_deref_mut() {
-                        c.union(a.0 as usize, b.0 as usize);
-                    }
-                    self.add_estimate(model, lseq, a, b, g);
-                    accepted = true;
-                }
-                if accepted {
-                    continue 'rounds;
+                    ranked.push(((lseq.len(), hops, key), a, b, lseq));
                 }
             }
-            return freed;
         }
+        ranked.sort_by(|x, y| x.0.cmp(&y.0));
+        // First the check of every candidate against the estimates it would meet (those
+        // accepted here included), then the changes: a preemption found leaves all as it was.
+        let mut accepted: Vec<Candidate> = Vec::new();
+        let mut taken: HashMap<RelationId, usize> = HashMap::new();
+        for candidate in ranked {
+            let (rank, _, _, lseq) = &candidate;
+            let mut outranked = false;
+            let mut preempts = false;
+            for r in lseq {
+                if taken.contains_key(r) {
+                    outranked = true;
+                    break;
+                }
+                if let Some(e) = self.covering(*r).filter(|e| !e.prior) {
+                    if (e.lseq.len(), e.base_hops, canonical(&e.lseq)) < *rank {
+                        outranked = true;
+                        break;
+                    }
+                    preempts = true;
+                }
+            }
+            if outranked {
+                continue;
+            }
+            if preempts {
+                return false;
+            }
+            for r in lseq {
+                taken.insert(*r, accepted.len());
+            }
+            accepted.push(candidate);
+        }
+        for (rank, a, b, lseq) in accepted {
+            if let Some(g) = self.gseq(model, a, b) {
+                self.add_estimate(model, lseq, a, b, g, rank.1);
+            }
+        }
+        true
     }
 
     /// Whether a lseq may end at `frame`: some geometric relation or observation is there.
     fn joinable(&self, model: &Model, frame: FrameId, hops: &mut Vec<Hop>) -> bool {
-        hops.clear();
-        self.hops(model, frame, true, false, hops);
-        !hops.is_empty()
+        self.has_base_hop(model, frame, hops)
     }
 
     /// Every path of uncovered relations through `rid` (a relation just added), grouped by
@@ -694,46 +789,6 @@ impl Structure {
         levels
     }
 
-    /// Every path of uncovered relations starting at a seed, grouped by length.
-    fn lseq_levels(
-        &self,
-        model: &Model,
-        seeds: &BTreeSet<FrameId>,
-    ) -> Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>> {
-        let mut levels: Vec<Vec<(FrameId, FrameId, Vec<RelationId>)>> = Vec::new();
-        // Every simple path of usable relations from each seed (a frame already reached by
-        // a shorter path is still reached again: a longer lseq between the same frames may
-        // be the one left to estimate).
-        for &seed in seeds {
-            let mut queue = VecDeque::from([(seed, Vec::<RelationId>::new(), vec![seed])]);
-            while let Some((frame, path, frames)) = queue.pop_front() {
-                for &rid in model.relations_at(frame) {
-                    if !self.usable(model, rid, path.len() + 1) {
-                        continue;
-                    }
-                    let Some(r) = model.relation(rid) else {
-                        continue;
-                    };
-                    let next = r.other(frame);
-                    if frames.contains(&next) {
-                        continue;
-                    }
-                    let mut longer = path.clone();
-                    longer.push(rid);
-                    let depth = longer.len();
-                    if levels.len() < depth {
-                        levels.resize(depth, Vec::new());
-                    }
-                    levels[depth - 1].push((seed, next, longer.clone()));
-                    let mut on_path = frames.clone();
-                    on_path.push(next);
-                    queue.push_back((next, longer, on_path));
-                }
-            }
-        }
-        levels
-    }
-
     fn add_estimate(
         &mut self,
         model: &Model,
@@ -741,6 +796,7 @@ impl Structure {
         mut from: FrameId,
         mut to: FrameId,
         mut gseq: Vec<(Step, bool)>,
+        base_hops: usize,
     ) {
         // A prior estimate of a relation now resolved by a cycle goes.
         let priors: Vec<EstimateId> = lseq
@@ -815,6 +871,7 @@ impl Structure {
                 inputs: inputs.into_iter().collect(),
                 dynamic,
                 position_only,
+                base_hops,
             },
         );
     }
@@ -888,32 +945,46 @@ impl Structure {
         (freed, relations)
     }
 
-    /// Drops `ids` (and what is built on them) and searches again from the freed frames.
+    /// Drops `ids` (and what is built on them) and searches again through the freed relations
+    /// (every lseq whose rank could change holds one); derives anew on a preemption.
     fn drop_and_search(&mut self, model: &Model, ids: Vec<EstimateId>) {
-        let (_, mut relations) = self.drop_estimates(model, ids);
+        if ids.is_empty() {
+            return;
+        }
+        let (_, relations) = self.drop_estimates(model, ids);
         let freed: Vec<RelationId> = relations
             .iter()
             .copied()
             .filter(|r| self.is_uncovered(model, *r))
             .collect();
-        relations.extend(self.search(model, BTreeSet::new(), None, freed));
-        self.add_priors(model, relations);
+        if self.search_through(model, &freed) {
+            self.add_priors(model, relations);
+        } else {
+            self.derive_all(model);
+        }
     }
 
     /// Reacts to one change of the common model (already applied to `model`).
     pub(crate) fn on_change(&mut self, model: &Model, change: &Change) {
         self.paths.clear();
-        self.preempted = false;
         self.react(model, change);
-        // A preemption can start a chain whose end depends on the order the changes came
-        // in (Algorithm 1 is greedy): the canonical result is the full derivation's, which
-        // a fresh view of the same model gets too. Preemptions are rare (a shorter cycle
-        // appearing next to an estimate); the reactions of a grasp or a sensor coming and
-        // going stay incremental.
-        if self.preempted {
-            self.preempted = false;
-            self.derive_all(model);
-        }
+    }
+
+    /// Whether `observation` was one this view's cycles may use (kind and systems).
+    fn could_use(&self, observation: &crate::Observation) -> bool {
+        observation.kind.gives_full_pose() && observation.systems.contains(&self.system)
+    }
+
+    /// Whether a State observation of the Dynamic Connection `from → to` is in this view.
+    fn state_observed(&self, model: &Model, from: FrameId, to: FrameId) -> bool {
+        model.observations_at(from).iter().any(|o| {
+            model.observation(*o).is_some_and(|o| {
+                o.kind == ObservationKind::State
+                    && o.from == from
+                    && o.to == to
+                    && self.could_use(o)
+            })
+        })
     }
 
     fn react(&mut self, model: &Model, change: &Change) {
@@ -923,54 +994,32 @@ impl Structure {
                 let Some(r) = model.relation(*rid) else {
                     return;
                 };
-                // A Fixed Position may refine anything; a Dynamic Connection may make a State
-                // observation usable: derive anew.
+                // A Fixed Position, or a Dynamic Connection that makes a State observation
+                // usable, changes the base graph (every rank): derive anew.
                 let state_observed = matches!(r.kind, RelationKind::Dynamic { .. })
-                    && model.observations_at(r.from).iter().any(|o| {
-                        model
-                            .observation(*o)
-                            .is_some_and(|o| o.kind == ObservationKind::State && o.to == r.to)
-                    });
+                    && self.state_observed(model, r.from, r.to);
                 if r.fixed_position().is_some() || state_observed {
                     self.derive_all(model);
+                } else if self.search_through(model, &[*rid]) {
+                    self.add_priors(model, [*rid]);
                 } else {
-                    let mut relations = self.search(model, BTreeSet::new(), None, vec![*rid]);
-                    relations.push(*rid);
-                    self.add_priors(model, relations);
+                    self.derive_all(model);
                 }
             }
             Change::RelationRemoved(rid, relation) => {
-                let rid = *rid;
-                let mut ids: Vec<EstimateId> = self
+                let state_observed = matches!(relation.kind, RelationKind::Dynamic { .. })
+                    && self.state_observed(model, relation.from, relation.to);
+                if relation.fixed_position().is_some() || state_observed {
+                    self.derive_all(model);
+                    return;
+                }
+                let ids: Vec<EstimateId> = self
                     .covered_by
                     .get(rid.0 as usize)
                     .copied()
                     .flatten()
                     .into_iter()
                     .collect();
-                ids.extend(
-                    self.users
-                        .get(&Step::Fixed(rid))
-                        .into_iter()
-                        .flatten()
-                        .copied(),
-                );
-                // A removed Dynamic Connection takes its State observations' estimates.
-                if matches!(relation.kind, RelationKind::Dynamic { .. }) {
-                    for &oid in model.observations_at(relation.from) {
-                        if model.observation(oid).is_some_and(|o| {
-                            o.kind == ObservationKind::State && o.to == relation.to
-                        }) {
-                            ids.extend(
-                                self.users
-                                    .get(&Step::Observation(oid))
-                                    .into_iter()
-                                    .flatten()
-                                    .copied(),
-                            );
-                        }
-                    }
-                }
                 self.drop_and_search(model, ids);
             }
             Change::ObservationAdded(oid) => {
@@ -978,13 +1027,10 @@ impl Structure {
                     self.derive_all(model);
                 }
             }
-            Change::ObservationRemoved(oid, _) => {
-                let ids = self
-                    .users
-                    .get(&Step::Observation(*oid))
-                    .cloned()
-                    .unwrap_or_default();
-                self.drop_and_search(model, ids);
+            Change::ObservationRemoved(_, observation) => {
+                if self.could_use(observation) {
+                    self.derive_all(model);
+                }
             }
         }
     }
