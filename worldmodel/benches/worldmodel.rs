@@ -3,7 +3,7 @@
 //! and for every view of the world, with the cycle and the time-aware estimator; ingesting
 //! one sample; a time-aware pose query at a past time through the 6-hop youBot chain
 //! (Start -> youBot -> 4 arm links -> Gripper, every hop an estimate interpolated in time);
-//! a full derivation of one view of 100 robots.
+//! a full derivation of one view of 10 and 100 robots and of every view of 100 robots.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // benchmark set-up
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -391,10 +391,18 @@ fn bench_time_aware(c: &mut Criterion) {
     group.finish();
 }
 
+/// A full derivation (Algorithm 1 from scratch) of one view of 10 and of 100 robots, and
+/// of every view of 100 robots (`World::from_model`: 100 views, each its own system).
 fn bench_derive(c: &mut Criterion) {
+    for robots in [10usize, 100] {
+        let model = robots_model(robots);
+        c.bench_function(&format!("derive one view, {robots} robots"), |bench| {
+            bench.iter(|| black_box(CycleEstimator::new(&model, "robot_0")))
+        });
+    }
     let model = robots_model(100);
-    c.bench_function("derive one view, 100 robots", |bench| {
-        bench.iter(|| black_box(CycleEstimator::new(&model, "robot_0")))
+    c.bench_function("derive every view (from_model), 100 robots", |bench| {
+        bench.iter(|| black_box(World::from_model(model.clone())))
     });
 }
 
