@@ -5,6 +5,42 @@ use std::collections::HashMap;
 use super::Step;
 use crate::FrameId;
 
+/// A hash map keyed by frames (or frame states): a multiplicative hash, since the keys are
+/// small ids chosen by the model, not by an adversary (SipHash dominated the searches).
+pub(crate) type FrameMap<K, V> = HashMap<K, V, std::hash::BuildHasherDefault<IdHasher>>;
+
+/// A multiplicative hasher for small integer keys.
+#[derive(Default)]
+pub(crate) struct IdHasher(u64);
+
+impl std::hash::Hasher for IdHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+
+    fn write_u8(&mut self, i: u8) {
+        self.write_u64(u64::from(i));
+    }
+
+    fn write_u32(&mut self, i: u32) {
+        self.write_u64(u64::from(i));
+    }
+
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+
+    fn write_usize(&mut self, i: usize) {
+        self.write_u64(i as u64);
+    }
+}
+
 /// One edge as seen from a frame: the step, the frame at its other end, and whether
 /// following it from this frame goes along its direction (`from → to`).
 #[derive(Clone, Copy, Debug)]
@@ -19,7 +55,7 @@ pub(crate) struct Hop {
 #[derive(Default)]
 struct Visited {
     small: Vec<(FrameId, Option<(FrameId, Hop)>)>,
-    large: HashMap<FrameId, Option<(FrameId, Hop)>>,
+    large: FrameMap<FrameId, Option<(FrameId, Hop)>>,
 }
 
 impl Visited {
@@ -129,7 +165,8 @@ pub(crate) fn shortest_path_through(
         return None;
     }
     type State = (FrameId, bool);
-    let mut parent: HashMap<State, Option<(State, Hop)>> = HashMap::from([((a, false), None)]);
+    let mut parent: FrameMap<State, Option<(State, Hop)>> = FrameMap::default();
+    parent.insert((a, false), None);
     let mut queue = std::collections::VecDeque::from([(a, false)]);
     let mut hops = Vec::new();
     let mut walk_repeats = false;

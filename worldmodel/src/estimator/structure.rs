@@ -33,7 +33,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
 
-use super::path::{Hop, shortest_path, shortest_path_through};
+use super::path::{FrameMap, Hop, shortest_path, shortest_path_through};
 use super::{EstimateId, EstimateInfo, Explanation, Step, Unresolved};
 use crate::{
     Change, Error, FrameId, Model, ObservationId, ObservationKind, Pose, RelationId, RelationKind,
@@ -85,6 +85,9 @@ pub(crate) struct Structure {
     users: HashMap<Step, Vec<EstimateId>>,
     /// Query paths found since the last change (see [`PathCache`]).
     paths: PathCache,
+    /// Per observation id: whether it is in this view ([`Structure::in_view`]), as of the
+    /// last full derivation (every change that can alter it derives anew).
+    visible: Vec<bool>,
 }
 
 /// The fewest-hop query paths `from → to` found since the structure last changed: a query
@@ -172,6 +175,7 @@ impl Structure {
             estimates_at: Vec::new(),
             users: HashMap::new(),
             paths: PathCache::default(),
+            visible: Vec::new(),
         };
         s.derive_all(model);
         s
@@ -322,7 +326,7 @@ impl Structure {
         }
         if with_observations {
             for &oid in model.observations_at(frame) {
-                if self.in_view(model, oid)
+                if self.visible.get(oid.0 as usize).copied().unwrap_or(false)
                     && let Some(o) = model.observation(oid)
                 {
                     let other = if o.from == frame { o.to } else { o.from };
@@ -410,7 +414,7 @@ impl Structure {
         model: &Model,
         a: FrameId,
         b: FrameId,
-        memo: &mut HashMap<(FrameId, FrameId), Option<usize>>,
+        memo: &mut FrameMap<(FrameId, FrameId), Option<usize>>,
     ) -> Option<usize> {
         let key = if a <= b { (a, b) } else { (b, a) };
         if let Some(known) = memo.get(&key) {
@@ -498,8 +502,14 @@ impl Structure {
         {
             components.union(r.from.0 as usize, r.to.0 as usize);
         }
+        self.visible.clear();
         for (oid, o) in model.observations() {
             if self.in_view(model, oid) {
+                let index = oid.0 as usize;
+                if self.visible.len() <= index {
+                    self.visible.resize(index + 1, false);
+                }
+                self.visible[index] = true;
                 components.union(o.from.0 as usize, o.to.0 as usize);
             }
         }
@@ -519,7 +529,7 @@ impl Structure {
                 *slot = true;
             }
         }
-        let mut memo = HashMap::new();
+        let mut memo = FrameMap::default();
         // Level by level: a lseq of `length` relations, all still uncovered (a covered one is
         // covered by a shorter lseq, which outranks it), from its lower end to its higher.
         for length in 1.. {
@@ -650,7 +660,7 @@ impl Structure {
     fn search_through(&mut self, model: &Model, through: &[RelationId]) -> bool {
         let mut known: HashSet<Vec<RelationId>> = HashSet::new();
         let mut ranked: Vec<Candidate> = Vec::new();
-        let mut memo = HashMap::new();
+        let mut memo = FrameMap::default();
         for &rid in through {
             if !self.is_uncovered(model, rid) {
                 continue;
