@@ -79,10 +79,11 @@ pub(crate) struct Structure {
     next_id: u32,
     /// For each relation id: the estimate whose lseq holds it.
     covered_by: Vec<Option<EstimateId>>,
-    /// For each frame: the estimates ending there.
-    estimates_at: Vec<Vec<EstimateId>>,
-    /// For each gseq step: the estimates that use it.
-    users: HashMap<Step, Vec<EstimateId>>,
+    /// `(frame, estimate)` for both ends of every estimate, sorted (one allocation: the
+    /// time-aware estimator clones the structure at every change of the model).
+    estimates_at: Vec<(FrameId, EstimateId)>,
+    /// For each estimate: the estimates whose gseq uses it.
+    users: HashMap<EstimateId, Vec<EstimateId>>,
     /// Query paths found since the last change (see [`PathCache`]).
     paths: PathCache,
     /// Per observation id: whether it is in this view ([`Structure::in_view`]), as of the
@@ -310,8 +311,10 @@ impl Structure {
                 });
             }
         }
-        if let Some(ids) = self.estimates_at.get(frame.0 as usize) {
-            for &eid in ids {
+        {
+            let lo = self.estimates_at.partition_point(|(f, _)| *f < frame);
+            let hi = lo + self.estimates_at[lo..].partition_point(|(f, _)| *f <= frame);
+            for &(_, eid) in &self.estimates_at[lo..hi] {
                 if let Some(e) = self.estimates.get(&eid)
                     && (with_priors || !e.prior)
                 {
@@ -897,17 +900,14 @@ impl Structure {
             }
             self.covered_by[index] = Some(id);
         }
-        let frames = model
-            .frame_count()
-            .max(estimate.from.0 as usize + 1)
-            .max(estimate.to.0 as usize + 1);
-        if self.estimates_at.len() < frames {
-            self.estimates_at.resize(frames, Vec::new());
+        for frame in [estimate.from, estimate.to] {
+            let at = self.estimates_at.partition_point(|x| *x < (frame, id));
+            self.estimates_at.insert(at, (frame, id));
         }
-        self.estimates_at[estimate.from.0 as usize].push(id);
-        self.estimates_at[estimate.to.0 as usize].push(id);
         for (step, _) in &estimate.gseq {
-            self.users.entry(*step).or_default().push(id);
+            if let Step::Estimate(used) = step {
+                self.users.entry(*used).or_default().push(id);
+            }
         }
         self.estimates.insert(id, std::sync::Arc::new(estimate));
     }
@@ -939,16 +939,18 @@ impl Structure {
                 }
             }
             for frame in [e.from, e.to] {
-                if let Some(list) = self.estimates_at.get_mut(frame.0 as usize) {
-                    list.retain(|x| *x != id);
+                if let Ok(at) = self.estimates_at.binary_search(&(frame, id)) {
+                    self.estimates_at.remove(at);
                 }
             }
             for (step, _) in &e.gseq {
-                if let Some(list) = self.users.get_mut(step) {
+                if let Step::Estimate(used) = step
+                    && let Some(list) = self.users.get_mut(used)
+                {
                     list.retain(|x| *x != id);
                 }
             }
-            if let Some(dependents) = self.users.remove(&Step::Estimate(id)) {
+            if let Some(dependents) = self.users.remove(&id) {
                 stack.extend(dependents);
             }
         }
