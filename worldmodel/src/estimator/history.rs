@@ -289,7 +289,38 @@ impl History {
     ) -> Option<(Pose, Twist)> {
         let h = self.samples(id)?;
         let j = Self::last_at_or_before(h, t)?;
-        let a = &h[j];
+        Self::value_of(h, j, t, with_twist)
+    }
+
+    /// [`History::coverage`] and, when the data cover `t`, [`History::value_at`], with one
+    /// search of the history (an estimate read from one sensor, on every query at a time).
+    pub(crate) fn covered_value_at(
+        &self,
+        id: ObservationId,
+        t: f64,
+        consistency_secs: f64,
+        with_twist: bool,
+    ) -> Option<(Pose, Twist)> {
+        let h = self.samples(id)?;
+        let j = Self::last_at_or_before(h, t)?;
+        let s = h[j].stamp_secs;
+        if s != t
+            && h.get(j + 1)
+                .is_none_or(|next| next.stamp_secs - s > consistency_secs)
+        {
+            return None;
+        }
+        Self::value_of(h, j, t, with_twist)
+    }
+
+    /// The value at `t` of history `h`, `j` being its last sample at or before `t`.
+    fn value_of(
+        h: &VecDeque<Stamped>,
+        j: usize,
+        t: f64,
+        with_twist: bool,
+    ) -> Option<(Pose, Twist)> {
+        let a = h.get(j)?;
         let segment = |x: &Stamped, y: &Stamped| {
             if with_twist {
                 super::cycle::finite_difference(&x.pose, &y.pose, y.stamp_secs - x.stamp_secs)

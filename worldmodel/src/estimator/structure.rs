@@ -236,10 +236,9 @@ impl Structure {
     }
 
     /// Whether a relation may be part of a candidate lseq of `length` relations: uncovered,
-    /// or covered by an estimate with a longer lseq or an equally long one (then the
-    /// candidate needs a shorter gseq), which the candidate preempts: the result is
-    /// Algorithm 1's order (shortest lseq, then shortest gseq) on the final model, however
-    /// the model got there.
+    /// or covered by an estimate with a longer lseq or an equally long one, which the
+    /// candidate may outrank (see [`Structure::search_through`]); an estimate with a shorter
+    /// lseq always outranks it.
     fn usable(&self, model: &Model, id: RelationId, length: usize) -> bool {
         model
             .relation(id)

@@ -383,6 +383,26 @@ impl TimeAwareEstimator {
         t: f64,
         rates: Rates,
     ) -> Result<Held> {
+        // An estimate read from one sensor whose data cover `t` (the arm joints, odometry):
+        // its consistent time is `t` and its value the sensor's, found with one search.
+        if let ([(Step::Observation(oid), _)], [input]) = (e.gseq.as_slice(), e.inputs.as_slice())
+            && oid == input
+            && let Some(value) = self.history.covered_value_at(
+                *oid,
+                t,
+                self.config.consistency_secs,
+                rates != Rates::PoseOnly,
+            )
+        {
+            let composed =
+                Structure::compose_with(&e.gseq, rates != Rates::PoseOnly, |_| Ok(value))?;
+            let (pose, twist) = Structure::finish(model, e, composed)?;
+            return Ok(Held {
+                t_c_secs: t,
+                pose,
+                twist,
+            });
+        }
         let t_c = self.consistent_time(model, &e.inputs, t)?;
         // A pose query wants no twist, unless this estimate is brought forward in time.
         let rates = match rates {
