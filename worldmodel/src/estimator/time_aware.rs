@@ -385,7 +385,8 @@ impl TimeAwareEstimator {
     ) -> Result<Held> {
         // An estimate read from one sensor whose data cover `t` (the arm joints, odometry):
         // its consistent time is `t` and its value the sensor's, found with one search.
-        if let ([(Step::Observation(oid), _)], [input]) = (e.gseq.as_slice(), e.inputs.as_slice())
+        if let ([(Step::Observation(oid), forward)], [input]) =
+            (e.gseq.as_slice(), e.inputs.as_slice())
             && oid == input
             && let Some(value) = self.history.covered_value_at(
                 *oid,
@@ -394,8 +395,12 @@ impl TimeAwareEstimator {
                 rates != Rates::PoseOnly,
             )
         {
-            let composed =
-                Structure::compose_with(&e.gseq, rates != Rates::PoseOnly, |_| Ok(value))?;
+            // One step followed forward composes to itself.
+            let composed = if *forward {
+                value
+            } else {
+                Structure::compose_with(&e.gseq, rates != Rates::PoseOnly, |_| Ok(value))?
+            };
             let (pose, twist) = Structure::finish(model, e, composed)?;
             return Ok(Held {
                 t_c_secs: t,
