@@ -126,6 +126,78 @@ struct Prepared {
     rows: usize,
 }
 
+/// Where a sensor-given relation's value comes from.
+#[derive(Clone, Debug)]
+struct Given {
+    /// The observation id (index into the sensor histories) of the sensor that gives it.
+    history: usize,
+    motion: Option<crate::MotionModel>,
+    /// Whether the sensor reports the relation backwards (`to → from`).
+    invert: bool,
+}
+
+/// One step of an observation's path, resolved once per topology.
+#[derive(Clone, Debug)]
+enum Item {
+    /// Fixed Positions (consecutive ones composed).
+    Const(Pose),
+    /// A sensor-given relation, evaluated at the sample's stamp.
+    Given { given: Given, forward: bool },
+    /// A state relation of the filter.
+    Var { var: usize, forward: bool },
+}
+
+/// How a measurement observation's samples enter their filter.
+#[derive(Clone, Debug)]
+struct Plan {
+    block: usize,
+    items: Vec<Item>,
+    /// For a state observation: the variable block whose position part it measures.
+    state_var: Option<usize>,
+    /// The observation's `noise²` (used when a sample has no covariance of its own).
+    noise_var: Vec<f64>,
+}
+
+/// What the view does with an observation's samples, by observation id.
+#[derive(Clone, Debug)]
+enum Dispatch {
+    /// Nothing to estimate from it (or not connected).
+    Ignore,
+    /// It gives a sensor-given relation.
+    StandsIn,
+    /// A measurement of a filter.
+    Measures(Plan),
+}
+
+/// A measurement of one joint update: its segments in [`Scratch::segments`].
+#[derive(Clone, Debug)]
+struct Measured {
+    segments: std::ops::Range<usize>,
+    state_var: Option<usize>,
+    sample: usize,
+    rows: usize,
+}
+
+/// Buffers reused from batch to batch, so that a step allocates nothing once they have
+/// grown (no state: their contents mean nothing between calls).
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    ws: unscented::Workspace,
+    ids: Vec<ObservationId>,
+    seen: Vec<(ObservationId, f64)>,
+    undo: Vec<(usize, Option<measure::Stamped>)>,
+    work: Vec<(usize, f64, usize)>,
+    /// The working copy of each filter the batch touches, with its time.
+    states: Vec<(usize, Gaussian, Option<f64>)>,
+    spare: Vec<Gaussian>,
+    prior: Gaussian,
+    segments: Vec<Segment>,
+    measured: Vec<Measured>,
+    given_cache: Vec<(usize, f64, Pose)>,
+    r: DMatrix<f64>,
+    poses: Vec<Pose>,
+}
+
 /// The UKF estimator of one system's view. See the module documentation.
 ///
 /// # Example
@@ -155,6 +227,9 @@ pub struct UkfEstimator {
     /// Per observation id: the newest time stamp taken.
     latest_stamp: Vec<Option<f64>>,
     newest_secs: Option<f64>,
+    /// Per observation id: how its samples are taken.
+    dispatch: Vec<Dispatch>,
+    scratch: Scratch,
 }
 
 /// A relation as `kind from -> to`, named as the cycle structure names it.
@@ -239,6 +314,8 @@ impl UkfEstimator {
             sensors: Vec::new(),
             latest_stamp: Vec::new(),
             newest_secs: None,
+            dispatch: Vec::new(),
+            scratch: Scratch::default(),
         };
         estimator.rebuild(model);
         estimator
@@ -292,6 +369,7 @@ impl UkfEstimator {
             blocks.push(self.build_block(model, spec.clone(), &old));
         }
         self.blocks = blocks;
+        self.dispatch = self.derive_dispatch(model);
     }
 
     fn build_block(&mut self, model: &Model, spec: BlockSpec, old: &[Option<Block>]) -> Block {
@@ -432,24 +510,21 @@ impl UkfEstimator {
     /// origin in `from`) between two stamps: its value at `from_secs`, at each of its
     /// samples in between and at `to_secs`, joined by straight segments. Zero without data.
     fn travelled_m(&self, model: &Model, rid: RelationId, from_secs: f64, to_secs: f64) -> f64 {
-        let Some(history) = self
-            .layout
-            .stand_in
-            .get(&rid)
-            .and_then(|oid| self.sensors.get(oid.0 as usize))
-            .and_then(Option::as_ref)
-        else {
+        let Some(given) = self.given_of(model, rid) else {
+            return 0.0;
+        };
+        let Some(history) = self.sensors.get(given.history).and_then(Option::as_ref) else {
             return 0.0;
         };
         let at = |t: f64| {
-            self.sensor_given(model, rid, t)
+            self.given_value(&given, t)
                 .map(|(p, _)| p.translation.vector)
         };
         let Some(mut last) = at(from_secs) else {
             return 0.0;
         };
         let mut d = 0.0;
-        let inner = history.stamps().filter(|t| *t > from_secs && *t < to_secs);
+        let inner = history.stamps_between(from_secs, to_secs);
         for t in inner.chain(std::iter::once(to_secs)) {
             if let Some(p) = at(t) {
                 d += (p - last).norm();
@@ -468,16 +543,15 @@ impl UkfEstimator {
     /// `G = [[R(ψ+θ), R(ψ)·(p_y, −p_x)ᵀ], [0, 0, 1]]` (a yaw slip at the robot swings the
     /// odom frame about the robot). Otherwise `G = I`: the noise is in the relation's own
     /// variables.
-    fn distance_growth(
+    fn add_distance_growth(
         &self,
         model: &Model,
         block: &Block,
-        mean: &DVector<f64>,
+        g: &mut Gaussian,
         from_secs: f64,
         to_secs: f64,
-    ) -> DMatrix<f64> {
-        let n = mean.len();
-        let mut q = DMatrix::zeros(n, n);
+    ) {
+        let (mean, q) = (&g.mean, &mut g.covariance);
         for v in &block.vars {
             let d: f64 = v
                 .odometry
@@ -533,9 +607,9 @@ impl UkfEstimator {
                 }
             }
         }
-        q
     }
 
+    /// The belief of `block` predicted from `from_secs` to `to_secs` (a copy).
     fn predict_belief(
         &self,
         model: &Model,
@@ -544,29 +618,50 @@ impl UkfEstimator {
         from_secs: f64,
         to_secs: f64,
     ) -> std::result::Result<Gaussian, StepError> {
+        let mut g = belief.clone();
+        let mut ws = unscented::Workspace::default();
+        self.predict_in(model, block, &mut g, from_secs, to_secs, &mut ws)?;
+        Ok(g)
+    }
+
+    /// Predicts `g`, a belief of `block`, from `from_secs` to `to_secs` in place.
+    fn predict_in(
+        &self,
+        model: &Model,
+        block: &Block,
+        g: &mut Gaussian,
+        from_secs: f64,
+        to_secs: f64,
+        ws: &mut unscented::Workspace,
+    ) -> std::result::Result<(), StepError> {
         let dt = to_secs - from_secs;
         if dt <= 0.0 {
-            return Ok(belief.clone());
+            return Ok(());
         }
-        let mut g = if block.dynamic {
-            let q = &block.process_var * dt;
-            unscented::predict(belief, &block.weights, &block.angles, &q, |x| {
-                for v in &block.vars {
-                    v.model.transition(&mut x[v.offset..v.offset + v.dim], dt);
-                }
-            })?
+        if block.dynamic {
+            unscented::predict_in_place(
+                g,
+                &block.weights,
+                &block.angles,
+                &block.process_var,
+                dt,
+                ws,
+                |x| {
+                    for v in &block.vars {
+                        v.model.transition(&mut x[v.offset..v.offset + v.dim], dt);
+                    }
+                },
+            )?;
         } else {
             // The transition is the identity: the mean stays, the covariance grows by Q.
-            let mut g = belief.clone();
             for (i, q) in block.process_var.iter().enumerate() {
                 g.covariance[(i, i)] += q * dt;
             }
-            g
-        };
-        if block.per_distance {
-            g.covariance += self.distance_growth(model, block, &belief.mean, from_secs, to_secs);
         }
-        Ok(g)
+        if block.per_distance {
+            self.add_distance_growth(model, block, g, from_secs, to_secs);
+        }
+        Ok(())
     }
 }
 

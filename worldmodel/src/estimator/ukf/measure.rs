@@ -149,9 +149,18 @@ impl History {
         dropped
     }
 
-    /// The time stamps of the samples kept, oldest first.
-    pub(crate) fn stamps(&self) -> impl Iterator<Item = f64> + '_ {
-        self.samples.iter().map(|s| s.stamp_secs)
+    /// The time stamps strictly between `from_secs` and `to_secs`, oldest first.
+    pub(crate) fn stamps_between(
+        &self,
+        from_secs: f64,
+        to_secs: f64,
+    ) -> impl Iterator<Item = f64> + '_ {
+        let lo = self.samples.partition_point(|s| s.stamp_secs <= from_secs);
+        let hi = self
+            .samples
+            .partition_point(|s| s.stamp_secs < to_secs)
+            .max(lo);
+        self.samples.range(lo..hi).map(|s| s.stamp_secs)
     }
 
     /// Undoes one [`Self::push`].

@@ -80,6 +80,16 @@ pub(crate) struct Gaussian {
     pub covariance: DMatrix<f64>,
 }
 
+impl Default for Gaussian {
+    /// The empty belief (no variables; no allocation).
+    fn default() -> Self {
+        Self {
+            mean: DVector::zeros(0),
+            covariance: DMatrix::zeros(0, 0),
+        }
+    }
+}
+
 /// Why a step failed; the caller turns it into a typed error naming the filter.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum StepError {
@@ -137,35 +147,6 @@ pub(crate) fn weighted_mean(points: &DMatrix<f64>, w: &Weights, angles: &[bool])
     mean
 }
 
-/// The columns of `points` minus `mean`, angle rows wrapped.
-pub(crate) fn residuals(
-    points: &DMatrix<f64>,
-    mean: &DVector<f64>,
-    angles: &[bool],
-) -> DMatrix<f64> {
-    let mut d = points.clone();
-    for c in 0..d.ncols() {
-        for r in 0..d.nrows() {
-            let x = d[(r, c)] - mean[r];
-            d[(r, c)] = if angles.get(r).copied().unwrap_or(false) {
-                wrap_angle(x)
-            } else {
-                x
-            };
-        }
-    }
-    d
-}
-
-/// `Σ wᵢ·aᵢ·bᵢᵀ` over the columns of `a` and `b`.
-pub(crate) fn weighted_outer(a: &DMatrix<f64>, b: &DMatrix<f64>, weights: &[f64]) -> DMatrix<f64> {
-    let mut scaled = a.clone();
-    for (c, w) in weights.iter().enumerate() {
-        scaled.column_mut(c).scale_mut(*w);
-    }
-    scaled * b.transpose()
-}
-
 /// `(P + Pᵀ) / 2`.
 pub(crate) fn symmetrize(p: &mut DMatrix<f64>) {
     let n = p.nrows();
@@ -181,6 +162,7 @@ pub(crate) fn symmetrize(p: &mut DMatrix<f64>) {
 /// The unscented transform of `g` through `f`, which writes the `m` outputs of one sigma
 /// point: the mean and covariance of the transformed points (angle rows as in
 /// [`weighted_mean`]).
+#[cfg(test)]
 pub(crate) fn unscented_transform(
     g: &Gaussian,
     w: &Weights,
@@ -188,39 +170,71 @@ pub(crate) fn unscented_transform(
     m: usize,
     mut f: impl FnMut(&[f64], &mut [f64]),
 ) -> Result<Gaussian, StepError> {
-    let points = sigma_points(g, w)?;
-    let mut out = DMatrix::zeros(m, points.ncols());
-    for c in 0..points.ncols() {
+    let n = g.mean.len();
+    let mut ws = Workspace::default();
+    sigma_points_into(g, w, &mut ws)?;
+    let k = 2 * n + 1;
+    let mut out = DMatrix::zeros(m, k);
+    for c in 0..k {
         f(
-            points.column(c).as_slice(),
-            out.column_mut(c).as_mut_slice(),
+            &ws.points.as_slice()[c * n..(c + 1) * n],
+            &mut out.as_mut_slice()[c * m..(c + 1) * m],
         );
     }
-    let mean = weighted_mean(&out, w, angles_out);
-    let d = residuals(&out, &mean, angles_out);
-    let mut covariance = weighted_outer(&d, &d, &w.covariance);
-    symmetrize(&mut covariance);
-    Ok(Gaussian { mean, covariance })
+    let mut y = Gaussian {
+        mean: DVector::zeros(m),
+        covariance: DMatrix::zeros(m, m),
+    };
+    mean_into(&out, w, angles_out, &mut y.mean);
+    spread_into(&mut out, &y.mean, w, angles_out, &mut y.covariance);
+    Ok(y)
 }
 
-/// The prediction step: the unscented transform through the transition `f` (in place on a
-/// copy of each point), plus the additive process noise covariance `q`.
+/// Turns the columns of `points` into their deviations from `mean` (angle rows wrapped)
+/// and writes `Σ wᵢ·dᵢ·dᵢᵀ` (symmetric) into `covariance`.
+fn spread_into(
+    points: &mut DMatrix<f64>,
+    mean: &DVector<f64>,
+    w: &Weights,
+    angles: &[bool],
+    covariance: &mut DMatrix<f64>,
+) {
+    let (n, k) = points.shape();
+    for c in 0..k {
+        for r in 0..n {
+            let d = points[(r, c)] - mean[r];
+            points[(r, c)] = if angles.get(r).copied().unwrap_or(false) {
+                wrap_angle(d)
+            } else {
+                d
+            };
+        }
+    }
+    reshape(covariance, n, n);
+    for i in 0..n {
+        for j in 0..=i {
+            let mut v = 0.0;
+            for c in 0..k {
+                v += w.covariance[c] * points[(i, c)] * points[(j, c)];
+            }
+            covariance[(i, j)] = v;
+            covariance[(j, i)] = v;
+        }
+    }
+}
+
+/// The prediction step on a copy ([`predict_in_place`] with `q` the noise of the step).
+#[cfg(test)]
 pub(crate) fn predict(
     g: &Gaussian,
     w: &Weights,
     angles: &[bool],
     q: &DVector<f64>,
-    mut f: impl FnMut(&mut [f64]),
+    f: impl FnMut(&mut [f64]),
 ) -> Result<Gaussian, StepError> {
-    let n = g.mean.len();
-    let mut out = unscented_transform(g, w, angles, n, |x, y| {
-        y.copy_from_slice(x);
-        f(y);
-    })?;
-    for i in 0..q.len().min(n) {
-        out.covariance[(i, i)] += q[i];
-    }
-    finite(out)
+    let mut out = g.clone();
+    predict_in_place(&mut out, w, angles, q, 1.0, &mut Workspace::default(), f)?;
+    Ok(out)
 }
 
 /// Statistical linearisation of `h` about `g`: the mean residual `ẑ`, the cross
@@ -308,27 +322,343 @@ fn kalman_step(
     Ok((Gaussian { mean, covariance }, nis))
 }
 
+/// The reusable buffers of the Kalman steps: once they have grown to a filter's sizes a
+/// predict and an update allocate nothing.
+#[derive(Clone, Debug)]
+pub(crate) struct Workspace {
+    /// A lower Cholesky factor (state or innovation covariance).
+    l: DMatrix<f64>,
+    /// Sigma points, one per column.
+    points: DMatrix<f64>,
+    /// Residuals of the sigma points, then their deviations from the mean residual.
+    z: DMatrix<f64>,
+    /// The deviations scaled by the covariance weights.
+    zw: DMatrix<f64>,
+    z_mean: DVector<f64>,
+    /// The innovation covariance, then its Cholesky factor.
+    s: DMatrix<f64>,
+    /// The cross covariance `Σ wᵢ (χᵢ − x)(zᵢ − ẑ)ᵀ`.
+    psi: DMatrix<f64>,
+    /// `Kᵀ = S⁻¹ Ψᵀ`.
+    gain_t: DMatrix<f64>,
+    tmp: DVector<f64>,
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Self {
+            l: DMatrix::zeros(0, 0),
+            points: DMatrix::zeros(0, 0),
+            z: DMatrix::zeros(0, 0),
+            zw: DMatrix::zeros(0, 0),
+            z_mean: DVector::zeros(0),
+            s: DMatrix::zeros(0, 0),
+            psi: DMatrix::zeros(0, 0),
+            gain_t: DMatrix::zeros(0, 0),
+            tmp: DVector::zeros(0),
+        }
+    }
+}
+
+/// Gives `m` the shape `rows × cols`, reusing its buffer (contents unspecified when the
+/// shape changed, kept otherwise).
+pub(crate) fn reshape(m: &mut DMatrix<f64>, rows: usize, cols: usize) {
+    if m.shape() != (rows, cols) {
+        let mut v: Vec<f64> = std::mem::replace(m, DMatrix::zeros(0, 0)).data.into();
+        v.clear();
+        v.resize(rows * cols, 0.0);
+        *m = DMatrix::from_vec(rows, cols, v);
+    }
+}
+
+fn reshape_vector(v: &mut DVector<f64>, rows: usize) {
+    if v.len() != rows {
+        let mut data: Vec<f64> = std::mem::replace(v, DVector::zeros(0)).data.into();
+        data.clear();
+        data.resize(rows, 0.0);
+        *v = DVector::from_vec(data);
+    }
+}
+
+/// `dst = src`, reusing `dst`'s buffers.
+pub(crate) fn assign(dst: &mut Gaussian, src: &Gaussian) {
+    let n = src.mean.len();
+    reshape_vector(&mut dst.mean, n);
+    reshape(&mut dst.covariance, n, n);
+    dst.mean.copy_from(&src.mean);
+    dst.covariance.copy_from(&src.covariance);
+}
+
+/// The lower Cholesky factor of the symmetric `a` (its lower triangle is read) into `l`
+/// (upper triangle zero); `false` when `a` is not positive definite.
+fn cholesky_into(a: &DMatrix<f64>, l: &mut DMatrix<f64>) -> bool {
+    let n = a.nrows();
+    reshape(l, n, n);
+    l.copy_from(a);
+    cholesky_in_place(l)
+}
+
+/// [`cholesky_into`] in place.
+fn cholesky_in_place(l: &mut DMatrix<f64>) -> bool {
+    let n = l.nrows();
+    for j in 0..n {
+        let mut d = l[(j, j)];
+        for k in 0..j {
+            d -= l[(j, k)] * l[(j, k)];
+        }
+        // Also refuses NaN.
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let djj = d.sqrt();
+        l[(j, j)] = djj;
+        for i in j + 1..n {
+            let mut v = l[(i, j)];
+            for k in 0..j {
+                v -= l[(i, k)] * l[(j, k)];
+            }
+            l[(i, j)] = v / djj;
+        }
+        for i in 0..j {
+            l[(i, j)] = 0.0;
+        }
+    }
+    true
+}
+
+/// Solves `L·Lᵀ·x = b` in place for every column of `b` (`l` from [`cholesky_into`]).
+fn cholesky_solve(l: &DMatrix<f64>, b: &mut [f64], cols: usize) {
+    let n = l.nrows();
+    for c in 0..cols {
+        let x = &mut b[c * n..(c + 1) * n];
+        for i in 0..n {
+            let mut v = x[i];
+            for k in 0..i {
+                v -= l[(i, k)] * x[k];
+            }
+            x[i] = v / l[(i, i)];
+        }
+        for i in (0..n).rev() {
+            let mut v = x[i];
+            for k in i + 1..n {
+                v -= l[(k, i)] * x[k];
+            }
+            x[i] = v / l[(i, i)];
+        }
+    }
+}
+
+/// The sigma points of `g` into `ws.points` (as [`sigma_points`]).
+fn sigma_points_into(g: &Gaussian, w: &Weights, ws: &mut Workspace) -> Result<(), StepError> {
+    let n = g.mean.len();
+    if !cholesky_into(&g.covariance, &mut ws.l) {
+        return Err(StepError::NotPositiveDefinite);
+    }
+    reshape(&mut ws.points, n, 2 * n + 1);
+    for c in 0..2 * n + 1 {
+        ws.points.column_mut(c).copy_from(&g.mean);
+    }
+    for i in 0..n {
+        for r in i..n {
+            let d = w.gamma * ws.l[(r, i)];
+            ws.points[(r, 1 + i)] += d;
+            ws.points[(r, 1 + n + i)] -= d;
+        }
+    }
+    Ok(())
+}
+
+/// The prediction step in place: the unscented transform of `g` through the transition
+/// `f` (in place on each sigma point), plus the additive process noise `q_rate·dt_secs`
+/// on the diagonal. On an error `g` is unspecified (the caller works on a copy).
+pub(crate) fn predict_in_place(
+    g: &mut Gaussian,
+    w: &Weights,
+    angles: &[bool],
+    q_rate: &DVector<f64>,
+    dt_secs: f64,
+    ws: &mut Workspace,
+    mut f: impl FnMut(&mut [f64]),
+) -> Result<(), StepError> {
+    let n = g.mean.len();
+    let k = 2 * n + 1;
+    sigma_points_into(g, w, ws)?;
+    let data = ws.points.as_mut_slice();
+    for c in 0..k {
+        f(&mut data[c * n..(c + 1) * n]);
+    }
+    mean_into(&ws.points, w, angles, &mut g.mean);
+    spread_into(&mut ws.points, &g.mean, w, angles, &mut g.covariance);
+    for i in 0..q_rate.len().min(n) {
+        g.covariance[(i, i)] += q_rate[i] * dt_secs;
+    }
+    finite_ref(g)
+}
+
+/// The weighted mean of the columns of `points` into `out` (as [`weighted_mean`]).
+fn mean_into(points: &DMatrix<f64>, w: &Weights, angles: &[bool], out: &mut DVector<f64>) {
+    let (m, k) = points.shape();
+    reshape_vector(out, m);
+    for r in 0..m {
+        if angles.get(r).copied().unwrap_or(false) {
+            let a0 = points[(r, 0)];
+            let mut s = 0.0;
+            for c in 0..k {
+                s += w.mean[c] * wrap_angle(points[(r, c)] - a0);
+            }
+            out[r] = wrap_angle(a0 + s);
+        } else {
+            let mut s = 0.0;
+            for c in 0..k {
+                s += w.mean[c] * points[(r, c)];
+            }
+            out[r] = s;
+        }
+    }
+}
+
+/// [`linearize`] into the workspace: `ws.z_mean`, `ws.psi`, and `Φ` in `ws.s`.
+fn linearize_into(
+    g: &Gaussian,
+    w: &Weights,
+    angles: &[bool],
+    m: usize,
+    h: &mut impl FnMut(&[f64], &mut [f64]),
+    ws: &mut Workspace,
+) -> Result<(), StepError> {
+    let n = g.mean.len();
+    sigma_points_into(g, w, ws)?;
+    let k = 2 * n + 1;
+    reshape(&mut ws.z, m, k);
+    {
+        let points = ws.points.as_slice();
+        let z = ws.z.as_mut_slice();
+        for c in 0..k {
+            h(&points[c * n..(c + 1) * n], &mut z[c * m..(c + 1) * m]);
+        }
+    }
+    // Residuals in the measurement chart are small near the measurement: a plain mean.
+    mean_into(&ws.z, w, &[], &mut ws.z_mean);
+    reshape(&mut ws.zw, m, k);
+    for c in 0..k {
+        for r in 0..m {
+            let d = ws.z[(r, c)] - ws.z_mean[r];
+            ws.z[(r, c)] = d;
+            ws.zw[(r, c)] = d * w.covariance[c];
+        }
+    }
+    // The state residuals of the sigma points (wrapped for angles), in place.
+    for c in 0..k {
+        for r in 0..n {
+            let d = ws.points[(r, c)] - g.mean[r];
+            ws.points[(r, c)] = if angles.get(r).copied().unwrap_or(false) {
+                wrap_angle(d)
+            } else {
+                d
+            };
+        }
+    }
+    reshape(&mut ws.s, m, m);
+    for i in 0..m {
+        for j in 0..=i {
+            let mut v = 0.0;
+            for c in 0..k {
+                v += ws.zw[(i, c)] * ws.z[(j, c)];
+            }
+            ws.s[(i, j)] = v;
+            ws.s[(j, i)] = v;
+        }
+    }
+    reshape(&mut ws.psi, n, m);
+    for i in 0..n {
+        for j in 0..m {
+            let mut v = 0.0;
+            for c in 0..k {
+                v += ws.points[(i, c)] * ws.zw[(j, c)];
+            }
+            ws.psi[(i, j)] = v;
+        }
+    }
+    Ok(())
+}
+
+/// The Kalman step of `prior` into `post` from the workspace's linearisation, `S = Φ + R`;
+/// returns the normalised innovation squared.
+fn kalman_step_into(
+    prior: &Gaussian,
+    post: &mut Gaussian,
+    angles: &[bool],
+    r: &DMatrix<f64>,
+    ws: &mut Workspace,
+) -> Result<f64, StepError> {
+    let (n, m) = ws.psi.shape();
+    ws.s += r;
+    symmetrize(&mut ws.s);
+    // S is symmetric by construction; its lower triangle is what the factor reads.
+    if !cholesky_in_place(&mut ws.s) {
+        return Err(StepError::NotPositiveDefinite);
+    }
+    // Kᵀ = S⁻¹ Ψᵀ; x⁺ = x + K·(0 − ẑ); P⁺ = P − K S Kᵀ = P − Ψ·Kᵀ.
+    reshape(&mut ws.gain_t, m, n);
+    ws.psi.transpose_to(&mut ws.gain_t);
+    cholesky_solve(&ws.s, ws.gain_t.as_mut_slice(), n);
+    reshape_vector(&mut ws.tmp, m);
+    ws.tmp.copy_from(&ws.z_mean);
+    cholesky_solve(&ws.s, ws.tmp.as_mut_slice(), 1);
+    let nis = ws.z_mean.dot(&ws.tmp);
+    assign(post, prior);
+    for i in 0..n {
+        let mut v = post.mean[i];
+        for j in 0..m {
+            v -= ws.gain_t[(j, i)] * ws.z_mean[j];
+        }
+        post.mean[i] = if angles.get(i).copied().unwrap_or(false) {
+            wrap_angle(v)
+        } else {
+            v
+        };
+    }
+    for i in 0..n {
+        for j in 0..=i {
+            let mut a = 0.0;
+            let mut b = 0.0;
+            for c in 0..m {
+                a += ws.psi[(i, c)] * ws.gain_t[(c, j)];
+                b += ws.psi[(j, c)] * ws.gain_t[(c, i)];
+            }
+            let v = 0.5 * ((post.covariance[(i, j)] - a) + (post.covariance[(j, i)] - b));
+            post.covariance[(i, j)] = v;
+            post.covariance[(j, i)] = v;
+        }
+    }
+    Ok(nis)
+}
+
 /// The update step with measurement residuals: `h` writes, for the state of one sigma
 /// point, the residual `h(x) ⊖ z` of every measurement (angles wrapped, in a chart centred
 /// at the measured value, so the measured value is zero). `r` is the measurement noise
-/// covariance in that chart.
+/// covariance in that chart. The posterior goes to `post`; on an error `post` is
+/// unspecified (the caller keeps its last good state).
 ///
 /// When the innovation is improbable (normalised innovation squared above
 /// `m + 4·√(2m)`, as after a prior far from the truth) the update is iterated by posterior
 /// linearisation (García-Fernández et al., IPLF, 2015): `h` is linearised statistically
 /// about the current posterior and the *prior* updated again, at most `max_iterations`
 /// times in all. On a linear `h` every iteration gives the plain Kalman update.
-pub(crate) fn update(
+#[allow(clippy::too_many_arguments)] // the step's inputs, its output and its buffers
+pub(crate) fn update_into(
     g: &Gaussian,
+    post: &mut Gaussian,
     w: &Weights,
     angles: &[bool],
     r: &DMatrix<f64>,
     max_iterations: usize,
+    ws: &mut Workspace,
     mut h: impl FnMut(&[f64], &mut [f64]),
-) -> Result<Gaussian, StepError> {
+) -> Result<(), StepError> {
     let m = r.nrows();
-    let first = linearize(g, w, angles, m, &mut h)?;
-    let (mut post, nis) = kalman_step(g, angles, &first.z_mean, &first.psi, first.phi + r)?;
+    linearize_into(g, w, angles, m, &mut h, ws)?;
+    let nis = kalman_step_into(g, post, angles, r, ws)?;
     let gate = m as f64 + 4.0 * (2.0 * m as f64).sqrt();
     if nis > gate {
         for _ in 1..max_iterations {
@@ -336,7 +666,7 @@ pub(crate) fn update(
                 z_mean: z_j,
                 psi,
                 phi,
-            } = linearize(&post, w, angles, m, &mut h)?;
+            } = linearize(post, w, angles, m, &mut h)?;
             // A = Ψᵀ P_j⁻¹, Ω = Φ − A P_j Aᵀ = Φ − Ψᵀ P_j⁻¹ Ψ.
             let chol_j = post
                 .covariance
@@ -369,26 +699,25 @@ pub(crate) fn update(
                 .cholesky()
                 .ok_or(StepError::NotPositiveDefinite)?;
             let moved = step.dot(&chol_next.solve(&step));
-            post = next;
+            *post = next;
             if moved < 1e-6 {
                 break;
             }
         }
     }
-    post.covariance
-        .clone()
-        .cholesky()
-        .ok_or(StepError::NotPositiveDefinite)?;
-    finite(post)
+    if !cholesky_into(&post.covariance, &mut ws.l) {
+        return Err(StepError::NotPositiveDefinite);
+    }
+    finite_ref(post)
 }
 
-fn finite(g: Gaussian) -> Result<Gaussian, StepError> {
+fn finite_ref(g: &Gaussian) -> Result<(), StepError> {
     if g.mean
         .iter()
         .chain(g.covariance.iter())
         .all(|v| v.is_finite())
     {
-        Ok(g)
+        Ok(())
     } else {
         Err(StepError::NonFinite)
     }

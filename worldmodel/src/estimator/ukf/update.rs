@@ -1,18 +1,47 @@
 //! How the UKF view takes samples: sensor-given relations first, then one predict and one
 //! joint update per filter and time stamp, all or nothing.
 
-use nalgebra::DMatrix;
-
 use super::layout::{ObservationRole, RelationPath};
 use super::measure::{self, History, StateModel};
-use super::unscented::{self, Gaussian};
-use super::{Block, Prepared, Segment, UkfEstimator, compose_origin, compose_segments, var_poses};
+use super::unscented;
+use super::{
+    Block, Dispatch, Given, Item, Measured, Plan, Prepared, Scratch, Segment, UkfEstimator,
+    compose_origin, compose_segments, var_poses,
+};
 use crate::{
     Error, Measurement, Model, MotionModel, ObservationId, Pose, RelationId, RelationKind, Result,
     Sample, Twist,
 };
 
 impl UkfEstimator {
+    /// Where the value of sensor-given relation `rid` comes from (`None`: it is not one).
+    pub(super) fn given_of(&self, model: &Model, rid: RelationId) -> Option<Given> {
+        let oid = self.layout.stand_in.get(&rid)?;
+        let r = model.relation(rid)?;
+        let o = model.observation(*oid)?;
+        let motion = match &r.kind {
+            RelationKind::Dynamic { motion } => Some(motion.clone()),
+            _ => None,
+        };
+        Some(Given {
+            history: oid.0 as usize,
+            motion,
+            invert: o.from != r.from,
+        })
+    }
+
+    /// The value `from_from_to` (and twist) of a sensor-given relation at `t_secs`, in the
+    /// relation's direction.
+    pub(super) fn given_value(&self, given: &Given, t_secs: f64) -> Option<(Pose, Twist)> {
+        let history = self.sensors.get(given.history)?.as_ref()?;
+        let (pose, twist) = measure::sensor_value_at(history, given.motion.as_ref(), t_secs)?;
+        if given.invert {
+            Some((pose.inverse(), twist.inverse(&pose)))
+        } else {
+            Some((pose, twist))
+        }
+    }
+
     /// The value `from_from_to` (and twist) of a sensor-given relation at `t_secs`, in the
     /// relation's direction.
     pub(super) fn sensor_given(
@@ -21,20 +50,118 @@ impl UkfEstimator {
         rid: RelationId,
         t_secs: f64,
     ) -> Option<(Pose, Twist)> {
-        let oid = self.layout.stand_in.get(&rid)?;
-        let r = model.relation(rid)?;
-        let o = model.observation(*oid)?;
-        let motion = match &r.kind {
-            RelationKind::Dynamic { motion } => Some(motion),
-            _ => None,
-        };
-        let history = self.sensors.get(oid.0 as usize)?.as_ref()?;
-        let (pose, twist) = measure::sensor_value_at(history, motion, t_secs)?;
-        if o.from == r.from {
-            Some((pose, twist))
-        } else {
-            Some((pose.inverse(), twist.inverse(&pose)))
+        self.given_value(&self.given_of(model, rid)?, t_secs)
+    }
+
+    /// How each observation's samples are taken, by observation id (after the blocks are
+    /// built): the paths resolved once per topology, not per sample.
+    pub(super) fn derive_dispatch(&self, model: &Model) -> Vec<Dispatch> {
+        let mut out = Vec::new();
+        for (oid, role) in &self.layout.roles {
+            let index = oid.0 as usize;
+            if out.len() <= index {
+                out.resize(index + 1, Dispatch::Ignore);
+            }
+            out[index] = match role {
+                ObservationRole::StandsIn(_) => Dispatch::StandsIn,
+                ObservationRole::Measures(b) => self
+                    .plan(model, *b, *oid)
+                    .map_or(Dispatch::Ignore, Dispatch::Measures),
+                _ => Dispatch::Ignore,
+            };
         }
+        out
+    }
+
+    fn plan(&self, model: &Model, bi: usize, oid: ObservationId) -> Option<Plan> {
+        let block = self.blocks.get(bi)?;
+        let (_, path) = block.spec.observations.iter().find(|(o, _)| *o == oid)?;
+        let o = model.observation(oid)?;
+        let noise_var: Vec<f64> = o.noise_std.iter().map(|s| s * s).collect();
+        if o.kind == crate::ObservationKind::State {
+            let rid = path.first()?.0;
+            let var = block.vars.iter().position(|v| v.rid == rid)?;
+            return Some(Plan {
+                block: bi,
+                items: Vec::new(),
+                state_var: Some(var),
+                noise_var,
+            });
+        }
+        let mut items: Vec<Item> = Vec::with_capacity(path.len());
+        for &(rid, forward) in path {
+            let r = model.relation(rid)?;
+            if let Some(p) = r.fixed_position() {
+                let p = if forward { *p } else { p.inverse() };
+                if let Some(Item::Const(last)) = items.last_mut() {
+                    *last *= p;
+                } else {
+                    items.push(Item::Const(p));
+                }
+            } else if self.layout.stand_in.contains_key(&rid) {
+                items.push(Item::Given {
+                    given: self.given_of(model, rid)?,
+                    forward,
+                });
+            } else {
+                let var = block.vars.iter().position(|v| v.rid == rid)?;
+                items.push(Item::Var { var, forward });
+            }
+        }
+        Some(Plan {
+            block: bi,
+            items,
+            state_var: None,
+            noise_var,
+        })
+    }
+
+    /// Appends the segments of `plan` at `t_secs` to `out` (`false`: a sensor-given
+    /// relation on it has no data yet). `cache` holds the sensor-given values at `t_secs`.
+    fn plan_segments(
+        &self,
+        plan: &Plan,
+        t_secs: f64,
+        out: &mut Vec<Segment>,
+        cache: &mut Vec<(usize, f64, Pose)>,
+    ) -> bool {
+        let push_const = |out: &mut Vec<Segment>, p: Pose, fresh: bool| {
+            if !fresh && let Some(Segment::Const(last)) = out.last_mut() {
+                *last *= p;
+            } else {
+                out.push(Segment::Const(p));
+            }
+        };
+        let start = out.len();
+        for item in &plan.items {
+            let fresh = out.len() == start;
+            match item {
+                Item::Const(p) => push_const(out, *p, fresh),
+                Item::Given { given, forward } => {
+                    // One history gives one relation: its value at `t_secs` is cached.
+                    let found = cache
+                        .iter()
+                        .find(|(h, t, _)| *h == given.history && *t == t_secs)
+                        .map(|(.., p)| *p);
+                    let value = match found {
+                        Some(p) => p,
+                        None => {
+                            let Some((p, _)) = self.given_value(given, t_secs) else {
+                                return false;
+                            };
+                            cache.push((given.history, t_secs, p));
+                            p
+                        }
+                    };
+                    push_const(out, if *forward { value } else { value.inverse() }, fresh);
+                }
+                Item::Var { var, forward } => out.push(Segment::Var {
+                    var: *var,
+                    forward: *forward,
+                }),
+            }
+        }
+        true
     }
 
     /// The segments of a path for the variables of `block` at `t_secs` (`None`: a
@@ -119,27 +246,43 @@ impl UkfEstimator {
         poses: &[Pose],
         out: &mut [f64],
     ) {
-        match p.state_var {
+        Self::residual_into(block, &p.segments, p.state_var, &p.value, x, poses, out);
+    }
+
+    /// The residual of one measurement for the sigma point `x` (its relations' transforms
+    /// `poses`): along `segments`, or of the state of variable block `state_var`.
+    fn residual_into(
+        block: &Block,
+        segments: &[Segment],
+        state_var: Option<usize>,
+        value: &Measurement,
+        x: &[f64],
+        poses: &[Pose],
+        out: &mut [f64],
+    ) {
+        match state_var {
             Some(vi) => {
-                let v = &block.vars[vi];
+                let Some(v) = block.vars.get(vi) else {
+                    return;
+                };
                 let yaw = matches!(v.model, StateModel::Motion(MotionModel::OmniBase));
                 measure::residual(
-                    &p.value,
+                    value,
                     &Pose::identity(),
                     Some((&x[v.offset..v.offset + v.dim], yaw)),
                     out,
                 );
             }
-            None => match &p.value {
+            None => match value {
                 // Only the origin of `to` matters: transform one point, right to left.
-                Measurement::Distance(d) => out[0] = compose_origin(&p.segments, poses).norm() - d,
-                Measurement::Height(h) => out[0] = compose_origin(&p.segments, poses).z - h,
+                Measurement::Distance(d) => out[0] = compose_origin(segments, poses).norm() - d,
+                Measurement::Height(h) => out[0] = compose_origin(segments, poses).z - h,
                 Measurement::Position(z) => {
-                    out[..3].copy_from_slice((compose_origin(&p.segments, poses) - z).as_slice())
+                    out[..3].copy_from_slice((compose_origin(segments, poses) - z).as_slice())
                 }
                 _ => {
-                    let pose = compose_segments(&p.segments, poses);
-                    measure::residual(&p.value, &pose, None, out);
+                    let pose = compose_segments(segments, poses);
+                    measure::residual(value, &pose, None, out);
                 }
             },
         }
@@ -147,12 +290,20 @@ impl UkfEstimator {
 
     /// Takes a batch of samples: checks every one, applies all or none.
     pub(super) fn apply(&mut self, model: &Model, samples: &[Sample]) -> Result<()> {
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let result = self.apply_with(model, samples, &mut scratch);
+        self.scratch = scratch;
+        result
+    }
+
+    fn apply_with(&mut self, model: &Model, samples: &[Sample], sc: &mut Scratch) -> Result<()> {
         // Stale check over the batch (a sensor twice in it must also grow).
-        let mut ids = Vec::with_capacity(samples.len());
-        let mut seen: Vec<(ObservationId, f64)> = Vec::new();
+        sc.ids.clear();
+        sc.seen.clear();
         for s in samples {
             let oid = model.observation_of(&s.sensor)?;
-            let latest = seen
+            let latest = sc
+                .seen
                 .iter()
                 .rev()
                 .find(|(o, _)| *o == oid)
@@ -176,36 +327,36 @@ impl UkfEstimator {
                     });
                 }
             }
-            seen.push((oid, s.stamp_secs));
-            ids.push(oid);
+            sc.seen.push((oid, s.stamp_secs));
+            sc.ids.push(oid);
         }
         // Sensor-given relations first, so measurements of the batch see them.
-        let mut undo: Vec<(usize, Option<measure::Stamped>)> = Vec::new();
-        for (s, oid) in samples.iter().zip(&ids) {
-            if matches!(
-                self.layout.roles.get(oid),
-                Some(ObservationRole::StandsIn(_))
-            ) {
-                let index = oid.0 as usize;
+        sc.undo.clear();
+        for (s, oid) in samples.iter().zip(&sc.ids) {
+            let index = oid.0 as usize;
+            if matches!(self.dispatch.get(index), Some(Dispatch::StandsIn)) {
                 if self.sensors.len() <= index {
                     self.sensors.resize(index + 1, None);
                 }
                 let dropped = self.sensors[index]
                     .get_or_insert_with(History::default)
                     .push(s);
-                undo.push((index, dropped));
+                sc.undo.push((index, dropped));
             }
         }
-        match self.apply_measurements(model, samples, &ids) {
-            Ok(results) => {
-                for (bi, belief, time) in results {
-                    let block = &mut self.blocks[bi];
-                    block.belief = belief;
-                    block.time_secs = time;
-                    block.updated = true;
-                    fold_references(block);
+        let result = self.apply_measurements(model, samples, sc);
+        match result {
+            Ok(()) => {
+                for (bi, mut belief, time) in sc.states.drain(..) {
+                    if let Some(block) = self.blocks.get_mut(bi) {
+                        std::mem::swap(&mut block.belief, &mut belief);
+                        block.time_secs = time;
+                        block.updated = true;
+                        fold_references(block);
+                    }
+                    sc.spare.push(belief);
                 }
-                for (oid, t) in seen {
+                for &(oid, t) in &sc.seen {
                     let index = oid.0 as usize;
                     if self.latest_stamp.len() <= index {
                         self.latest_stamp.resize(index + 1, None);
@@ -216,7 +367,8 @@ impl UkfEstimator {
                 Ok(())
             }
             Err(e) => {
-                for (index, dropped) in undo.into_iter().rev() {
+                sc.spare.extend(sc.states.drain(..).map(|(_, g, _)| g));
+                for (index, dropped) in sc.undo.drain(..).rev() {
                     if let Some(Some(h)) = self.sensors.get_mut(index) {
                         h.undo(dropped);
                     }
@@ -226,24 +378,36 @@ impl UkfEstimator {
         }
     }
 
-    pub(super) fn apply_measurements(
+    /// The predict and joint update of every filter and stamp of the batch, into
+    /// `sc.states` (the blocks are left as they are).
+    fn apply_measurements(
         &self,
         model: &Model,
         samples: &[Sample],
-        ids: &[ObservationId],
-    ) -> Result<Vec<(usize, Gaussian, Option<f64>)>> {
+        sc: &mut Scratch,
+    ) -> Result<()> {
         // (block, stamp, sample index) of every measurement, in time order.
-        let mut work: Vec<(usize, f64, usize)> = samples
-            .iter()
-            .zip(ids)
-            .enumerate()
-            .filter_map(|(i, (s, oid))| match self.layout.roles.get(oid) {
-                Some(ObservationRole::Measures(b)) => Some((*b, s.stamp_secs, i)),
-                _ => None,
-            })
-            .collect();
-        work.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
-        let mut states: Vec<(usize, Gaussian, Option<f64>)> = Vec::new();
+        let mut work = std::mem::take(&mut sc.work);
+        work.clear();
+        for (i, (s, oid)) in samples.iter().zip(&sc.ids).enumerate() {
+            if let Some(Dispatch::Measures(plan)) = self.dispatch.get(oid.0 as usize) {
+                work.push((plan.block, s.stamp_secs, i));
+            }
+        }
+        // A total order (the sample index last): the unstable sort is deterministic.
+        work.sort_unstable_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)).then(a.2.cmp(&b.2)));
+        let result = self.run_work(model, samples, &work, sc);
+        sc.work = work;
+        result
+    }
+
+    fn run_work(
+        &self,
+        model: &Model,
+        samples: &[Sample],
+        work: &[(usize, f64, usize)],
+        sc: &mut Scratch,
+    ) -> Result<()> {
         let mut k = 0;
         while k < work.len() {
             let (bi, stamp, _) = work[k];
@@ -255,74 +419,120 @@ impl UkfEstimator {
                 k = end;
                 continue;
             };
-            let slot = states.iter().position(|(b, ..)| *b == bi);
-            let (belief, time) = match slot {
-                Some(p) => (&states[p].1, states[p].2),
-                None => (&block.belief, block.time_secs),
+            let slot = match sc.states.iter().position(|(b, ..)| *b == bi) {
+                Some(p) => p,
+                None => {
+                    let mut g = sc.spare.pop().unwrap_or_default();
+                    unscented::assign(&mut g, &block.belief);
+                    sc.states.push((bi, g, block.time_secs));
+                    sc.states.len() - 1
+                }
             };
+            let time = sc.states[slot].2;
             // Predict to the stamp (a sample older than the filter is applied at its time).
-            let (predicted, new_time) = match time {
-                Some(t) if stamp > t => (
-                    self.predict_belief(model, block, belief, t, stamp)
-                        .map_err(|e| self.block_error(model, block, e))?,
-                    stamp,
-                ),
-                Some(t) => (belief.clone(), t),
-                None => (belief.clone(), stamp),
+            let new_time = match time {
+                Some(t) if stamp > t => {
+                    self.predict_in(model, block, &mut sc.states[slot].1, t, stamp, &mut sc.ws)
+                        .map_err(|e| self.block_error(model, block, e))?;
+                    stamp
+                }
+                Some(t) => t,
+                None => stamp,
             };
-            let mut prepared = Vec::new();
-            let mut cache = Vec::new();
+            sc.states[slot].2 = Some(new_time);
+            sc.segments.clear();
+            sc.measured.clear();
+            sc.given_cache.clear();
+            let mut m = 0;
             for &(_, _, i) in &work[k..end] {
                 let s = &samples[i];
-                if let Some(p) =
-                    self.prepare(model, block, ids[i], &s.value, s.stamp_secs, &mut cache)
+                let Some(Dispatch::Measures(plan)) = self.dispatch.get(sc.ids[i].0 as usize) else {
+                    continue;
+                };
+                let start = sc.segments.len();
+                if plan.state_var.is_none()
+                    && !self.plan_segments(
+                        plan,
+                        s.stamp_secs,
+                        &mut sc.segments,
+                        &mut sc.given_cache,
+                    )
                 {
-                    prepared.push((p, i));
+                    sc.segments.truncate(start);
+                    continue;
                 }
+                let rows = measure::residual_dim(&s.value);
+                sc.measured.push(Measured {
+                    segments: start..sc.segments.len(),
+                    state_var: plan.state_var,
+                    sample: i,
+                    rows,
+                });
+                m += rows;
             }
-            let updated = if prepared.is_empty() {
-                predicted
-            } else {
-                let m: usize = prepared.iter().map(|(p, _)| p.rows).sum();
-                let mut r = DMatrix::zeros(m, m);
+            if m > 0 {
+                unscented::reshape(&mut sc.r, m, m);
+                sc.r.fill(0.0);
                 let mut row = 0;
-                for (p, i) in &prepared {
-                    match (&samples[*i].covariance, model.observation(ids[*i])) {
-                        (Some(c), _) => r.view_mut((row, row), (p.rows, p.rows)).copy_from(c),
-                        (None, Some(o)) => {
-                            for (d, s) in o.noise_std.iter().enumerate().take(p.rows) {
-                                r[(row + d, row + d)] = s * s;
+                for me in &sc.measured {
+                    let s = &samples[me.sample];
+                    match (
+                        &s.covariance,
+                        self.dispatch.get(sc.ids[me.sample].0 as usize),
+                    ) {
+                        (Some(c), _) => sc.r.view_mut((row, row), (me.rows, me.rows)).copy_from(c),
+                        (None, Some(Dispatch::Measures(plan))) => {
+                            for (d, v) in plan.noise_var.iter().enumerate().take(me.rows) {
+                                sc.r[(row + d, row + d)] = *v;
                             }
                         }
-                        (None, None) => {}
+                        (None, _) => {}
                     }
-                    row += p.rows;
+                    row += me.rows;
                 }
-                let mut poses = Vec::with_capacity(block.vars.len());
-                unscented::update(
-                    &predicted,
+                // The predicted belief becomes the prior; the posterior is written over the
+                // filter's working copy.
+                std::mem::swap(&mut sc.prior, &mut sc.states[slot].1);
+                let Scratch {
+                    ws,
+                    prior,
+                    states,
+                    segments,
+                    measured,
+                    poses,
+                    r,
+                    ..
+                } = sc;
+                unscented::update_into(
+                    prior,
+                    &mut states[slot].1,
                     &block.weights,
                     &block.angles,
-                    &r,
+                    r,
                     self.parameters.max_iterations,
+                    ws,
                     |x, out| {
-                        var_poses(&block.vars, x, &mut poses);
+                        var_poses(&block.vars, x, poses);
                         let mut row = 0;
-                        for (p, _) in &prepared {
-                            Self::residual_of(block, p, x, &poses, &mut out[row..row + p.rows]);
-                            row += p.rows;
+                        for me in measured.iter() {
+                            Self::residual_into(
+                                block,
+                                &segments[me.segments.clone()],
+                                me.state_var,
+                                &samples[me.sample].value,
+                                x,
+                                poses,
+                                &mut out[row..row + me.rows],
+                            );
+                            row += me.rows;
                         }
                     },
                 )
-                .map_err(|e| self.block_error(model, block, e))?
-            };
-            match slot {
-                Some(p) => states[p] = (bi, updated, Some(new_time)),
-                None => states.push((bi, updated, Some(new_time))),
+                .map_err(|e| self.block_error(model, block, e))?;
             }
             k = end;
         }
-        Ok(states)
+        Ok(())
     }
 }
 
