@@ -21,15 +21,20 @@
 //!   covariance or the observation's `noise`. Residuals are taken in a chart centred at the
 //!   measured value (angles wrapped, rotations `Log(R_z⁻¹·R_h)`). All samples of one filter
 //!   with the same stamp (one [`crate::World::push_samples`] call) make one joint update; an
-//!   improbable innovation (a prior far from the truth) is re-linearised about the posterior
-//!   (iterated posterior linearisation, [`UkfParameters::max_iterations`]).
+//!   improbable innovation (a prior far from the truth), or a posterior mean that does not
+//!   explain the measurement (a wide prior carried through angles), is re-linearised about
+//!   the posterior mean (iterated update, [`UkfParameters::max_iterations`]).
 //! - **Partitioning**: state relations that share an observation's path share a filter;
 //!   the others are independent filters. A topology change re-derives the partition and
 //!   rebuilds only the filters whose relations or observations changed: surviving variables
 //!   keep their mean and covariance (cross-covariances within their old filter), new ones
 //!   start from the relation's prior.
 //! - **Time**: a sample is applied at its own time stamp (its filter predicts to it); one
-//!   older than its filter's time is applied at the filter's time. Queries are answered at
+//!   older than its filter's time (a delayed Vicon pose after a newer laser sample) is
+//!   applied at the filter's time with its expected value taken at its own stamp: each sigma
+//!   point is carried back along the motion models to the stamp (retrodiction; the process
+//!   noise over the lag is not added), the sensor-given relations are taken at the stamp.
+//!   Queries are answered at
 //!   the newest time stamp the view has seen, predicting a copy (a query changes nothing).
 //!
 //! **Covariance convention** (queries and [`UkfEstimator::relation_state`]): a pose
@@ -196,6 +201,8 @@ struct Scratch {
     given_cache: Vec<(usize, f64, Pose)>,
     r: DMatrix<f64>,
     poses: Vec<Pose>,
+    /// A sigma point brought back to a late sample's stamp.
+    back: Vec<f64>,
 }
 
 /// The UKF estimator of one system's view. See the module documentation.

@@ -17,8 +17,9 @@ pub struct UkfParameters {
     pub beta: f64,
     /// Secondary scaling (`3 − n` or 0 are usual).
     pub kappa: f64,
-    /// Most linearisations of one update (1: the plain UKF update; more: posterior
-    /// linearisation when the innovation is improbable, see the estimator's docs).
+    /// Most linearisations of one update (1: the plain UKF update; more: iterated about
+    /// the posterior mean when the innovation is improbable or the posterior does not
+    /// explain the measurement, see the estimator's docs).
     pub max_iterations: usize,
 }
 
@@ -641,10 +642,14 @@ fn kalman_step_into(
 /// unspecified (the caller keeps its last good state).
 ///
 /// When the innovation is improbable (normalised innovation squared above
-/// `m + 4·√(2m)`, as after a prior far from the truth) the update is iterated by posterior
-/// linearisation (García-Fernández et al., IPLF, 2015): `h` is linearised statistically
-/// about the current posterior and the *prior* updated again, at most `max_iterations`
-/// times in all. On a linear `h` every iteration gives the plain Kalman update.
+/// `m + 4·√(2m)`, as after a prior far from the truth), or the posterior mean does not
+/// explain the measurement (`zᵀR⁻¹z` of its residual above the same bound, as when a wide
+/// prior is carried through angles: the sigma points' chord is far from the slope), the
+/// update is iterated: `h` is linearised about the current posterior mean with sigma points
+/// at `ε = 0.01` of the prior's spread (its slope there) and the *prior* updated again with
+/// that linearisation (the iterated Kalman update, Gauss–Newton on the MAP problem), at most
+/// `max_iterations` times in all. On a linear `h` every iteration gives the plain Kalman
+/// update.
 #[allow(clippy::too_many_arguments)] // the step's inputs, its output and its buffers
 pub(crate) fn update_into(
     g: &Gaussian,
@@ -660,15 +665,25 @@ pub(crate) fn update_into(
     linearize_into(g, w, angles, m, &mut h, ws)?;
     let nis = kalman_step_into(g, post, angles, r, ws)?;
     let gate = m as f64 + 4.0 * (2.0 * m as f64).sqrt();
-    if nis > gate {
+    // A linear update leaves a posterior mean that explains the measurement about as well
+    // as its noise allows; a strongly curved `h` (a wide prior through angles) may not.
+    let poor = nis <= gate && !explains(post, r, gate, &mut h, ws);
+    if nis > gate || poor {
         for _ in 1..max_iterations {
+            // Linearised about the current posterior mean with sigma points close to it (the
+            // prior covariance shrunk by ε²): the slope of `h` there, not a chord across the
+            // prior's spread (an iterated Kalman update, Gauss–Newton on the MAP problem).
+            let lin_at = Gaussian {
+                mean: post.mean.clone(),
+                covariance: &g.covariance * (LINEARIZATION_SPREAD * LINEARIZATION_SPREAD),
+            };
             let Linearization {
                 z_mean: z_j,
                 psi,
                 phi,
-            } = linearize(post, w, angles, m, &mut h)?;
+            } = linearize(&lin_at, w, angles, m, &mut h)?;
             // A = Ψᵀ P_j⁻¹, Ω = Φ − A P_j Aᵀ = Φ − Ψᵀ P_j⁻¹ Ψ.
-            let chol_j = post
+            let chol_j = lin_at
                 .covariance
                 .clone()
                 .cholesky()
@@ -709,6 +724,30 @@ pub(crate) fn update_into(
         return Err(StepError::NotPositiveDefinite);
     }
     finite_ref(post)
+}
+
+/// The relative spread `ε` of the sigma points of an iterated update.
+const LINEARIZATION_SPREAD: f64 = 0.01;
+
+/// Whether the residual of `h` at the mean of `post` is probable under the noise `r`
+/// (`zᵀ R⁻¹ z` at most `gate`).
+fn explains(
+    post: &Gaussian,
+    r: &DMatrix<f64>,
+    gate: f64,
+    h: &mut impl FnMut(&[f64], &mut [f64]),
+    ws: &mut Workspace,
+) -> bool {
+    let m = r.nrows();
+    reshape_vector(&mut ws.tmp, m);
+    h(post.mean.as_slice(), ws.tmp.as_mut_slice());
+    reshape_vector(&mut ws.z_mean, m);
+    ws.z_mean.copy_from(&ws.tmp);
+    if !cholesky_into(r, &mut ws.l) {
+        return false;
+    }
+    cholesky_solve(&ws.l, ws.tmp.as_mut_slice(), 1);
+    ws.z_mean.dot(&ws.tmp) <= gate
 }
 
 fn finite_ref(g: &Gaussian) -> Result<(), StepError> {

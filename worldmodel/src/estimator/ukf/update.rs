@@ -439,6 +439,10 @@ impl UkfEstimator {
                 Some(t) => t,
                 None => stamp,
             };
+            // A sample older than the filter: its expected value is that of the state
+            // brought back to its stamp by the motion models (retrodiction of each sigma
+            // point; the process noise over the lag is not added).
+            let lag_secs = if block.dynamic { new_time - stamp } else { 0.0 };
             sc.states[slot].2 = Some(new_time);
             sc.segments.clear();
             sc.measured.clear();
@@ -501,6 +505,7 @@ impl UkfEstimator {
                     measured,
                     poses,
                     r,
+                    back,
                     ..
                 } = sc;
                 unscented::update_into(
@@ -512,6 +517,17 @@ impl UkfEstimator {
                     self.parameters.max_iterations,
                     ws,
                     |x, out| {
+                        let x = if lag_secs > 0.0 {
+                            back.clear();
+                            back.extend_from_slice(x);
+                            for v in &block.vars {
+                                v.model
+                                    .transition(&mut back[v.offset..v.offset + v.dim], -lag_secs);
+                            }
+                            back.as_slice()
+                        } else {
+                            x
+                        };
                         var_poses(&block.vars, x, poses);
                         let mut row = 0;
                         for me in measured.iter() {
