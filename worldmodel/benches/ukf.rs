@@ -1,7 +1,10 @@
 //! Benchmark: one predict + update of the multilateration filter (paper §6.2: 3 states, the
 //! planar start position; 5 measurements, four ranges and a compass; the odometry sample of
 //! the same step taken as the sensor-given Start Position → youBot), through
-//! `World::push_samples` as an application calls it. Seeded synthetic data.
+//! `World::push_samples` as an application calls it. Seeded synthetic data. Two variants:
+//! the shipped constellation's placement (process noise in time only) and the slip file's
+//! (`process_noise_per_m`: the covariance also grows with the distance the odometry drove).
+//! The batch of samples is built and dropped outside the timed routine (the caller's).
 #![allow(clippy::unwrap_used, clippy::expect_used)] // benchmark set-up
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
@@ -14,7 +17,7 @@ use worldmodel::{
 
 const SENDERS: [(f64, f64); 4] = [(-3.0, -3.0), (-3.0, 10.0), (10.0, -3.0), (10.0, 10.0)];
 
-fn world() -> World {
+fn world(process_noise_per_m: Vec<f64>) -> World {
     let mut world = World::new();
     world.add_system_with("youbot", EstimatorKind::Ukf).unwrap();
     for f in ["Origin", "Start Position", "youBot"] {
@@ -45,7 +48,7 @@ fn world() -> World {
     let noise = RelationNoise {
         prior_std: vec![10.0, 10.0, 1.0],
         process_noise: vec![1e-4; 3],
-        process_noise_per_m: Vec::new(),
+        process_noise_per_m,
     };
     world
         .add_relation_with_noise("Origin", "Start Position", start, noise)
@@ -103,30 +106,39 @@ fn samples(k: u64) -> Vec<Sample> {
 }
 
 fn bench_multilateration_step(c: &mut Criterion) {
-    let mut world = world();
-    // Converge first (2 s at 50 Hz), as the filter runs in steady state.
-    let mut k = 0;
-    while k < 100 {
-        world.push_samples("youbot", &samples(k)).unwrap();
-        k += 1;
-    }
-    c.bench_function(
-        "ukf multilateration predict+update (3 states, 5 measurements)",
-        |b| {
-            b.iter_batched(
+    // Without and with the slip noise of assets/multilateration_slip.toml.
+    for (name, per_m) in [
+        (
+            "ukf multilateration predict+update (3 states, 5 measurements)",
+            Vec::new(),
+        ),
+        (
+            "ukf multilateration predict+update, slip noise per metre (3 states, 5 measurements)",
+            vec![0.0016, 0.0016, 0.00525],
+        ),
+    ] {
+        let mut world = world(per_m);
+        // Converge first (2 s at 50 Hz), as the filter runs in steady state.
+        let mut k = 0;
+        while k < 100 {
+            world.push_samples("youbot", &samples(k)).unwrap();
+            k += 1;
+        }
+        c.bench_function(name, |b| {
+            b.iter_batched_ref(
                 || {
                     k += 1;
                     samples(k)
                 },
-                |batch| world.push_samples("youbot", black_box(&batch)).unwrap(),
+                |batch| world.push_samples("youbot", black_box(batch)).unwrap(),
                 BatchSize::SmallInput,
             );
-        },
-    );
-    let (mean, _) = world
-        .relation_state("youbot", "Origin", "Start Position")
-        .unwrap();
-    assert!((mean[0] + 2.0).abs() < 0.1 && (mean[1] - 7.0).abs() < 0.1);
+        });
+        let (mean, _) = world
+            .relation_state("youbot", "Origin", "Start Position")
+            .unwrap();
+        assert!((mean[0] + 2.0).abs() < 0.1 && (mean[1] - 7.0).abs() < 0.1);
+    }
 }
 
 criterion_group!(benches, bench_multilateration_step);

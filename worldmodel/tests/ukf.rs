@@ -814,6 +814,47 @@ mod time {
     }
 
     #[test]
+    fn a_late_sample_is_compared_with_the_state_at_its_own_stamp() {
+        // The cart moves at 1 m/s, seen by an encoder at 0.0 .. 1.0 s. A second sensor's
+        // sample stamped 0.95 s arrives after the filter reached 1.0 s and says 0.95 m:
+        // exactly where the cart was then, so it must not pull the estimate back (applied
+        // as a reading of the present it would: by K·5 cm, about 2.5 cm here).
+        let mut world = cart_world();
+        world
+            .observe(
+                "late",
+                ObservationKind::Position,
+                "Rail",
+                "Cart",
+                vec![0.001; 3],
+                &["robot"],
+            )
+            .unwrap();
+        for k in 0..=10 {
+            let t = 0.1 * k as f64;
+            let at = Measurement::Position(Vector3::new(t, 0.0, 0.0));
+            world
+                .push_sample("robot", Sample::new(t, "encoder", at))
+                .unwrap();
+        }
+        let (before, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
+        assert!((before[0] - 1.0).abs() < 0.005, "{before}");
+        let late = Measurement::Position(Vector3::new(0.95, 0.0, 0.0));
+        world
+            .push_sample("robot", Sample::new(0.95, "late", late))
+            .unwrap();
+        let (after, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
+        assert!((after[0] - before[0]).abs() < 0.002, "{before} -> {after}");
+        // A late sample 5 cm off where the cart was then does pull (it is not ignored).
+        let off = Measurement::Position(Vector3::new(0.92, 0.0, 0.0));
+        world
+            .push_sample("robot", Sample::new(0.97, "late", off))
+            .unwrap();
+        let (pulled, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
+        assert!(after[0] - pulled[0] > 0.01, "{after} -> {pulled}");
+    }
+
+    #[test]
     fn stale_samples_are_refused_and_a_batch_is_all_or_nothing() {
         let mut world = cart_world();
         let s =
