@@ -259,14 +259,25 @@ impl HandoverRun {
         else {
             return Ok(());
         };
-        let expected = r.expected_baton_in(world, app, &r.spec.sensor, mid);
-        let detection = expected
-            .and_then(|e| sim::detect_pole(scan, &e, app.baton_diameter_m, &self.pole_detection));
+        let search = r.baton_search(
+            world,
+            app,
+            mid,
+            scan.stamp_secs,
+            self.pole_detection.search_radius_m,
+        );
+        let detection = search.and_then(|(expected, radius_m)| {
+            let params = sim::PoleDetectionConfig {
+                search_radius_m: radius_m,
+                ..self.pole_detection.clone()
+            };
+            sim::detect_pole(scan, &expected, app.baton_diameter_m, &params)
+        });
         if let Some(centre) = detection {
             let sample = Sample::new(scan.stamp_secs, &scan.sensor, Measurement::Position(centre));
             self.log.sample(t, &scan.receiver, &sample, false)?;
             match world.push_sample(&scan.receiver, sample) {
-                Ok(()) => r.last_detection_secs = Some(scan.stamp_secs),
+                Ok(()) => r.accept_detection(world, scan.stamp_secs, &centre),
                 Err(ModelError::StaleSample { .. }) => {}
                 Err(e) => return Err(e).context("a pole detection was refused"),
             }
@@ -298,6 +309,12 @@ impl HandoverRun {
                 .changes(t, &before, &snapshot(self.world.model()))?;
         }
         let (world, sim, app) = (&self.world, &self.sim, &self.app);
+        if std::env::var_os("HANDOVER_DEBUG").is_some() {
+            if let Some(p) = sim.truth_pose(&app.baton) {
+                let rb = sim.truth_pose("youBot B").map(|b| b.inverse() * p);
+                eprintln!("TRU {t:.2} baton {:.4} {:.4} inB {:?}", p.translation.x, p.translation.y, rb.map(|q| (q.translation.x, q.translation.y)));
+            }
+        }
         let Ok(origin) = world.model().frame(&app.origin) else {
             return Ok(());
         };

@@ -63,6 +63,9 @@ pub struct HandoverConfig {
     /// How far the receiver's laser may place the baton from the handover point (its view)
     /// for the receiver to aim at it instead of the handover point.
     pub handover_gate_m: f64,
+    /// While a robot's laser tracks the baton, a pole detection counts only within this
+    /// distance of the track (the pole detection's search radius serves to find it first).
+    pub track_gate_m: f64,
     /// How close the receiver's gripper must be to its aim (its view) to close.
     pub insert_tolerance_m: f64,
     /// Distance of the arm bases after the handover at which the arms stop.
@@ -125,6 +128,7 @@ impl HandoverConfig {
             ("yaw_gain_per_s", self.yaw_gain_per_s),
             ("lane_half_length_m", self.lane_half_length_m),
             ("clearance_m", self.clearance_m),
+            ("track_gate_m", self.track_gate_m),
             ("phase_timeout_secs", self.phase_timeout_secs),
             ("drive_timeout_secs", self.drive_timeout_secs),
             ("lost_track_secs", self.lost_track_secs),

@@ -13,7 +13,7 @@
 
 use anyhow::Context;
 use nalgebra::{Rotation2, Vector2, Vector3};
-use worldmodel::{Model, PlacementDof, Pose, RelationKind, World, yaw_of};
+use worldmodel::{Error as ModelError, Model, PlacementDof, Pose, RelationKind, World, yaw_of};
 
 use super::{HandoverConfig, RobotSpec};
 use crate::ArmChain;
@@ -87,6 +87,18 @@ impl Phase {
             Phase::Approach | Phase::Align | Phase::Cruise | Phase::Depart
         )
     }
+}
+
+/// A track younger than this is live when the model gives the laser no `max_age_secs`, s.
+const DEFAULT_TRACK_MAX_AGE_SECS: f64 = 0.5;
+
+/// A robot's own laser track of the baton: where its last accepted pole detection put the
+/// baton, in the robot's Start Position frame (its odometry frame, independent of Vicon),
+/// and the detection's time stamp.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Track {
+    in_start: Vector3<f64>,
+    stamp_secs: f64,
 }
 
 /// One lane: where it starts and the heading along it, in Origin.
@@ -202,15 +214,21 @@ pub struct Robot {
     pub q: Vec<f64>,
     /// Time stamp of its last pole detection.
     pub last_detection_secs: Option<f64>,
+    /// Its own laser track of the baton: where the last accepted pole detection put it.
+    track: Option<Track>,
+    /// A track older than this is lost (the laser observation's `max_age_secs`), s.
+    track_max_age_secs: f64,
     /// Heading and a point of the lane it holds while driving (in Origin).
     lane: Option<(f64, Vector2<f64>)>,
     /// Grasp point in the base frame, kept from the close command.
     grasp_in_base: Option<Vector3<f64>>,
     /// The smoothed handover point this robot holds the baton at (giver), in Origin.
     hold_point: Option<Vector3<f64>>,
-    /// The receiver's last aim from its laser (in Origin on the time-aware estimator, else
-    /// in the base frame) and when it was taken.
-    last_aim: Option<(Vector3<f64>, f64)>,
+    /// The handover point as this robot's view last knew it, in Origin (kept while the view
+    /// cannot tell it, e.g. the other robot's pose stale in a Vicon outage).
+    meeting_point: Option<Vector3<f64>>,
+    /// The receiver's last aim from its laser, in its Start Position frame (odometry).
+    last_aim: Option<Vector3<f64>>,
     /// Finger positions at the last control step (the gripper encoder, per the view), m.
     last_fingers_m: Option<[f64; 2]>,
     /// The fingers' Dynamic Connections `(from, to)` (prismatic, from the gripper frame).
@@ -243,6 +261,12 @@ impl Robot {
                 )
             })?;
         let chain = ArmChain::from_model(model, &spec.base, &spec.gripper)?;
+        let track_max_age_secs = model
+            .observation_of(&spec.laser)
+            .ok()
+            .and_then(|id| model.observation(id))
+            .and_then(|o| o.max_age_secs)
+            .unwrap_or(DEFAULT_TRACK_MAX_AGE_SECS);
         let fingers = finger_relations(model, &spec.gripper)?;
         let limits_rad = arm
             .joints
@@ -256,11 +280,14 @@ impl Robot {
             chain,
             q: Vec::new(),
             last_detection_secs: None,
+            track: None,
+            track_max_age_secs,
             lane: None,
             grasp_in_base: None,
             last_fingers_m: None,
             fingers,
             hold_point: None,
+            meeting_point: None,
             last_aim: None,
             limits_rad,
         })
@@ -303,6 +330,70 @@ impl Robot {
             let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
             handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
         })
+    }
+
+    /// Where to look for the baton in a scan stamped `stamp_secs`, in the Sensor frame, and
+    /// how far around it (m). With a track younger than the laser observation's
+    /// `max_age_secs`: the track, gated by `track_gate_m` (a cluster farther off is another
+    /// object: the base of the other robot, a finger); else [`Self::expected_baton_in`]
+    /// within the pole detection's `search_radius_m`.
+    pub fn baton_search(
+        &self,
+        world: &World,
+        app: &HandoverConfig,
+        handover_point: Option<Vector3<f64>>,
+        stamp_secs: f64,
+        search_radius_m: f64,
+    ) -> Option<(Vector3<f64>, f64)> {
+        let tracked = self
+            .track
+            .filter(|tr| stamp_secs - tr.stamp_secs < self.track_max_age_secs)
+            .and_then(|tr| {
+                let start_from_sensor = self.own_pose_at(world, &self.spec.sensor, stamp_secs)?;
+                let p = start_from_sensor.inverse() * nalgebra::Point3::from(tr.in_start);
+                Some((p.coords, app.track_gate_m))
+            });
+        tracked.or_else(|| {
+            self.expected_baton_in(world, app, &self.spec.sensor, handover_point)
+                .map(|e| (e, search_radius_m))
+        })
+    }
+
+    /// Takes a pole detection (the baton's centre in the Sensor frame, scan stamped
+    /// `stamp_secs`) into the track.
+    pub fn accept_detection(
+        &mut self,
+        world: &World,
+        stamp_secs: f64,
+        centre_in_sensor: &Vector3<f64>,
+    ) {
+        self.last_detection_secs = Some(stamp_secs);
+        if let Some(start_from_sensor) = self.own_pose_at(world, &self.spec.sensor, stamp_secs) {
+            self.track = Some(Track {
+                in_start: (start_from_sensor * nalgebra::Point3::from(*centre_in_sensor)).coords,
+                stamp_secs,
+            });
+        }
+    }
+
+    /// The pose of one of this robot's frames in its Start Position frame (odometry and the
+    /// robot's own static and joint relations only: no Vicon) at `t_secs`; the present pose
+    /// where the view answers no queries at a time (the cycle estimator: its latest data).
+    fn own_pose_at(&self, world: &World, frame: &str, t_secs: f64) -> Option<Pose> {
+        match world.pose_at(&self.system, &self.spec.start, frame, t_secs) {
+            Ok(p) => Some(p),
+            Err(ModelError::TimeQueryUnsupported { .. }) => {
+                world.pose(&self.system, &self.spec.start, frame).ok()
+            }
+            Err(_) => None,
+        }
+    }
+
+    /// The base in its Start Position frame now, per this view (odometry).
+    fn base_in_start(&self, world: &World) -> Option<Pose> {
+        world
+            .pose(&self.system, &self.spec.start, &self.spec.base)
+            .ok()
     }
 
     /// The arm mount of this robot in Origin, per `system`'s view.
@@ -834,17 +925,30 @@ pub fn tick(
             robots[g].cruise(sim, app, &base_g, app.cruise_speed_mps)?;
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
             let carry_z_in_base = carry_z(&robots[g], app)?.z;
-            // The giver keeps the baton at the handover point (its view).
-            let Some(h_raw) = handover_point(world, app, robots, &giver_system) else {
-                m.missing(app, t, "the giver's view lost the receiver");
-                return Ok(changes);
-            };
+            // The giver keeps the baton at the handover point (its view). The point stands
+            // still in Origin while both drive their lanes: when the view cannot tell it
+            // this tick (the receiver's pose stale, a Vicon outage), the last one holds,
+            // and the giver's own base pose (odometry) brings it into the base frame.
+            // The meeting plan: the point is refined while the receiver waits at its
+            // pre-grasp point, and kept from when it reaches in (an estimate of the other
+            // robot extrapolated through an outage must not move the baton under its
+            // fingers).
+            let planning = m.phase == Phase::Engage;
+            let h_g = handover_point(world, app, robots, &giver_system).filter(|_| planning);
             // The point is still in Origin, but the view's estimate of it jitters with the
             // Vicon latency: smooth it (first order, time constant 0.5 s).
             let alpha = (1.0 / (app.control_rate_hz * 0.5)).min(1.0);
-            let smoothed = match robots[g].hold_point {
-                Some(previous) => previous + (h_raw - previous) * alpha,
-                None => h_raw,
+            let smoothed = match (robots[g].hold_point, h_g) {
+                (Some(previous), Some(h)) => previous + (h - previous) * alpha,
+                (Some(previous), None) => previous,
+                (None, Some(h)) => h,
+                (None, None) => match handover_point(world, app, robots, &giver_system) {
+                    Some(h) => h,
+                    None => {
+                        m.missing(app, t, "the giver's view lost the receiver");
+                        return Ok(changes);
+                    }
+                },
             };
             robots[g].hold_point = Some(smoothed);
             let mut target_g = robots[g].in_base(&base_g, &smoothed);
@@ -855,64 +959,51 @@ pub fn tick(
                 target_g -= back;
             }
             robots[g].reach(sim, &target_g)?;
-            // The receiver aims at the baton as its own laser sees it when that is fresh,
-            // else at the handover point of its view.
-            let fresh = robots[r].last_detection_secs.is_some_and(|s| t - s < 1.0);
-            let Some(h_r) = handover_point(world, app, robots, &receiver_system) else {
+            // The receiver aims at the baton as its own laser track has it (its laser and its
+            // odometry: no Vicon) when that is fresh and near the handover point, else at
+            // the handover point of its view (the last one it knew when the view cannot
+            // tell it now).
+            if let Some(h) = handover_point(world, app, robots, &receiver_system)
+                .filter(|_| planning || robots[r].meeting_point.is_none())
+            {
+                robots[r].meeting_point = Some(h);
+            }
+            let (Some(h_r), Some(start_from_base_r)) =
+                (robots[r].meeting_point, robots[r].base_in_start(world))
+            else {
                 m.missing(app, t, "the receiver's view lost the giver");
                 return Ok(changes);
             };
             let h_in_r = robots[r].in_base(&base_r, &h_r);
-            // The receiver's laser sees the baton up to a scan period ago; the baton stands
-            // about still in Origin while both grippers hold the handover point between the
-            // mounts. The time-aware view answers where it was in Origin at the detection's
-            // time, brought into the base frame as the base is now; the cycle estimator
-            // composes the latest samples whatever their time: move its answer by the
-            // receiver's own commanded motion since the detection.
-            let time_aware = world
-                .view(&receiver_system)
-                .is_ok_and(|v| v.estimator_kind() == worldmodel::EstimatorKind::TimeAware);
-            let baton_in_r = if time_aware {
-                robots[r].last_detection_secs.and_then(|s| {
-                    let p = world
-                        .pose_at(&receiver_system, &app.origin, &app.baton, s)
-                        .ok()?;
-                    Some(robots[r].in_base(&base_r, &p.translation.vector))
-                })
-            } else {
-                let age = robots[r].last_detection_secs.map_or(0.0, |s| t - s);
-                let own_motion = Vector3::new(app.cruise_speed_mps * age, 0.0, 0.0);
-                world
-                    .pose(&receiver_system, &robots[r].spec.base, &app.baton)
-                    .ok()
-                    .map(|p| p.translation.vector - own_motion)
-            }
-            .filter(|_| fresh)
-            .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
-            // Without a fresh detection, or once closing, keep the last aim: in Origin (the
-            // baton stays put there), brought into the base frame as it is now.
+            // The track is where the baton was at the detection's time, in the receiver's
+            // Start Position; the baton stands about still there while both grippers hold
+            // the handover point: brought into the base frame as the base is now.
+            let to_base = |p: &Vector3<f64>| {
+                (start_from_base_r.inverse() * nalgebra::Point3::from(*p)).coords
+            };
+            let baton_in_r = robots[r]
+                .track
+                .filter(|tr| t - tr.stamp_secs < 1.0)
+                .map(|tr| to_base(&tr.in_start))
+                .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
+            // Without a fresh detection, or once closing, keep the last aim (in the Start
+            // Position: the baton stays put there).
             let closing = !matches!(m.phase, Phase::Engage | Phase::ReceiverInsert);
-            let kept = robots[r].last_aim.map(|(p, since_secs)| {
-                if time_aware {
-                    robots[r].in_base(&base_r, &p)
-                } else {
-                    p - Vector3::new(app.cruise_speed_mps * (t - since_secs), 0.0, 0.0)
-                }
-            });
+            let kept = robots[r].last_aim.map(|p| to_base(&p));
             let mut aim = match (closing, baton_in_r, kept) {
                 (true, _, Some(k)) | (false, None, Some(k)) => k,
                 (_, Some(b), _) => b,
                 (_, None, None) => h_in_r,
             };
             if !closing && baton_in_r.is_some() {
-                let stored = if time_aware {
-                    (base_r * nalgebra::Point3::from(aim)).coords
-                } else {
-                    aim
-                };
-                robots[r].last_aim = Some((stored, t));
+                robots[r].last_aim = Some((start_from_base_r * nalgebra::Point3::from(aim)).coords);
             }
             aim.z = carry_z_in_base - app.grasp_height_m + app.receiver_grasp_height_m;
+            if std::env::var_os("HANDOVER_DEBUG").is_some() {
+                let w = base_r * nalgebra::Point3::from(aim);
+                let tr = robots[r].track.map(|tr| (t - tr.stamp_secs, (start_from_base_r.inverse() * nalgebra::Point3::from(tr.in_start)).coords));
+                eprintln!("DBG {t:.2} {} aimO {:.4} {:.4} hold {:.4} {:.4} h_r {:.4} {:.4} base_in_track {:?} aim_b {:.4} {:.4} closing {closing} bat {}", m.phase.name(), w.x, w.y, smoothed.x, smoothed.y, h_r.x, h_r.y, tr.map(|(a, p)| (a, (p - h_in_r).xy().norm())), aim.x, aim.y, baton_in_r.is_some());
+            }
             let target_r = match (m.phase, robots[r].grasp_in_base) {
                 (Phase::Engage, _) => aim - robots[r].approach_dir(&aim) * app.pregrasp_offset_m,
                 // Holding it: the gripper stays where it took the baton (base frame).
