@@ -126,6 +126,8 @@ pub struct Machine {
     missing_since: Option<f64>,
     retries: u32,
     receiver_retries: u32,
+    /// The arm mounts' gap along the lanes as the receiver's view last told it, and when.
+    last_gap: Option<(f64, f64)>,
     /// Per robot index: the lanes (per robot index) it planned from its own view.
     plans: Vec<Option<Vec<Lane>>>,
 }
@@ -143,6 +145,7 @@ impl Default for Machine {
             missing_since: None,
             retries: 0,
             receiver_retries: 0,
+            last_gap: None,
             plans: Vec::new(),
         }
     }
@@ -216,6 +219,8 @@ pub struct Robot {
     pub last_detection_secs: Option<f64>,
     /// Its own laser track of the baton: where the last accepted pole detection put it.
     track: Option<Track>,
+    /// The Start Position in Origin as its own view last told it (see [`Self::base_in`]).
+    origin_from_start: std::cell::Cell<Option<Pose>>,
     /// A track older than this is lost (the laser observation's `max_age_secs`), s.
     track_max_age_secs: f64,
     /// Heading and a point of the lane it holds while driving (in Origin).
@@ -282,6 +287,7 @@ impl Robot {
             last_detection_secs: None,
             track: None,
             track_max_age_secs,
+            origin_from_start: std::cell::Cell::new(None),
             lane: None,
             grasp_in_base: None,
             last_fingers_m: None,
@@ -389,6 +395,16 @@ impl Robot {
         }
     }
 
+    /// The baton as this robot's own laser track has it (a track younger than the laser
+    /// observation's `max_age_secs` at `t`), in the base frame as the base is now.
+    fn tracked_in_base(&self, world: &World, t: f64) -> Option<Vector3<f64>> {
+        let tr = self
+            .track
+            .filter(|tr| t - tr.stamp_secs < self.track_max_age_secs)?;
+        let start_from_base = self.base_in_start(world)?;
+        Some((start_from_base.inverse() * nalgebra::Point3::from(tr.in_start)).coords)
+    }
+
     /// The base in its Start Position frame now, per this view (odometry).
     fn base_in_start(&self, world: &World) -> Option<Pose> {
         world
@@ -403,13 +419,26 @@ impl Robot {
         app: &HandoverConfig,
         system: &str,
     ) -> Option<Vector3<f64>> {
-        let origin_from_base = world.pose(system, &app.origin, &self.spec.base).ok()?;
+        let origin_from_base = self.base_in(world, app, system)?;
         Some((origin_from_base * nalgebra::Point3::from(self.chain.mount_point())).coords)
     }
 
-    /// This robot's base in Origin, per `system`'s view.
+    /// This robot's base in Origin, per `system`'s view. In the robot's own view, when the
+    /// view cannot tell it now (its Start Position placement rests on Vicon, stale in an
+    /// outage): the Start Position as the view last knew it (a Placement: it changes only
+    /// to correct measurement errors) and the base in it by odometry (paper Fig. 6).
     fn base_in(&self, world: &World, app: &HandoverConfig, system: &str) -> Option<Pose> {
-        world.pose(system, &app.origin, &self.spec.base).ok()
+        let own = system == self.system;
+        match world.pose(system, &app.origin, &self.spec.base) {
+            Ok(p) => {
+                if own && let Ok(start) = world.pose(system, &app.origin, &self.spec.start) {
+                    self.origin_from_start.set(Some(start));
+                }
+                Some(p)
+            }
+            Err(_) if own => Some(self.origin_from_start.get()? * self.base_in_start(world)?),
+            Err(_) => None,
+        }
     }
 
     /// Drives the base towards `target` (x, y in Origin) with heading `yaw`, at most `speed`.
@@ -697,6 +726,13 @@ pub fn tick(
         robots[r].base_in(world, app, &robots[r].system),
     ) else {
         // A view does not know where its robot is: stand still and wait.
+        if std::env::var_os("HANDOVER_DEBUG").is_some() {
+            for i in [g, r] {
+                if let Err(e) = world.pose(&robots[i].system, &app.origin, &robots[i].spec.base) {
+                    eprintln!("OWN {t:.2} {}: {e}", robots[i].system);
+                }
+            }
+        }
         for robot in robots.iter() {
             hold(sim, robot)?;
         }
@@ -717,10 +753,13 @@ pub fn tick(
     }
     let giver_system = robots[g].system.clone();
     let receiver_system = robots[r].system.clone();
+    // The giver's view of the baton in its base frame; while the view cannot tell it now,
+    // its own laser track (brought into the base frame by odometry).
     let baton_in_giver_base = world
         .pose(&giver_system, &robots[g].spec.base, &app.baton)
         .ok()
-        .map(|p| p.translation.vector);
+        .map(|p| p.translation.vector)
+        .or_else(|| robots[g].tracked_in_base(world, t));
     let mut found = true;
     match m.phase {
         Phase::Start => {
@@ -841,11 +880,19 @@ pub fn tick(
                 && robots[g].gripper_at(world, &target, 0.015)
                 && robots[r].gripper_at(world, &ready, 0.02)
             {
-                m.plans = robots
+                // Each view plans from its estimates of both robots; a view that cannot tell
+                // the other robot now (stale in a Vicon outage) waits.
+                let plans: Vec<_> = robots
                     .iter()
                     .map(|robot| plan_lanes(world, app, robots, (g, r), &robot.system))
                     .collect();
-                m.enter(Phase::Align, t);
+                if plans.iter().all(Option::is_some) {
+                    m.plans = plans;
+                    m.enter(Phase::Align, t);
+                } else {
+                    found = false;
+                    m.missing(app, t, "a view cannot tell the other robot to plan the lanes");
+                }
             }
         }
         Phase::Align => {
@@ -896,7 +943,18 @@ pub fn tick(
             let carrying = carry_z(&robots[g], app)?;
             robots[g].cruise(sim, app, &base_g, app.cruise_speed_mps)?;
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
-            let gap = mount_gap(world, &receiver_system, robots, app);
+            // The gap of the arm mounts as the receiver's view has it; while the view cannot
+            // tell it (the giver's pose stale), the plan: both drive their lanes towards each
+            // other at the cruise speed.
+            let gap = match mount_gap(world, &receiver_system, robots, app) {
+                Some(gap) => {
+                    m.last_gap = Some((gap, t));
+                    Some(gap)
+                }
+                None => m
+                    .last_gap
+                    .map(|(gap, at)| gap - 2.0 * app.cruise_speed_mps * (t - at)),
+            };
             if gap.is_none() {
                 found = false;
                 m.missing(app, t, "the receiver's view lost the giver");
@@ -942,13 +1000,9 @@ pub fn tick(
                 (Some(previous), Some(h)) => previous + (h - previous) * alpha,
                 (Some(previous), None) => previous,
                 (None, Some(h)) => h,
-                (None, None) => match handover_point(world, app, robots, &giver_system) {
-                    Some(h) => h,
-                    None => {
-                        m.missing(app, t, "the giver's view lost the receiver");
-                        return Ok(changes);
-                    }
-                },
+                // The giver's view cannot tell the receiver now: the plan.
+                (None, None) => handover_point(world, app, robots, &giver_system)
+                    .unwrap_or_else(|| planned_meeting(&robots[g], &base_g, app, m.last_gap)),
             };
             robots[g].hold_point = Some(smoothed);
             let mut target_g = robots[g].in_base(&base_g, &smoothed);
@@ -968,9 +1022,12 @@ pub fn tick(
             {
                 robots[r].meeting_point = Some(h);
             }
-            let (Some(h_r), Some(start_from_base_r)) =
-                (robots[r].meeting_point, robots[r].base_in_start(world))
-            else {
+            let h_r = match robots[r].meeting_point {
+                Some(h) => h,
+                None => planned_meeting(&robots[r], &base_r, app, m.last_gap),
+            };
+            robots[r].meeting_point = Some(h_r);
+            let Some(start_from_base_r) = robots[r].base_in_start(world) else {
                 m.missing(app, t, "the receiver's view lost the giver");
                 return Ok(changes);
             };
@@ -1217,12 +1274,27 @@ fn receiver_ready_point(robot: &Robot, app: &HandoverConfig, giver_carry_z: f64)
     Vector3::new(mount.x, app.carry_lateral_m - app.pregrasp_offset_m, z)
 }
 
+/// The meeting point by the plan alone, in Origin, for a robot whose view cannot tell the
+/// other robot now: the lanes put the other robot's arm mount `gap` ahead (the gap last
+/// known, dead-reckoned), the baton passes over the lane axis `carry_lateral_m` to its
+/// left, and both drive at the same speed: the mounts meet half the gap ahead.
+fn planned_meeting(
+    robot: &Robot,
+    base: &Pose,
+    app: &HandoverConfig,
+    last_gap: Option<(f64, f64)>,
+) -> Vector3<f64> {
+    let half_gap = 0.5 * last_gap.map_or(0.0, |(gap, _)| gap.abs());
+    let mount = robot.chain.mount_point();
+    (base * nalgebra::Point3::new(mount.x + half_gap, app.carry_lateral_m, mount.z)).coords
+}
+
 /// Distance of the two arm mounts along the heading of the first, per `system`'s view.
 fn mount_gap(world: &World, system: &str, robots: &[Robot], app: &HandoverConfig) -> Option<f64> {
     let [a, b] = robots else {
         return None;
     };
-    let heading = yaw_of(&world.pose(system, &app.origin, &a.spec.base).ok()?);
+    let heading = yaw_of(&a.base_in(world, app, system)?);
     let d = b.mount_in_origin(world, app, system)? - a.mount_in_origin(world, app, system)?;
     Some((Rotation2::new(-heading) * d.xy()).x)
 }
