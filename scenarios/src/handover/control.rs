@@ -183,6 +183,13 @@ impl Machine {
         }
     }
 
+    /// The arm mounts' gap at `t` by the plan: the last gap the receiver's view told, the
+    /// robots closing it at twice the cruise speed since.
+    fn gap_by_plan(&self, app: &HandoverConfig, t: f64) -> Option<f64> {
+        self.last_gap
+            .map(|(gap, at)| gap - 2.0 * app.cruise_speed_mps * (t - at))
+    }
+
     /// Whether the run can end: `settle_secs` after success, at once after a failure.
     pub fn finished(&self, app: &HandoverConfig, t: f64) -> bool {
         match (self.phase, self.finished_secs) {
@@ -951,9 +958,7 @@ pub fn tick(
                     m.last_gap = Some((gap, t));
                     Some(gap)
                 }
-                None => m
-                    .last_gap
-                    .map(|(gap, at)| gap - 2.0 * app.cruise_speed_mps * (t - at)),
+                None => m.gap_by_plan(app, t),
             };
             if gap.is_none() {
                 found = false;
@@ -1002,7 +1007,7 @@ pub fn tick(
                 (None, Some(h)) => h,
                 // The giver's view cannot tell the receiver now: the plan.
                 (None, None) => handover_point(world, app, robots, &giver_system)
-                    .unwrap_or_else(|| planned_meeting(&robots[g], &base_g, app, m.last_gap)),
+                    .unwrap_or_else(|| planned_meeting(&robots[g], &base_g, app, m.gap_by_plan(app, t))),
             };
             robots[g].hold_point = Some(smoothed);
             let mut target_g = robots[g].in_base(&base_g, &smoothed);
@@ -1024,7 +1029,7 @@ pub fn tick(
             }
             let h_r = match robots[r].meeting_point {
                 Some(h) => h,
-                None => planned_meeting(&robots[r], &base_r, app, m.last_gap),
+                None => planned_meeting(&robots[r], &base_r, app, m.gap_by_plan(app, t)),
             };
             robots[r].meeting_point = Some(h_r);
             let Some(start_from_base_r) = robots[r].base_in_start(world) else {
@@ -1275,16 +1280,16 @@ fn receiver_ready_point(robot: &Robot, app: &HandoverConfig, giver_carry_z: f64)
 }
 
 /// The meeting point by the plan alone, in Origin, for a robot whose view cannot tell the
-/// other robot now: the lanes put the other robot's arm mount `gap` ahead (the gap last
-/// known, dead-reckoned), the baton passes over the lane axis `carry_lateral_m` to its
+/// other robot now: the lanes put the other robot's arm mount `gap` ahead (by the plan:
+/// [`Machine::gap_by_plan`]), the baton passes over the lane axis `carry_lateral_m` to its
 /// left, and both drive at the same speed: the mounts meet half the gap ahead.
 fn planned_meeting(
     robot: &Robot,
     base: &Pose,
     app: &HandoverConfig,
-    last_gap: Option<(f64, f64)>,
+    gap: Option<f64>,
 ) -> Vector3<f64> {
-    let half_gap = 0.5 * last_gap.map_or(0.0, |(gap, _)| gap.abs());
+    let half_gap = 0.5 * gap.map_or(0.0, f64::abs);
     let mount = robot.chain.mount_point();
     (base * nalgebra::Point3::new(mount.x + half_gap, app.carry_lateral_m, mount.z)).coords
 }

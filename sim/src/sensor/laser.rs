@@ -383,6 +383,17 @@ pub fn detect_pole(
             if (width - diameter_m).abs() > params.width_tolerance_m {
                 return None;
             }
+            // A pole stands in front of what is beside it: a ray just off either edge that
+            // returns closer is an occluder, and the cluster a slice of something behind it
+            // (the side of a base next to the baton), not a pole.
+            let occluded = [first.checked_sub(1), Some(last + 1)]
+                .into_iter()
+                .flatten()
+                .filter_map(|i| scan.ranges_m.get(i).copied().flatten())
+                .any(|r| r < mean_range);
+            if occluded {
+                return None;
+            }
             let bearing = mean.try_normalize(1e-12)?;
             let centre = mean + bearing * (std::f64::consts::FRAC_PI_4 * radius);
             Some(centre)
@@ -494,6 +505,18 @@ mod tests {
             rapier3d::math::Vector::X,
         );
         assert_eq!(cast_ray(&collider, &inside, 5.6), Some(0.0));
+    }
+
+    #[test]
+    fn a_slice_of_a_post_beside_a_closer_pole_is_not_a_pole() {
+        // A pole at 0.8 m hides most of a 5 cm post 0.3 m behind it: the visible 2-3 cm
+        // sliver has the pole's width but a closer return right beside it.
+        let s = scan(&[(0.8, 0.0, 0.015), (1.1, 0.036, 0.025)], None);
+        let c = detect_pole(&s, &Vector3::new(1.1, 0.05, 0.0), 0.03, &params());
+        assert!(
+            c.is_none_or(|c| (c - Vector3::new(0.8, 0.0, 0.0)).norm() < 0.005),
+            "{c:?}"
+        );
     }
 
     #[test]
