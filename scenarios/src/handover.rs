@@ -273,6 +273,11 @@ impl HandoverRun {
             };
             sim::detect_pole(scan, &expected, app.baton_diameter_m, &params)
         });
+        if std::env::var_os("HANDOVER_DEBUG").is_some() && t > 20.0 && t < 28.0 {
+            let truth = self.sim.truth_pose(&app.baton).zip(self.sim.truth_pose(&r.spec.sensor)).map(|(b, s)| (s.inverse() * b).translation.vector);
+            eprintln!("SCAN {t:.2} {} search {:?} det {:?} truth {:?}", scan.sensor,
+                search.map(|(e, rad)| (e.x, e.y, rad)), detection.map(|e| (e.x, e.y)), truth.map(|e| (e.x, e.y)));
+        }
         if let Some(centre) = detection {
             let sample = Sample::new(scan.stamp_secs, &scan.sensor, Measurement::Position(centre));
             self.log.sample(t, &scan.receiver, &sample, false)?;

@@ -340,7 +340,15 @@ impl Robot {
             Some((frame_from_parent * parent_from_baton).translation.vector)
         });
         from_prior.or_else(|| {
-            let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
+            let frame_from_origin = world
+                .pose(system, frame, &app.origin)
+                .ok()
+                .or_else(|| {
+                    // The own base by the kept Start Position and odometry (`base_in`).
+                    let origin_from_base = self.base_in(world, app, system)?;
+                    let base_from_frame = world.pose(system, &self.spec.base, frame).ok()?;
+                    Some((origin_from_base * base_from_frame).inverse())
+                })?;
             handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
         })
     }
@@ -366,6 +374,8 @@ impl Robot {
                 let p = start_from_sensor.inverse() * nalgebra::Point3::from(tr.in_start);
                 Some((p.coords, app.track_gate_m))
             });
+        // Without the view's handover point now, the meeting point this robot keeps.
+        let handover_point = handover_point.or(self.meeting_point);
         tracked.or_else(|| {
             self.expected_baton_in(world, app, &self.spec.sensor, handover_point)
                 .map(|e| (e, search_radius_m))
