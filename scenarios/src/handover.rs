@@ -25,6 +25,9 @@ use control::{Machine, Robot};
 use crate::offline::{LogWriter, snapshot};
 use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
 
+/// The key, among each view's errors, of the baton's error while a gripper holds it.
+pub const BATON_HELD: &str = "Baton (held)";
+
 /// Frames whose estimates are compared with ground truth, per view.
 fn tracked_frames(app: &HandoverConfig) -> Vec<String> {
     let mut frames: Vec<String> = app
@@ -323,6 +326,8 @@ impl HandoverRun {
         let Ok(origin) = world.model().frame(&app.origin) else {
             return Ok(());
         };
+        // The baton in a gripper (ground truth: the simulator's grasp joint holds it).
+        let held = sim.holder().is_some();
         for frame in &self.frames {
             let Ok(f) = world.model().frame(frame) else {
                 continue;
@@ -336,6 +341,9 @@ impl HandoverRun {
                 if let Ok(estimate) = view.pose(world.model(), origin, f) {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();
                     self.errors.add(view.system(), frame, error);
+                    if held && frame == &app.baton {
+                        self.errors.add(view.system(), BATON_HELD, error);
+                    }
                 }
             }
         }

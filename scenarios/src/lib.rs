@@ -15,7 +15,9 @@ pub use cli::{
     Cli, Command, DEFAULT_HANDOVER_SCENARIO, HandoverArgs, HandoverOptions, RecordingArgs,
     save_path_for_run, scenario_name,
 };
-pub use handover::{HandoverConfig, HandoverRun, RobotSpec, run_handover, run_handover_logged};
+pub use handover::{
+    BATON_HELD, HandoverConfig, HandoverRun, RobotSpec, run_handover, run_handover_logged,
+};
 pub use kinematics::ArmChain;
 pub use metrics::{
     ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, Verdict,
