@@ -25,8 +25,13 @@ use control::{Machine, Robot};
 use crate::offline::{LogWriter, snapshot};
 use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
 
-/// The key, among each view's errors, of the baton's error while a gripper holds it.
+/// The key, among each view's errors, of the baton's error while its own robot's gripper
+/// holds it (the view knows the arm chain).
 pub const BATON_HELD: &str = "Baton (held)";
+
+/// The key, among each view's errors, of the baton's error while the other robot's gripper
+/// holds it (the view knows that arm only through Vicon and its laser).
+pub const BATON_HELD_BY_OTHER: &str = "Baton (held by the other)";
 
 /// Frames whose estimates are compared with ground truth, per view.
 fn tracked_frames(app: &HandoverConfig) -> Vec<String> {
@@ -268,6 +273,8 @@ impl HandoverRun {
             mid,
             scan.stamp_secs,
             self.pole_detection.search_radius_m,
+            // The giver has no use for the baton once it gave it: it only keeps a track.
+            !(self.phase.handed_over && r.spec.name == app.giver),
         );
         let detection = search.and_then(|(expected, radius_m)| {
             let params = sim::PoleDetectionConfig {
@@ -279,8 +286,10 @@ impl HandoverRun {
         if std::env::var_os("HANDOVER_DEBUG").is_some() && t > 20.0 && t < 28.0 {
             let truth = self.sim.truth_pose(&app.baton).zip(self.sim.truth_pose(&r.spec.sensor)).map(|(b, s)| (s.inverse() * b).translation.vector);
             eprintln!("SCAN {t:.2} {} search {:?} det {:?} truth {:?}", scan.sensor,
-                search.map(|(e, rad)| (e.x, e.y, rad)), detection.map(|e| (e.x, e.y)), truth.map(|e| (e.x, e.y)));
+                search.map(|(e, rad)| (e.x, e.y, rad)), detection.map(|e| (e.x, e.y)), truth.map(|e| (e.x, e.y, e.z)));
         }
+        let detection =
+            detection.map(|c| r.baton_origin_in_sensor(world, &c, self.phase.baton_bottom_m));
         if let Some(centre) = detection {
             let sample = Sample::new(scan.stamp_secs, &scan.sensor, Measurement::Position(centre));
             self.log.sample(t, &scan.receiver, &sample, false)?;
@@ -327,7 +336,8 @@ impl HandoverRun {
             return Ok(());
         };
         // The baton in a gripper (ground truth: the simulator's grasp joint holds it).
-        let held = sim.holder().is_some();
+        let holder = sim.holder();
+        let held = holder.is_some();
         for frame in &self.frames {
             let Ok(f) = world.model().frame(frame) else {
                 continue;
@@ -341,8 +351,17 @@ impl HandoverRun {
                 if let Ok(estimate) = view.pose(world.model(), origin, f) {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();
                     self.errors.add(view.system(), frame, error);
+                    if held && frame == &app.baton && std::env::var_os("HANDOVER_DEBUG2").is_some() {
+                        let d = estimate.translation.vector - truth.translation.vector;
+                        eprintln!("HELD {t:.2} {} err {:.4} d {:.4} {:.4} {:.4}", view.system(), error, d.x, d.y, d.z);
+                    }
                     if held && frame == &app.baton {
-                        self.errors.add(view.system(), BATON_HELD, error);
+                        let own = self
+                            .robots
+                            .iter()
+                            .any(|r| r.system == view.system() && Some(r.sim_index) == holder);
+                        let key = if own { BATON_HELD } else { BATON_HELD_BY_OTHER };
+                        self.errors.add(view.system(), key, error);
                     }
                 }
             }

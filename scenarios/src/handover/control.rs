@@ -126,6 +126,10 @@ pub struct Machine {
     missing_since: Option<f64>,
     retries: u32,
     receiver_retries: u32,
+    /// Height of the baton's bottom (its frame's origin) above the floor by the plan: 0
+    /// standing, the giver's grasp height less `grasp_height_m` once lifted, m. The laser
+    /// measures the pole where its plane cuts it; this gives the detection its height.
+    pub baton_bottom_m: f64,
     /// The arm mounts' gap along the lanes as the receiver's view last told it, and when.
     last_gap: Option<(f64, f64)>,
     /// Per robot index: the lanes (per robot index) it planned from its own view.
@@ -146,6 +150,7 @@ impl Default for Machine {
             retries: 0,
             receiver_retries: 0,
             last_gap: None,
+            baton_bottom_m: 0.0,
             plans: Vec::new(),
         }
     }
@@ -356,8 +361,9 @@ impl Robot {
     /// Where to look for the baton in a scan stamped `stamp_secs`, in the Sensor frame, and
     /// how far around it (m). With a track younger than the laser observation's
     /// `max_age_secs`: the track, gated by `track_gate_m` (a cluster farther off is another
-    /// object: the base of the other robot, a finger); else [`Self::expected_baton_in`]
-    /// within the pole detection's `search_radius_m`.
+    /// object: the base of the other robot, a finger); else, when `acquire`,
+    /// [`Self::expected_baton_in`] within the pole detection's `search_radius_m`. While its
+    /// own gripper holds the baton: the grasp through the arm chain, gated.
     pub fn baton_search(
         &self,
         world: &World,
@@ -365,7 +371,11 @@ impl Robot {
         handover_point: Option<Vector3<f64>>,
         stamp_secs: f64,
         search_radius_m: f64,
+        acquire: bool,
     ) -> Option<(Vector3<f64>, f64)> {
+        if let Some(held) = self.held_baton_in(world, app, &self.spec.sensor) {
+            return Some((held, app.track_gate_m));
+        }
         let tracked = self
             .track
             .filter(|tr| stamp_secs - tr.stamp_secs < self.track_max_age_secs)
@@ -379,7 +389,52 @@ impl Robot {
         tracked.or_else(|| {
             self.expected_baton_in(world, app, &self.spec.sensor, handover_point)
                 .map(|e| (e, search_radius_m))
+                .filter(|_| acquire)
         })
+    }
+
+    /// The baton's frame origin (its bottom centre) in the Sensor frame from a pole
+    /// detection (the pole's centre where the scan plane cuts it) and the height of the
+    /// bottom above the floor by the plan (`bottom_m`; the base stands on the floor, the
+    /// baton upright).
+    pub fn baton_origin_in_sensor(
+        &self,
+        world: &World,
+        centre_in_sensor: &Vector3<f64>,
+        bottom_m: f64,
+    ) -> Vector3<f64> {
+        let sensor_height_m = world
+            .pose(&self.system, &self.spec.base, &self.spec.sensor)
+            .map_or(0.0, |p| p.translation.vector.z);
+        Vector3::new(
+            centre_in_sensor.x,
+            centre_in_sensor.y,
+            bottom_m - sensor_height_m,
+        )
+    }
+
+    /// Where the baton is in `frame` while this robot's own gripper holds it: the grasp
+    /// placement's prior (the grasp pose as the view had it when it took the baton) through
+    /// the arm chain (joint encoders). `None` while it does not hold it.
+    fn held_baton_in(&self, world: &World, app: &HandoverConfig, frame: &str) -> Option<Vector3<f64>> {
+        let model = world.model();
+        let id = model
+            .relation_between_names(&self.spec.gripper, &app.baton)
+            .ok()?;
+        let relation = model.relation(id)?;
+        let RelationKind::Placement {
+            prior: Some(prior), ..
+        } = &relation.kind
+        else {
+            return None;
+        };
+        let gripper_from_baton = if model.frame_name(relation.from) == self.spec.gripper {
+            *prior
+        } else {
+            prior.inverse()
+        };
+        let frame_from_gripper = world.pose(&self.system, frame, &self.spec.gripper).ok()?;
+        Some((frame_from_gripper * gripper_from_baton).translation.vector)
     }
 
     /// Takes a pole detection (the baton's centre in the Sensor frame, scan stamped
@@ -587,10 +642,31 @@ pub fn handover_point(
     Some(sum / robots.len().max(1) as f64)
 }
 
-fn grasp_placement(world: &World, system: &str, gripper: &str, baton: &str) -> RelationKind {
+/// The placement `gripper -> baton` a grasp adds, its prior from the grip itself (not the
+/// laser): the baton upright between the fingers (its axis offset along the finger axis by
+/// half the difference of the finger positions, per the gripper encoder), its bottom
+/// `grasp_height_m` below the grasp point, the gripper where the joint encoders put it.
+/// Without those readings, the view's estimate of the baton.
+fn grasp_placement(
+    world: &World,
+    robot: &Robot,
+    baton: &str,
+    grasp_height_m: f64,
+) -> RelationKind {
+    let system = &robot.system;
+    let from_grip = world
+        .pose(system, &robot.spec.base, &robot.spec.gripper)
+        .ok()
+        .zip(finger_positions(world, robot))
+        .map(|(base_from_gripper, fingers)| {
+            let axis_in_gripper = nalgebra::Point3::new(0.0, 0.5 * (fingers[0] - fingers[1]), 0.0);
+            let axis_in_base = base_from_gripper * axis_in_gripper;
+            let bottom_in_base = axis_in_base.coords - Vector3::new(0.0, 0.0, grasp_height_m);
+            base_from_gripper.inverse() * Pose::from_parts(bottom_in_base.into(), Default::default())
+        });
     RelationKind::Placement {
         dof: PlacementDof::Full,
-        prior: world.pose(system, gripper, baton).ok(),
+        prior: from_grip.or_else(|| world.pose(system, &robot.spec.gripper, baton).ok()),
     }
 }
 
@@ -861,8 +937,7 @@ pub fn tick(
                     }
                 }
                 Grip::Holding if since > app.close_wait_secs => {
-                    let kind =
-                        grasp_placement(world, &giver_system, &robots[g].spec.gripper, &app.baton);
+                    let kind = grasp_placement(world, &robots[g], &app.baton, app.grasp_height_m);
                     world.remove_relation(&app.origin, &app.baton)?;
                     world.add_relation(&robots[g].spec.gripper, &app.baton, kind)?;
                     changes.push(format!(
@@ -880,6 +955,7 @@ pub fn tick(
             let fraction = since.min(1.0);
             let target = grasp + Vector3::new(0.0, 0.0, app.lift_m * fraction);
             robots[g].reach(sim, &target)?;
+            m.baton_bottom_m = target.z - app.grasp_height_m;
             if fraction >= 1.0 && robots[g].gripper_at(world, &target, 0.01) {
                 m.enter(Phase::Carry, t);
             }
@@ -1109,9 +1185,9 @@ pub fn tick(
                     Grip::Holding if since > app.close_wait_secs => {
                         let kind = grasp_placement(
                             world,
-                            &receiver_system,
-                            &robots[r].spec.gripper,
+                            &robots[r],
                             &app.baton,
+                            app.receiver_grasp_height_m,
                         );
                         world.add_relation(&robots[r].spec.gripper, &app.baton, kind)?;
                         changes.push(format!(
