@@ -283,11 +283,6 @@ impl HandoverRun {
             };
             sim::detect_pole(scan, &expected, app.baton_diameter_m, &params)
         });
-        if std::env::var_os("HANDOVER_DEBUG").is_some() && t > 20.0 && t < 28.0 {
-            let truth = self.sim.truth_pose(&app.baton).zip(self.sim.truth_pose(&r.spec.sensor)).map(|(b, s)| (s.inverse() * b).translation.vector);
-            eprintln!("SCAN {t:.2} {} search {:?} det {:?} truth {:?}", scan.sensor,
-                search.map(|(e, rad)| (e.x, e.y, rad)), detection.map(|e| (e.x, e.y)), truth.map(|e| (e.x, e.y, e.z)));
-        }
         let detection =
             detection.map(|c| r.baton_origin_in_sensor(world, &c, self.phase.baton_bottom_m));
         if let Some(centre) = detection {
@@ -326,12 +321,6 @@ impl HandoverRun {
                 .changes(t, &before, &snapshot(self.world.model()))?;
         }
         let (world, sim, app) = (&self.world, &self.sim, &self.app);
-        if std::env::var_os("HANDOVER_DEBUG").is_some() {
-            if let Some(p) = sim.truth_pose(&app.baton) {
-                let rb = sim.truth_pose("youBot B").map(|b| b.inverse() * p);
-                eprintln!("TRU {t:.2} baton {:.4} {:.4} inB {:?}", p.translation.x, p.translation.y, rb.map(|q| (q.translation.x, q.translation.y)));
-            }
-        }
         let Ok(origin) = world.model().frame(&app.origin) else {
             return Ok(());
         };
@@ -351,10 +340,6 @@ impl HandoverRun {
                 if let Ok(estimate) = view.pose(world.model(), origin, f) {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();
                     self.errors.add(view.system(), frame, error);
-                    if held && frame == &app.baton && std::env::var_os("HANDOVER_DEBUG2").is_some() {
-                        let d = estimate.translation.vector - truth.translation.vector;
-                        eprintln!("HELD {t:.2} {} err {:.4} d {:.4} {:.4} {:.4}", view.system(), error, d.x, d.y, d.z);
-                    }
                     if held && frame == &app.baton {
                         let own = self
                             .robots

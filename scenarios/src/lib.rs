@@ -16,7 +16,8 @@ pub use cli::{
     save_path_for_run, scenario_name,
 };
 pub use handover::{
-    BATON_HELD, BATON_HELD_BY_OTHER, HandoverConfig, HandoverRun, RobotSpec, run_handover, run_handover_logged,
+    BATON_HELD, BATON_HELD_BY_OTHER, HandoverConfig, HandoverRun, RobotSpec, run_handover,
+    run_handover_logged,
 };
 pub use kinematics::ArmChain;
 pub use metrics::{

@@ -89,6 +89,9 @@ impl Phase {
     }
 }
 
+/// A grasp that misses this many times fails the run.
+const GRASP_TRIES: u32 = 3;
+
 /// A track younger than this is live when the model gives the laser no `max_age_secs`, s.
 const DEFAULT_TRACK_MAX_AGE_SECS: f64 = 0.5;
 
@@ -124,8 +127,8 @@ pub struct Machine {
     approach_yaw: Option<f64>,
     settled_since: Option<f64>,
     missing_since: Option<f64>,
-    retries: u32,
-    receiver_retries: u32,
+    /// Missed grasps so far, per role (`giver`, `receiver`).
+    retries: Vec<(&'static str, u32)>,
     /// Height of the baton's bottom (its frame's origin) above the floor by the plan: 0
     /// standing, the giver's grasp height less `grasp_height_m` once lifted, m. The laser
     /// measures the pole where its plane cuts it; this gives the detection its height.
@@ -147,8 +150,7 @@ impl Default for Machine {
             approach_yaw: None,
             settled_since: None,
             missing_since: None,
-            retries: 0,
-            receiver_retries: 0,
+            retries: Vec::new(),
             last_gap: None,
             baton_bottom_m: 0.0,
             plans: Vec::new(),
@@ -186,6 +188,39 @@ impl Machine {
         if t - since > app.lost_track_secs {
             self.fail(t, cause);
         }
+    }
+
+    /// A grasp by `robot` (in `role`) missed: open its gripper and go back to `phase`, or
+    /// fail the run after [`GRASP_TRIES`] misses of that role.
+    fn retry(
+        &mut self,
+        sim: &mut sim::World,
+        app: &HandoverConfig,
+        robot: &Robot,
+        role: &'static str,
+        phase: Phase,
+        t: f64,
+    ) -> anyhow::Result<()> {
+        let misses = match self.retries.iter_mut().find(|(r, _)| *r == role) {
+            Some((_, n)) => {
+                *n += 1;
+                *n
+            }
+            None => {
+                self.retries.push((role, 1));
+                1
+            }
+        };
+        if misses >= GRASP_TRIES {
+            self.fail(
+                t,
+                &format!("the {role}'s fingers missed the baton {misses} times"),
+            );
+        } else {
+            sim.set_gripper(robot.sim_index, app.gripper_open_m)?;
+            self.enter(phase, t);
+        }
+        Ok(())
     }
 
     /// The arm mounts' gap at `t` by the plan: the last gap the receiver's view told, the
@@ -345,15 +380,12 @@ impl Robot {
             Some((frame_from_parent * parent_from_baton).translation.vector)
         });
         from_prior.or_else(|| {
-            let frame_from_origin = world
-                .pose(system, frame, &app.origin)
-                .ok()
-                .or_else(|| {
-                    // The own base by the kept Start Position and odometry (`base_in`).
-                    let origin_from_base = self.base_in(world, app, system)?;
-                    let base_from_frame = world.pose(system, &self.spec.base, frame).ok()?;
-                    Some((origin_from_base * base_from_frame).inverse())
-                })?;
+            let frame_from_origin = world.pose(system, frame, &app.origin).ok().or_else(|| {
+                // The own base by the kept Start Position and odometry (`base_in`).
+                let origin_from_base = self.base_in(world, app, system)?;
+                let base_from_frame = world.pose(system, &self.spec.base, frame).ok()?;
+                Some((origin_from_base * base_from_frame).inverse())
+            })?;
             handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
         })
     }
@@ -416,7 +448,12 @@ impl Robot {
     /// Where the baton is in `frame` while this robot's own gripper holds it: the grasp
     /// placement's prior (the grasp pose as the view had it when it took the baton) through
     /// the arm chain (joint encoders). `None` while it does not hold it.
-    fn held_baton_in(&self, world: &World, app: &HandoverConfig, frame: &str) -> Option<Vector3<f64>> {
+    fn held_baton_in(
+        &self,
+        world: &World,
+        app: &HandoverConfig,
+        frame: &str,
+    ) -> Option<Vector3<f64>> {
         let model = world.model();
         let id = model
             .relation_between_names(&self.spec.gripper, &app.baton)
@@ -647,12 +684,7 @@ pub fn handover_point(
 /// half the difference of the finger positions, per the gripper encoder), its bottom
 /// `grasp_height_m` below the grasp point, the gripper where the joint encoders put it.
 /// Without those readings, the view's estimate of the baton.
-fn grasp_placement(
-    world: &World,
-    robot: &Robot,
-    baton: &str,
-    grasp_height_m: f64,
-) -> RelationKind {
+fn grasp_placement(world: &World, robot: &Robot, baton: &str, grasp_height_m: f64) -> RelationKind {
     let system = &robot.system;
     let from_grip = world
         .pose(system, &robot.spec.base, &robot.spec.gripper)
@@ -662,7 +694,8 @@ fn grasp_placement(
             let axis_in_gripper = nalgebra::Point3::new(0.0, 0.5 * (fingers[0] - fingers[1]), 0.0);
             let axis_in_base = base_from_gripper * axis_in_gripper;
             let bottom_in_base = axis_in_base.coords - Vector3::new(0.0, 0.0, grasp_height_m);
-            base_from_gripper.inverse() * Pose::from_parts(bottom_in_base.into(), Default::default())
+            base_from_gripper.inverse()
+                * Pose::from_parts(bottom_in_base.into(), Default::default())
         });
     RelationKind::Placement {
         dof: PlacementDof::Full,
@@ -819,13 +852,6 @@ pub fn tick(
         robots[r].base_in(world, app, &robots[r].system),
     ) else {
         // A view does not know where its robot is: stand still and wait.
-        if std::env::var_os("HANDOVER_DEBUG").is_some() {
-            for i in [g, r] {
-                if let Err(e) = world.pose(&robots[i].system, &app.origin, &robots[i].spec.base) {
-                    eprintln!("OWN {t:.2} {}: {e}", robots[i].system);
-                }
-            }
-        }
         for robot in robots.iter() {
             hold(sim, robot)?;
         }
@@ -926,16 +952,8 @@ pub fn tick(
         Phase::Close => {
             hold(sim, &robots[g])?;
             match grip(world, &mut robots[g], app) {
-                Grip::Missed => {
-                    m.retries += 1;
-                    if m.retries > 2 {
-                        m.fail(t, "the giver's fingers missed the baton three times");
-                    } else {
-                        // Open and go round again from the pre-grasp point.
-                        sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
-                        m.enter(Phase::Reach, t);
-                    }
-                }
+                // Open and go round again from the pre-grasp point.
+                Grip::Missed => m.retry(sim, app, &robots[g], "giver", Phase::Reach, t)?,
                 Grip::Holding if since > app.close_wait_secs => {
                     let kind = grasp_placement(world, &robots[g], &app.baton, app.grasp_height_m);
                     world.remove_relation(&app.origin, &app.baton)?;
@@ -984,7 +1002,11 @@ pub fn tick(
                     m.enter(Phase::Align, t);
                 } else {
                     found = false;
-                    m.missing(app, t, "a view cannot tell the other robot to plan the lanes");
+                    m.missing(
+                        app,
+                        t,
+                        "a view cannot tell the other robot to plan the lanes",
+                    );
                 }
             }
         }
@@ -1092,8 +1114,11 @@ pub fn tick(
                 (Some(previous), None) => previous,
                 (None, Some(h)) => h,
                 // The giver's view cannot tell the receiver now: the plan.
-                (None, None) => handover_point(world, app, robots, &giver_system)
-                    .unwrap_or_else(|| planned_meeting(&robots[g], &base_g, app, m.gap_by_plan(app, t))),
+                (None, None) => {
+                    handover_point(world, app, robots, &giver_system).unwrap_or_else(|| {
+                        planned_meeting(&robots[g], &base_g, app, m.gap_by_plan(app, t))
+                    })
+                }
             };
             robots[g].hold_point = Some(smoothed);
             let mut target_g = robots[g].in_base(&base_g, &smoothed);
@@ -1147,11 +1172,6 @@ pub fn tick(
                 robots[r].last_aim = Some((start_from_base_r * nalgebra::Point3::from(aim)).coords);
             }
             aim.z = carry_z_in_base - app.grasp_height_m + app.receiver_grasp_height_m;
-            if std::env::var_os("HANDOVER_DEBUG").is_some() {
-                let w = base_r * nalgebra::Point3::from(aim);
-                let tr = robots[r].track.map(|tr| (t - tr.stamp_secs, (start_from_base_r.inverse() * nalgebra::Point3::from(tr.in_start)).coords));
-                eprintln!("DBG {t:.2} {} aimO {:.4} {:.4} hold {:.4} {:.4} h_r {:.4} {:.4} base_in_track {:?} aim_b {:.4} {:.4} closing {closing} bat {}", m.phase.name(), w.x, w.y, smoothed.x, smoothed.y, h_r.x, h_r.y, tr.map(|(a, p)| (a, (p - h_in_r).xy().norm())), aim.x, aim.y, baton_in_r.is_some());
-            }
             let target_r = match (m.phase, robots[r].grasp_in_base) {
                 (Phase::Engage, _) => aim - robots[r].approach_dir(&aim) * app.pregrasp_offset_m,
                 // Holding it: the gripper stays where it took the baton (base frame).
@@ -1170,17 +1190,11 @@ pub fn tick(
                     m.enter(Phase::ReceiverClose, t);
                 }
                 Phase::ReceiverClose => match grip(world, &mut robots[r], app) {
+                    // Open and reach in again from the pre-grasp point, aiming at the baton
+                    // as the laser sees it next.
                     Grip::Missed => {
-                        m.receiver_retries += 1;
-                        if m.receiver_retries > 2 {
-                            m.fail(t, "the receiver's fingers missed the baton three times");
-                        } else {
-                            // Open and reach in again from the pre-grasp point, aiming at
-                            // the baton as the laser sees it next.
-                            sim.set_gripper(robots[r].sim_index, app.gripper_open_m)?;
-                            robots[r].last_aim = None;
-                            m.enter(Phase::Engage, t);
-                        }
+                        robots[r].last_aim = None;
+                        m.retry(sim, app, &robots[r], "receiver", Phase::Engage, t)?;
                     }
                     Grip::Holding if since > app.close_wait_secs => {
                         let kind = grasp_placement(
