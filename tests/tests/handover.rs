@@ -19,23 +19,48 @@ fn run(seed: u64) -> scenarios::RunMetrics {
     run_handover(&options, &mut Recorder::disabled()).unwrap()
 }
 
+/// The figures the README claims for the shipped handover (mean over 50 seeds, release:
+/// each robot's own base 0.8 mm in its own view, the other robot 6 mm, the Start Positions
+/// 1 mm), held within 2.5x on three of those seeds; and issue 7's goal for the baton while
+/// the giver holds it: under 1 cm in the giver's view, which knows the arm chain.
 #[test]
-fn shipped_handover_succeeds_and_each_view_tracks_its_robot_within_5_cm() {
-    let options = HandoverOptions {
-        scenario: shipped(),
-        seed: None,
-        duration_secs: None,
-    };
-    let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
-    assert!(
-        m.success && m.handover_success && !m.baton_on_floor_at_end,
-        "{m:?}"
-    );
-    // Each robot's own base estimate (Vicon through Start Position and odometry) against
-    // ground truth: the cycle estimator ignores the Vicon latency (50-150 ms at <= 0.25 m/s).
-    for (view, base) in [("youbot_a", "youBot A"), ("youbot_b", "youBot B")] {
-        let stats = &m.errors[view][base];
-        assert!(stats.mean_m < 0.05, "{view} {base}: {stats:?}");
+fn shipped_handover_succeeds_on_three_seeds_with_the_readme_figures() {
+    let text = std::fs::read_to_string(shipped()).unwrap();
+    let first = sim::SimConfig::from_toml_str(&text, "handover.toml")
+        .unwrap()
+        .seed;
+    for seed in first..first + 3 {
+        let m = run(seed);
+        assert!(
+            m.success && m.handover_success && !m.baton_on_floor_at_end,
+            "seed {seed}: {m:?}"
+        );
+        for (view, own, other, start) in [
+            ("youbot_a", "youBot A", "youBot B", "Start Position A"),
+            ("youbot_b", "youBot B", "youBot A", "Start Position B"),
+        ] {
+            let e = &m.errors[view];
+            assert!(
+                e[own].mean_m < 0.002,
+                "seed {seed} {view} {own}: {:?}",
+                e[own]
+            );
+            assert!(
+                e[other].mean_m < 0.015,
+                "seed {seed} {view} {other}: {:?}",
+                e[other]
+            );
+            assert!(
+                e[start].mean_m < 0.0025,
+                "seed {seed} {view} {start}: {:?}",
+                e[start]
+            );
+        }
+        // The baton while the giver holds it, in the giver's view: through the grasp and
+        // the joint encoders, over the whole carry (20 Hz, > 10 s).
+        let held = &m.errors["youbot_a"][scenarios::BATON_HELD];
+        assert!(held.samples > 200, "seed {seed}: {held:?}");
+        assert!(held.mean_m < 0.01, "seed {seed}: {held:?}");
     }
 }
 
