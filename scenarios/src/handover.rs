@@ -25,12 +25,12 @@ use control::{Machine, Robot};
 use crate::offline::{LogWriter, snapshot};
 use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
 
-/// The key, among each view's errors, of the baton's error while its own robot's gripper
-/// holds it (the view knows the arm chain).
+/// The key, in [`RunMetrics::baton_held_m`] per view, of the baton's error while the view's
+/// own robot's gripper holds it (the view knows the arm chain).
 pub const BATON_HELD: &str = "Baton (held)";
 
-/// The key, among each view's errors, of the baton's error while the other robot's gripper
-/// holds it (the view knows that arm only through Vicon and its laser).
+/// The key, in [`RunMetrics::baton_held_m`] per view, of the baton's error while the other
+/// robot's gripper holds it (the view knows that arm only through Vicon and its laser).
 pub const BATON_HELD_BY_OTHER: &str = "Baton (held by the other)";
 
 /// Frames whose estimates are compared with ground truth, per view.
@@ -114,6 +114,7 @@ pub struct HandoverRun {
     frames: Vec<String>,
     errors: ErrorAccumulator,
     drift: ErrorAccumulator,
+    held: ErrorAccumulator,
     phase: Machine,
     outcome: control::Outcome,
     control_every: u64,
@@ -180,6 +181,7 @@ impl HandoverRun {
             roles: (giver, receiver),
             errors: ErrorAccumulator::new(),
             drift: ErrorAccumulator::new(),
+            held: ErrorAccumulator::new(),
             phase: Machine::default(),
             outcome: control::Outcome::default(),
             control_every,
@@ -346,7 +348,7 @@ impl HandoverRun {
                             .iter()
                             .any(|r| r.system == view.system() && Some(r.sim_index) == holder);
                         let key = if own { BATON_HELD } else { BATON_HELD_BY_OTHER };
-                        self.errors.add(view.system(), key, error);
+                        self.held.add(view.system(), key, error);
                     }
                 }
             }
@@ -413,6 +415,7 @@ impl HandoverRun {
                 .stats()
                 .remove(crate::metrics::TRUTH)
                 .unwrap_or_default(),
+            baton_held_m: self.held.stats(),
         }
     }
 }

@@ -59,6 +59,11 @@ pub struct RunMetrics {
     /// true start pose, m (ground truth only; no view involved).
     #[serde(default)]
     pub odometry_drift_m: StatsByFrame,
+    /// The baton's position error while a gripper holds it, per view: under
+    /// `"Baton (held)"` while the view's own robot holds it, under
+    /// `"Baton (held by the other)"` while the other robot does (handover; empty otherwise).
+    #[serde(default)]
+    pub baton_held_m: ErrorsByView,
 }
 
 impl RunMetrics {
@@ -248,6 +253,7 @@ mod tests {
             real_time_factor: real_time_factor(30.0, 1.5),
             errors: ErrorsByView::new(),
             odometry_drift_m: StatsByFrame::new(),
+            baton_held_m: ErrorsByView::new(),
         }
     }
 

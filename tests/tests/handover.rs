@@ -58,7 +58,7 @@ fn shipped_handover_succeeds_on_three_seeds_with_the_readme_figures() {
         }
         // The baton while the giver holds it, in the giver's view: through the grasp and
         // the joint encoders, over the whole carry (20 Hz, > 10 s).
-        let held = &m.errors["youbot_a"][scenarios::BATON_HELD];
+        let held = &m.baton_held_m["youbot_a"][scenarios::BATON_HELD];
         assert!(held.samples > 200, "seed {seed}: {held:?}");
         assert!(held.mean_m < 0.01, "seed {seed}: {held:?}");
     }
