@@ -25,6 +25,14 @@ use control::{Machine, Robot};
 use crate::offline::{LogWriter, snapshot};
 use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
 
+/// The key, in [`RunMetrics::baton_held_m`] per view, of the baton's error while the view's
+/// own robot's gripper holds it (the view knows the arm chain).
+pub const BATON_HELD: &str = "Baton (held)";
+
+/// The key, in [`RunMetrics::baton_held_m`] per view, of the baton's error while the other
+/// robot's gripper holds it (the view knows that arm only through Vicon and its laser).
+pub const BATON_HELD_BY_OTHER: &str = "Baton (held by the other)";
+
 /// Frames whose estimates are compared with ground truth, per view.
 fn tracked_frames(app: &HandoverConfig) -> Vec<String> {
     let mut frames: Vec<String> = app
@@ -106,6 +114,7 @@ pub struct HandoverRun {
     frames: Vec<String>,
     errors: ErrorAccumulator,
     drift: ErrorAccumulator,
+    held: ErrorAccumulator,
     phase: Machine,
     outcome: control::Outcome,
     control_every: u64,
@@ -172,6 +181,7 @@ impl HandoverRun {
             roles: (giver, receiver),
             errors: ErrorAccumulator::new(),
             drift: ErrorAccumulator::new(),
+            held: ErrorAccumulator::new(),
             phase: Machine::default(),
             outcome: control::Outcome::default(),
             control_every,
@@ -259,14 +269,29 @@ impl HandoverRun {
         else {
             return Ok(());
         };
-        let expected = r.expected_baton_in(world, app, &r.spec.sensor, mid);
-        let detection = expected
-            .and_then(|e| sim::detect_pole(scan, &e, app.baton_diameter_m, &self.pole_detection));
+        let search = r.baton_search(
+            world,
+            app,
+            mid,
+            scan.stamp_secs,
+            self.pole_detection.search_radius_m,
+            // The giver has no use for the baton once it gave it: it only keeps a track.
+            !(self.phase.handed_over && r.spec.name == app.giver),
+        );
+        let detection = search.and_then(|(expected, radius_m)| {
+            let params = sim::PoleDetectionConfig {
+                search_radius_m: radius_m,
+                ..self.pole_detection.clone()
+            };
+            sim::detect_pole(scan, &expected, app.baton_diameter_m, &params)
+        });
+        let detection =
+            detection.map(|c| r.baton_origin_in_sensor(world, &c, self.phase.baton_bottom_m));
         if let Some(centre) = detection {
             let sample = Sample::new(scan.stamp_secs, &scan.sensor, Measurement::Position(centre));
             self.log.sample(t, &scan.receiver, &sample, false)?;
             match world.push_sample(&scan.receiver, sample) {
-                Ok(()) => r.last_detection_secs = Some(scan.stamp_secs),
+                Ok(()) => r.accept_detection(world, scan.stamp_secs, &centre),
                 Err(ModelError::StaleSample { .. }) => {}
                 Err(e) => return Err(e).context("a pole detection was refused"),
             }
@@ -301,6 +326,9 @@ impl HandoverRun {
         let Ok(origin) = world.model().frame(&app.origin) else {
             return Ok(());
         };
+        // The baton in a gripper (ground truth: the simulator's grasp joint holds it).
+        let holder = sim.holder();
+        let held = holder.is_some();
         for frame in &self.frames {
             let Ok(f) = world.model().frame(frame) else {
                 continue;
@@ -314,6 +342,14 @@ impl HandoverRun {
                 if let Ok(estimate) = view.pose(world.model(), origin, f) {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();
                     self.errors.add(view.system(), frame, error);
+                    if held && frame == &app.baton {
+                        let own = self
+                            .robots
+                            .iter()
+                            .any(|r| r.system == view.system() && Some(r.sim_index) == holder);
+                        let key = if own { BATON_HELD } else { BATON_HELD_BY_OTHER };
+                        self.held.add(view.system(), key, error);
+                    }
                 }
             }
         }
@@ -379,6 +415,7 @@ impl HandoverRun {
                 .stats()
                 .remove(crate::metrics::TRUTH)
                 .unwrap_or_default(),
+            baton_held_m: self.held.stats(),
         }
     }
 }

@@ -13,7 +13,7 @@
 
 use anyhow::Context;
 use nalgebra::{Rotation2, Vector2, Vector3};
-use worldmodel::{Model, PlacementDof, Pose, RelationKind, World, yaw_of};
+use worldmodel::{Error as ModelError, Model, PlacementDof, Pose, RelationKind, World, yaw_of};
 
 use super::{HandoverConfig, RobotSpec};
 use crate::ArmChain;
@@ -89,6 +89,21 @@ impl Phase {
     }
 }
 
+/// A grasp that misses this many times fails the run.
+const GRASP_TRIES: u32 = 3;
+
+/// A track younger than this is live when the model gives the laser no `max_age_secs`, s.
+const DEFAULT_TRACK_MAX_AGE_SECS: f64 = 0.5;
+
+/// A robot's own laser track of the baton: where its last accepted pole detection put the
+/// baton, in the robot's Start Position frame (its odometry frame, independent of Vicon),
+/// and the detection's time stamp.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Track {
+    in_start: Vector3<f64>,
+    stamp_secs: f64,
+}
+
 /// One lane: where it starts and the heading along it, in Origin.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Lane {
@@ -112,8 +127,14 @@ pub struct Machine {
     approach_yaw: Option<f64>,
     settled_since: Option<f64>,
     missing_since: Option<f64>,
-    retries: u32,
-    receiver_retries: u32,
+    /// Missed grasps so far, per role (`giver`, `receiver`).
+    retries: Vec<(&'static str, u32)>,
+    /// Height of the baton's bottom (its frame's origin) above the floor by the plan: 0
+    /// standing, the giver's grasp height less `grasp_height_m` once lifted, m. The laser
+    /// measures the pole where its plane cuts it; this gives the detection its height.
+    pub baton_bottom_m: f64,
+    /// The arm mounts' gap along the lanes as the receiver's view last told it, and when.
+    last_gap: Option<(f64, f64)>,
     /// Per robot index: the lanes (per robot index) it planned from its own view.
     plans: Vec<Option<Vec<Lane>>>,
 }
@@ -129,8 +150,9 @@ impl Default for Machine {
             approach_yaw: None,
             settled_since: None,
             missing_since: None,
-            retries: 0,
-            receiver_retries: 0,
+            retries: Vec::new(),
+            last_gap: None,
+            baton_bottom_m: 0.0,
             plans: Vec::new(),
         }
     }
@@ -168,6 +190,46 @@ impl Machine {
         }
     }
 
+    /// A grasp by `robot` (in `role`) missed: open its gripper and go back to `phase`, or
+    /// fail the run after [`GRASP_TRIES`] misses of that role.
+    fn retry(
+        &mut self,
+        sim: &mut sim::World,
+        app: &HandoverConfig,
+        robot: &Robot,
+        role: &'static str,
+        phase: Phase,
+        t: f64,
+    ) -> anyhow::Result<()> {
+        let misses = match self.retries.iter_mut().find(|(r, _)| *r == role) {
+            Some((_, n)) => {
+                *n += 1;
+                *n
+            }
+            None => {
+                self.retries.push((role, 1));
+                1
+            }
+        };
+        if misses >= GRASP_TRIES {
+            self.fail(
+                t,
+                &format!("the {role}'s fingers missed the baton {misses} times"),
+            );
+        } else {
+            sim.set_gripper(robot.sim_index, app.gripper_open_m)?;
+            self.enter(phase, t);
+        }
+        Ok(())
+    }
+
+    /// The arm mounts' gap at `t` by the plan: the last gap the receiver's view told, the
+    /// robots closing it at twice the cruise speed since.
+    fn gap_by_plan(&self, app: &HandoverConfig, t: f64) -> Option<f64> {
+        self.last_gap
+            .map(|(gap, at)| gap - 2.0 * app.cruise_speed_mps * (t - at))
+    }
+
     /// Whether the run can end: `settle_secs` after success, at once after a failure.
     pub fn finished(&self, app: &HandoverConfig, t: f64) -> bool {
         match (self.phase, self.finished_secs) {
@@ -202,15 +264,23 @@ pub struct Robot {
     pub q: Vec<f64>,
     /// Time stamp of its last pole detection.
     pub last_detection_secs: Option<f64>,
+    /// Its own laser track of the baton: where the last accepted pole detection put it.
+    track: Option<Track>,
+    /// The Start Position in Origin as its own view last told it (see [`Self::base_in`]).
+    origin_from_start: std::cell::Cell<Option<Pose>>,
+    /// A track older than this is lost (the laser observation's `max_age_secs`), s.
+    track_max_age_secs: f64,
     /// Heading and a point of the lane it holds while driving (in Origin).
     lane: Option<(f64, Vector2<f64>)>,
     /// Grasp point in the base frame, kept from the close command.
     grasp_in_base: Option<Vector3<f64>>,
     /// The smoothed handover point this robot holds the baton at (giver), in Origin.
     hold_point: Option<Vector3<f64>>,
-    /// The receiver's last aim from its laser (in Origin on the time-aware estimator, else
-    /// in the base frame) and when it was taken.
-    last_aim: Option<(Vector3<f64>, f64)>,
+    /// The handover point as this robot's view last knew it, in Origin (kept while the view
+    /// cannot tell it, e.g. the other robot's pose stale in a Vicon outage).
+    meeting_point: Option<Vector3<f64>>,
+    /// The receiver's last aim from its laser, in its Start Position frame (odometry).
+    last_aim: Option<Vector3<f64>>,
     /// Finger positions at the last control step (the gripper encoder, per the view), m.
     last_fingers_m: Option<[f64; 2]>,
     /// The fingers' Dynamic Connections `(from, to)` (prismatic, from the gripper frame).
@@ -243,6 +313,12 @@ impl Robot {
                 )
             })?;
         let chain = ArmChain::from_model(model, &spec.base, &spec.gripper)?;
+        let track_max_age_secs = model
+            .observation_of(&spec.laser)
+            .ok()
+            .and_then(|id| model.observation(id))
+            .and_then(|o| o.max_age_secs)
+            .unwrap_or(DEFAULT_TRACK_MAX_AGE_SECS);
         let fingers = finger_relations(model, &spec.gripper)?;
         let limits_rad = arm
             .joints
@@ -256,11 +332,15 @@ impl Robot {
             chain,
             q: Vec::new(),
             last_detection_secs: None,
+            track: None,
+            track_max_age_secs,
+            origin_from_start: std::cell::Cell::new(None),
             lane: None,
             grasp_in_base: None,
             last_fingers_m: None,
             fingers,
             hold_point: None,
+            meeting_point: None,
             last_aim: None,
             limits_rad,
         })
@@ -300,9 +380,145 @@ impl Robot {
             Some((frame_from_parent * parent_from_baton).translation.vector)
         });
         from_prior.or_else(|| {
-            let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
+            let frame_from_origin = world.pose(system, frame, &app.origin).ok().or_else(|| {
+                // The own base by the kept Start Position and odometry (`base_in`).
+                let origin_from_base = self.base_in(world, app, system)?;
+                let base_from_frame = world.pose(system, &self.spec.base, frame).ok()?;
+                Some((origin_from_base * base_from_frame).inverse())
+            })?;
             handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
         })
+    }
+
+    /// Where to look for the baton in a scan stamped `stamp_secs`, in the Sensor frame, and
+    /// how far around it (m). With a track younger than the laser observation's
+    /// `max_age_secs`: the track, gated by `track_gate_m` (a cluster farther off is another
+    /// object: the base of the other robot, a finger); else, when `acquire`,
+    /// [`Self::expected_baton_in`] within the pole detection's `search_radius_m`. While its
+    /// own gripper holds the baton: the grasp through the arm chain, gated.
+    pub fn baton_search(
+        &self,
+        world: &World,
+        app: &HandoverConfig,
+        handover_point: Option<Vector3<f64>>,
+        stamp_secs: f64,
+        search_radius_m: f64,
+        acquire: bool,
+    ) -> Option<(Vector3<f64>, f64)> {
+        if let Some(held) = self.held_baton_in(world, app, &self.spec.sensor) {
+            return Some((held, app.track_gate_m));
+        }
+        let tracked = self
+            .track
+            .filter(|tr| stamp_secs - tr.stamp_secs < self.track_max_age_secs)
+            .and_then(|tr| {
+                let start_from_sensor = self.own_pose_at(world, &self.spec.sensor, stamp_secs)?;
+                let p = start_from_sensor.inverse() * nalgebra::Point3::from(tr.in_start);
+                Some((p.coords, app.track_gate_m))
+            });
+        // Without the view's handover point now, the meeting point this robot keeps.
+        let handover_point = handover_point.or(self.meeting_point);
+        tracked.or_else(|| {
+            self.expected_baton_in(world, app, &self.spec.sensor, handover_point)
+                .map(|e| (e, search_radius_m))
+                .filter(|_| acquire)
+        })
+    }
+
+    /// The baton's frame origin (its bottom centre) in the Sensor frame from a pole
+    /// detection (the pole's centre where the scan plane cuts it) and the height of the
+    /// bottom above the floor by the plan (`bottom_m`; the base stands on the floor, the
+    /// baton upright).
+    pub fn baton_origin_in_sensor(
+        &self,
+        world: &World,
+        centre_in_sensor: &Vector3<f64>,
+        bottom_m: f64,
+    ) -> Vector3<f64> {
+        let sensor_height_m = world
+            .pose(&self.system, &self.spec.base, &self.spec.sensor)
+            .map_or(0.0, |p| p.translation.vector.z);
+        Vector3::new(
+            centre_in_sensor.x,
+            centre_in_sensor.y,
+            bottom_m - sensor_height_m,
+        )
+    }
+
+    /// Where the baton is in `frame` while this robot's own gripper holds it: the grasp
+    /// placement's prior (the grasp pose as the view had it when it took the baton) through
+    /// the arm chain (joint encoders). `None` while it does not hold it.
+    fn held_baton_in(
+        &self,
+        world: &World,
+        app: &HandoverConfig,
+        frame: &str,
+    ) -> Option<Vector3<f64>> {
+        let model = world.model();
+        let id = model
+            .relation_between_names(&self.spec.gripper, &app.baton)
+            .ok()?;
+        let relation = model.relation(id)?;
+        let RelationKind::Placement {
+            prior: Some(prior), ..
+        } = &relation.kind
+        else {
+            return None;
+        };
+        let gripper_from_baton = if model.frame_name(relation.from) == self.spec.gripper {
+            *prior
+        } else {
+            prior.inverse()
+        };
+        let frame_from_gripper = world.pose(&self.system, frame, &self.spec.gripper).ok()?;
+        Some((frame_from_gripper * gripper_from_baton).translation.vector)
+    }
+
+    /// Takes a pole detection (the baton's centre in the Sensor frame, scan stamped
+    /// `stamp_secs`) into the track.
+    pub fn accept_detection(
+        &mut self,
+        world: &World,
+        stamp_secs: f64,
+        centre_in_sensor: &Vector3<f64>,
+    ) {
+        self.last_detection_secs = Some(stamp_secs);
+        if let Some(start_from_sensor) = self.own_pose_at(world, &self.spec.sensor, stamp_secs) {
+            self.track = Some(Track {
+                in_start: (start_from_sensor * nalgebra::Point3::from(*centre_in_sensor)).coords,
+                stamp_secs,
+            });
+        }
+    }
+
+    /// The pose of one of this robot's frames in its Start Position frame (odometry and the
+    /// robot's own static and joint relations only: no Vicon) at `t_secs`; the present pose
+    /// where the view answers no queries at a time (the cycle estimator: its latest data).
+    fn own_pose_at(&self, world: &World, frame: &str, t_secs: f64) -> Option<Pose> {
+        match world.pose_at(&self.system, &self.spec.start, frame, t_secs) {
+            Ok(p) => Some(p),
+            Err(ModelError::TimeQueryUnsupported { .. }) => {
+                world.pose(&self.system, &self.spec.start, frame).ok()
+            }
+            Err(_) => None,
+        }
+    }
+
+    /// The baton as this robot's own laser track has it (a track younger than the laser
+    /// observation's `max_age_secs` at `t`), in the base frame as the base is now.
+    fn tracked_in_base(&self, world: &World, t: f64) -> Option<Vector3<f64>> {
+        let tr = self
+            .track
+            .filter(|tr| t - tr.stamp_secs < self.track_max_age_secs)?;
+        let start_from_base = self.base_in_start(world)?;
+        Some((start_from_base.inverse() * nalgebra::Point3::from(tr.in_start)).coords)
+    }
+
+    /// The base in its Start Position frame now, per this view (odometry).
+    fn base_in_start(&self, world: &World) -> Option<Pose> {
+        world
+            .pose(&self.system, &self.spec.start, &self.spec.base)
+            .ok()
     }
 
     /// The arm mount of this robot in Origin, per `system`'s view.
@@ -312,13 +528,26 @@ impl Robot {
         app: &HandoverConfig,
         system: &str,
     ) -> Option<Vector3<f64>> {
-        let origin_from_base = world.pose(system, &app.origin, &self.spec.base).ok()?;
+        let origin_from_base = self.base_in(world, app, system)?;
         Some((origin_from_base * nalgebra::Point3::from(self.chain.mount_point())).coords)
     }
 
-    /// This robot's base in Origin, per `system`'s view.
+    /// This robot's base in Origin, per `system`'s view. In the robot's own view, when the
+    /// view cannot tell it now (its Start Position placement rests on Vicon, stale in an
+    /// outage): the Start Position as the view last knew it (a Placement: it changes only
+    /// to correct measurement errors) and the base in it by odometry (paper Fig. 6).
     fn base_in(&self, world: &World, app: &HandoverConfig, system: &str) -> Option<Pose> {
-        world.pose(system, &app.origin, &self.spec.base).ok()
+        let own = system == self.system;
+        match world.pose(system, &app.origin, &self.spec.base) {
+            Ok(p) => {
+                if own && let Ok(start) = world.pose(system, &app.origin, &self.spec.start) {
+                    self.origin_from_start.set(Some(start));
+                }
+                Some(p)
+            }
+            Err(_) if own => Some(self.origin_from_start.get()? * self.base_in_start(world)?),
+            Err(_) => None,
+        }
     }
 
     /// Drives the base towards `target` (x, y in Origin) with heading `yaw`, at most `speed`.
@@ -450,10 +679,27 @@ pub fn handover_point(
     Some(sum / robots.len().max(1) as f64)
 }
 
-fn grasp_placement(world: &World, system: &str, gripper: &str, baton: &str) -> RelationKind {
+/// The placement `gripper -> baton` a grasp adds, its prior from the grip itself (not the
+/// laser): the baton upright between the fingers (its axis offset along the finger axis by
+/// half the difference of the finger positions, per the gripper encoder), its bottom
+/// `grasp_height_m` below the grasp point, the gripper where the joint encoders put it.
+/// Without those readings, the view's estimate of the baton.
+fn grasp_placement(world: &World, robot: &Robot, baton: &str, grasp_height_m: f64) -> RelationKind {
+    let system = &robot.system;
+    let from_grip = world
+        .pose(system, &robot.spec.base, &robot.spec.gripper)
+        .ok()
+        .zip(finger_positions(world, robot))
+        .map(|(base_from_gripper, fingers)| {
+            let axis_in_gripper = nalgebra::Point3::new(0.0, 0.5 * (fingers[0] - fingers[1]), 0.0);
+            let axis_in_base = base_from_gripper * axis_in_gripper;
+            let bottom_in_base = axis_in_base.coords - Vector3::new(0.0, 0.0, grasp_height_m);
+            base_from_gripper.inverse()
+                * Pose::from_parts(bottom_in_base.into(), Default::default())
+        });
     RelationKind::Placement {
         dof: PlacementDof::Full,
-        prior: world.pose(system, gripper, baton).ok(),
+        prior: from_grip.or_else(|| world.pose(system, &robot.spec.gripper, baton).ok()),
     }
 }
 
@@ -626,10 +872,13 @@ pub fn tick(
     }
     let giver_system = robots[g].system.clone();
     let receiver_system = robots[r].system.clone();
+    // The giver's view of the baton in its base frame; while the view cannot tell it now,
+    // its own laser track (brought into the base frame by odometry).
     let baton_in_giver_base = world
         .pose(&giver_system, &robots[g].spec.base, &app.baton)
         .ok()
-        .map(|p| p.translation.vector);
+        .map(|p| p.translation.vector)
+        .or_else(|| robots[g].tracked_in_base(world, t));
     let mut found = true;
     match m.phase {
         Phase::Start => {
@@ -703,19 +952,10 @@ pub fn tick(
         Phase::Close => {
             hold(sim, &robots[g])?;
             match grip(world, &mut robots[g], app) {
-                Grip::Missed => {
-                    m.retries += 1;
-                    if m.retries > 2 {
-                        m.fail(t, "the giver's fingers missed the baton three times");
-                    } else {
-                        // Open and go round again from the pre-grasp point.
-                        sim.set_gripper(robots[g].sim_index, app.gripper_open_m)?;
-                        m.enter(Phase::Reach, t);
-                    }
-                }
+                // Open and go round again from the pre-grasp point.
+                Grip::Missed => m.retry(sim, app, &robots[g], "giver", Phase::Reach, t)?,
                 Grip::Holding if since > app.close_wait_secs => {
-                    let kind =
-                        grasp_placement(world, &giver_system, &robots[g].spec.gripper, &app.baton);
+                    let kind = grasp_placement(world, &robots[g], &app.baton, app.grasp_height_m);
                     world.remove_relation(&app.origin, &app.baton)?;
                     world.add_relation(&robots[g].spec.gripper, &app.baton, kind)?;
                     changes.push(format!(
@@ -733,6 +973,7 @@ pub fn tick(
             let fraction = since.min(1.0);
             let target = grasp + Vector3::new(0.0, 0.0, app.lift_m * fraction);
             robots[g].reach(sim, &target)?;
+            m.baton_bottom_m = target.z - app.grasp_height_m;
             if fraction >= 1.0 && robots[g].gripper_at(world, &target, 0.01) {
                 m.enter(Phase::Carry, t);
             }
@@ -750,11 +991,23 @@ pub fn tick(
                 && robots[g].gripper_at(world, &target, 0.015)
                 && robots[r].gripper_at(world, &ready, 0.02)
             {
-                m.plans = robots
+                // Each view plans from its estimates of both robots; a view that cannot tell
+                // the other robot now (stale in a Vicon outage) waits.
+                let plans: Vec<_> = robots
                     .iter()
                     .map(|robot| plan_lanes(world, app, robots, (g, r), &robot.system))
                     .collect();
-                m.enter(Phase::Align, t);
+                if plans.iter().all(Option::is_some) {
+                    m.plans = plans;
+                    m.enter(Phase::Align, t);
+                } else {
+                    found = false;
+                    m.missing(
+                        app,
+                        t,
+                        "a view cannot tell the other robot to plan the lanes",
+                    );
+                }
             }
         }
         Phase::Align => {
@@ -805,7 +1058,16 @@ pub fn tick(
             let carrying = carry_z(&robots[g], app)?;
             robots[g].cruise(sim, app, &base_g, app.cruise_speed_mps)?;
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
-            let gap = mount_gap(world, &receiver_system, robots, app);
+            // The gap of the arm mounts as the receiver's view has it; while the view cannot
+            // tell it (the giver's pose stale), the plan: both drive their lanes towards each
+            // other at the cruise speed.
+            let gap = match mount_gap(world, &receiver_system, robots, app) {
+                Some(gap) => {
+                    m.last_gap = Some((gap, t));
+                    Some(gap)
+                }
+                None => m.gap_by_plan(app, t),
+            };
             if gap.is_none() {
                 found = false;
                 m.missing(app, t, "the receiver's view lost the giver");
@@ -834,17 +1096,29 @@ pub fn tick(
             robots[g].cruise(sim, app, &base_g, app.cruise_speed_mps)?;
             robots[r].cruise(sim, app, &base_r, app.cruise_speed_mps)?;
             let carry_z_in_base = carry_z(&robots[g], app)?.z;
-            // The giver keeps the baton at the handover point (its view).
-            let Some(h_raw) = handover_point(world, app, robots, &giver_system) else {
-                m.missing(app, t, "the giver's view lost the receiver");
-                return Ok(changes);
-            };
+            // The giver keeps the baton at the handover point (its view). The point stands
+            // still in Origin while both drive their lanes: when the view cannot tell it
+            // this tick (the receiver's pose stale, a Vicon outage), the last one holds,
+            // and the giver's own base pose (odometry) brings it into the base frame.
+            // The meeting plan: the point is refined while the receiver waits at its
+            // pre-grasp point, and kept from when it reaches in (an estimate of the other
+            // robot extrapolated through an outage must not move the baton under its
+            // fingers).
+            let planning = m.phase == Phase::Engage;
+            let h_g = handover_point(world, app, robots, &giver_system).filter(|_| planning);
             // The point is still in Origin, but the view's estimate of it jitters with the
             // Vicon latency: smooth it (first order, time constant 0.5 s).
             let alpha = (1.0 / (app.control_rate_hz * 0.5)).min(1.0);
-            let smoothed = match robots[g].hold_point {
-                Some(previous) => previous + (h_raw - previous) * alpha,
-                None => h_raw,
+            let smoothed = match (robots[g].hold_point, h_g) {
+                (Some(previous), Some(h)) => previous + (h - previous) * alpha,
+                (Some(previous), None) => previous,
+                (None, Some(h)) => h,
+                // The giver's view cannot tell the receiver now: the plan.
+                (None, None) => {
+                    handover_point(world, app, robots, &giver_system).unwrap_or_else(|| {
+                        planned_meeting(&robots[g], &base_g, app, m.gap_by_plan(app, t))
+                    })
+                }
             };
             robots[g].hold_point = Some(smoothed);
             let mut target_g = robots[g].in_base(&base_g, &smoothed);
@@ -855,62 +1129,47 @@ pub fn tick(
                 target_g -= back;
             }
             robots[g].reach(sim, &target_g)?;
-            // The receiver aims at the baton as its own laser sees it when that is fresh,
-            // else at the handover point of its view.
-            let fresh = robots[r].last_detection_secs.is_some_and(|s| t - s < 1.0);
-            let Some(h_r) = handover_point(world, app, robots, &receiver_system) else {
+            // The receiver aims at the baton as its own laser track has it (its laser and its
+            // odometry: no Vicon) when that is fresh and near the handover point, else at
+            // the handover point of its view (the last one it knew when the view cannot
+            // tell it now).
+            if let Some(h) = handover_point(world, app, robots, &receiver_system)
+                .filter(|_| planning || robots[r].meeting_point.is_none())
+            {
+                robots[r].meeting_point = Some(h);
+            }
+            let h_r = match robots[r].meeting_point {
+                Some(h) => h,
+                None => planned_meeting(&robots[r], &base_r, app, m.gap_by_plan(app, t)),
+            };
+            robots[r].meeting_point = Some(h_r);
+            let Some(start_from_base_r) = robots[r].base_in_start(world) else {
                 m.missing(app, t, "the receiver's view lost the giver");
                 return Ok(changes);
             };
             let h_in_r = robots[r].in_base(&base_r, &h_r);
-            // The receiver's laser sees the baton up to a scan period ago; the baton stands
-            // about still in Origin while both grippers hold the handover point between the
-            // mounts. The time-aware view answers where it was in Origin at the detection's
-            // time, brought into the base frame as the base is now; the cycle estimator
-            // composes the latest samples whatever their time: move its answer by the
-            // receiver's own commanded motion since the detection.
-            let time_aware = world
-                .view(&receiver_system)
-                .is_ok_and(|v| v.estimator_kind() == worldmodel::EstimatorKind::TimeAware);
-            let baton_in_r = if time_aware {
-                robots[r].last_detection_secs.and_then(|s| {
-                    let p = world
-                        .pose_at(&receiver_system, &app.origin, &app.baton, s)
-                        .ok()?;
-                    Some(robots[r].in_base(&base_r, &p.translation.vector))
-                })
-            } else {
-                let age = robots[r].last_detection_secs.map_or(0.0, |s| t - s);
-                let own_motion = Vector3::new(app.cruise_speed_mps * age, 0.0, 0.0);
-                world
-                    .pose(&receiver_system, &robots[r].spec.base, &app.baton)
-                    .ok()
-                    .map(|p| p.translation.vector - own_motion)
-            }
-            .filter(|_| fresh)
-            .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
-            // Without a fresh detection, or once closing, keep the last aim: in Origin (the
-            // baton stays put there), brought into the base frame as it is now.
+            // The track is where the baton was at the detection's time, in the receiver's
+            // Start Position; the baton stands about still there while both grippers hold
+            // the handover point: brought into the base frame as the base is now.
+            let to_base = |p: &Vector3<f64>| {
+                (start_from_base_r.inverse() * nalgebra::Point3::from(*p)).coords
+            };
+            let baton_in_r = robots[r]
+                .track
+                .filter(|tr| t - tr.stamp_secs < 1.0)
+                .map(|tr| to_base(&tr.in_start))
+                .filter(|p| (p - h_in_r).xy().norm() < app.handover_gate_m);
+            // Without a fresh detection, or once closing, keep the last aim (in the Start
+            // Position: the baton stays put there).
             let closing = !matches!(m.phase, Phase::Engage | Phase::ReceiverInsert);
-            let kept = robots[r].last_aim.map(|(p, since_secs)| {
-                if time_aware {
-                    robots[r].in_base(&base_r, &p)
-                } else {
-                    p - Vector3::new(app.cruise_speed_mps * (t - since_secs), 0.0, 0.0)
-                }
-            });
+            let kept = robots[r].last_aim.map(|p| to_base(&p));
             let mut aim = match (closing, baton_in_r, kept) {
                 (true, _, Some(k)) | (false, None, Some(k)) => k,
                 (_, Some(b), _) => b,
                 (_, None, None) => h_in_r,
             };
             if !closing && baton_in_r.is_some() {
-                let stored = if time_aware {
-                    (base_r * nalgebra::Point3::from(aim)).coords
-                } else {
-                    aim
-                };
-                robots[r].last_aim = Some((stored, t));
+                robots[r].last_aim = Some((start_from_base_r * nalgebra::Point3::from(aim)).coords);
             }
             aim.z = carry_z_in_base - app.grasp_height_m + app.receiver_grasp_height_m;
             let target_r = match (m.phase, robots[r].grasp_in_base) {
@@ -931,24 +1190,18 @@ pub fn tick(
                     m.enter(Phase::ReceiverClose, t);
                 }
                 Phase::ReceiverClose => match grip(world, &mut robots[r], app) {
+                    // Open and reach in again from the pre-grasp point, aiming at the baton
+                    // as the laser sees it next.
                     Grip::Missed => {
-                        m.receiver_retries += 1;
-                        if m.receiver_retries > 2 {
-                            m.fail(t, "the receiver's fingers missed the baton three times");
-                        } else {
-                            // Open and reach in again from the pre-grasp point, aiming at
-                            // the baton as the laser sees it next.
-                            sim.set_gripper(robots[r].sim_index, app.gripper_open_m)?;
-                            robots[r].last_aim = None;
-                            m.enter(Phase::Engage, t);
-                        }
+                        robots[r].last_aim = None;
+                        m.retry(sim, app, &robots[r], "receiver", Phase::Engage, t)?;
                     }
                     Grip::Holding if since > app.close_wait_secs => {
                         let kind = grasp_placement(
                             world,
-                            &receiver_system,
-                            &robots[r].spec.gripper,
+                            &robots[r],
                             &app.baton,
+                            app.receiver_grasp_height_m,
                         );
                         world.add_relation(&robots[r].spec.gripper, &app.baton, kind)?;
                         changes.push(format!(
@@ -1126,12 +1379,27 @@ fn receiver_ready_point(robot: &Robot, app: &HandoverConfig, giver_carry_z: f64)
     Vector3::new(mount.x, app.carry_lateral_m - app.pregrasp_offset_m, z)
 }
 
+/// The meeting point by the plan alone, in Origin, for a robot whose view cannot tell the
+/// other robot now: the lanes put the other robot's arm mount `gap` ahead (by the plan:
+/// [`Machine::gap_by_plan`]), the baton passes over the lane axis `carry_lateral_m` to its
+/// left, and both drive at the same speed: the mounts meet half the gap ahead.
+fn planned_meeting(
+    robot: &Robot,
+    base: &Pose,
+    app: &HandoverConfig,
+    gap: Option<f64>,
+) -> Vector3<f64> {
+    let half_gap = 0.5 * gap.map_or(0.0, f64::abs);
+    let mount = robot.chain.mount_point();
+    (base * nalgebra::Point3::new(mount.x + half_gap, app.carry_lateral_m, mount.z)).coords
+}
+
 /// Distance of the two arm mounts along the heading of the first, per `system`'s view.
 fn mount_gap(world: &World, system: &str, robots: &[Robot], app: &HandoverConfig) -> Option<f64> {
     let [a, b] = robots else {
         return None;
     };
-    let heading = yaw_of(&world.pose(system, &app.origin, &a.spec.base).ok()?);
+    let heading = yaw_of(&a.base_in(world, app, system)?);
     let d = b.mount_in_origin(world, app, system)? - a.mount_in_origin(world, app, system)?;
     Some((Rotation2::new(-heading) * d.xy()).x)
 }
