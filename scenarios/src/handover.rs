@@ -399,6 +399,8 @@ impl HandoverRun {
                 )
             })
         });
+        // The application saw nothing wrong, yet ground truth disagrees: say what.
+        let failure_reason = failure_reason.or_else(|| verdict.failure());
         RunMetrics {
             scenario: self.name.clone(),
             seed: self.seed,

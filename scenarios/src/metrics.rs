@@ -105,6 +105,29 @@ impl Verdict {
             && !self.on_floor_at_end
             && self.apart
     }
+
+    /// What ground truth says went wrong, `None` when [`Verdict::success`]: the unmet
+    /// conditions, joined by "; ", prefixed "verdict: " (the run's `failure_reason` when the
+    /// application itself saw nothing wrong).
+    pub fn failure(&self) -> Option<String> {
+        let unmet: Vec<&str> = [
+            (!self.lifted, "the baton was never lifted"),
+            (
+                !self.held_by_receiver_at_end,
+                "the receiver alone does not hold the baton at the end",
+            ),
+            (
+                self.floor_after_pickup,
+                "the baton touched the floor after the pick-up",
+            ),
+            (self.on_floor_at_end, "the baton is on the floor at the end"),
+            (!self.apart, "the robots are not apart at the end"),
+        ]
+        .into_iter()
+        .filter_map(|(unmet, what)| unmet.then_some(what))
+        .collect();
+        (!unmet.is_empty()).then(|| format!("verdict: {}", unmet.join("; ")))
+    }
 }
 
 /// `sim_secs / wall_secs`, or infinity when no wall-clock time passed (serialised as `null`).
@@ -345,6 +368,7 @@ mod tests {
             "real_time_factor",
             "errors",
             "odometry_drift_m",
+            "baton_held_m",
         ];
         expected.sort_unstable();
         let mut keys_sorted = keys.clone();
@@ -431,9 +455,27 @@ mod tests {
                 ..GOOD
             },
         ];
-        for v in failing {
+        let reasons = [
+            "verdict: the baton was never lifted",
+            "verdict: the receiver alone does not hold the baton at the end",
+            "verdict: the baton touched the floor after the pick-up",
+            "verdict: the baton is on the floor at the end",
+            "verdict: the robots are not apart at the end",
+        ];
+        for (v, reason) in failing.into_iter().zip(reasons) {
             assert!(!v.success(), "{v:?} must fail");
+            assert_eq!(v.failure().as_deref(), Some(reason));
         }
+        assert_eq!(GOOD.failure(), None);
+        let two = Verdict {
+            lifted: false,
+            apart: false,
+            ..GOOD
+        };
+        assert_eq!(
+            two.failure().as_deref(),
+            Some("verdict: the baton was never lifted; the robots are not apart at the end")
+        );
     }
 
     #[test]

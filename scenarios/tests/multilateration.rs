@@ -46,7 +46,10 @@ fn at(m: &MultilaterationMetrics, t_secs: f64) -> scenarios::Checkpoint {
 /// Writes a variant of the shipped scenario to a temporary file.
 fn variant(name: &str, edit: impl FnOnce(String) -> String) -> PathBuf {
     let text = std::fs::read_to_string(asset("multilateration.toml")).unwrap();
-    let path = std::env::temp_dir().join(format!("multilateration_test_{name}.toml"));
+    let path = std::env::temp_dir().join(format!(
+        "multilateration_test_{}_{name}.toml",
+        std::process::id()
+    ));
     std::fs::write(&path, edit(text)).unwrap();
     path
 }

@@ -84,7 +84,10 @@ fn malformed_scenario_names_file_line_and_column() {
     let text = std::fs::read_to_string(shipped()).unwrap();
     let bad = text.replacen("kind = \"placement\"", "kind = \"glue\"", 1);
     let line = bad[..bad.find("\"glue\"").unwrap()].matches('\n').count() + 1;
-    let path = std::env::temp_dir().join("handover_malformed_test.toml");
+    let path = std::env::temp_dir().join(format!(
+        "handover_malformed_test_{}.toml",
+        std::process::id()
+    ));
     std::fs::write(&path, bad).unwrap();
     let options = HandoverOptions {
         scenario: path.clone(),
@@ -106,7 +109,10 @@ fn malformed_scenario_names_file_line_and_column() {
 /// graph, the error and drift plots and the topology log are there.
 #[test]
 fn handover_recording_holds_its_layout_the_arms_and_both_views() {
-    let path = std::env::temp_dir().join("handover_recording_test.rrd");
+    let path = std::env::temp_dir().join(format!(
+        "handover_recording_test_{}.rrd",
+        std::process::id()
+    ));
     let mut recorder = Recorder::to_file(&path, "handover-test").unwrap();
     let options = HandoverOptions {
         scenario: shipped(),
@@ -231,7 +237,10 @@ fn handover_recording_holds_its_layout_the_arms_and_both_views() {
 #[test]
 fn same_seed_gives_recordings_with_the_same_content() {
     let record = |seed: u64, name: &str| {
-        let path = std::env::temp_dir().join(format!("handover_same_content_{name}.rrd"));
+        let path = std::env::temp_dir().join(format!(
+            "handover_same_content_{}_{name}.rrd",
+            std::process::id()
+        ));
         let mut recorder = Recorder::to_file(&path, "handover-same").unwrap();
         let options = HandoverOptions {
             scenario: shipped(),
