@@ -181,38 +181,18 @@ impl Stream {
     fn send_columns(&mut self) {
         let columns = std::mem::take(&mut self.columns);
         for (path, c) in columns.poses {
-            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, c.nanos);
-            let result = rerun::Transform3D::update_fields()
+            let cols = rerun::Transform3D::update_fields()
                 .with_many_translation(c.translations)
                 .with_many_quaternion(c.quaternions)
-                .columns_of_unit_batches()
-                .map_err(anyhow::Error::new)
-                .and_then(|cols| {
-                    self.recording
-                        .send_columns(path.as_str(), [time], cols)
-                        .map_err(anyhow::Error::new)
-                });
-            if let Err(err) = result {
-                self.keep_error(err.context(format!("cannot log the poses of {path}")));
-            }
+                .columns_of_unit_batches();
+            self.send_chunk(&path, "poses", c.nanos, cols);
         }
         for (path, (nanos, values)) in columns.scalars {
-            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, nanos);
-            let result = rerun::Scalars::new(values)
-                .columns_of_unit_batches()
-                .map_err(anyhow::Error::new)
-                .and_then(|cols| {
-                    self.recording
-                        .send_columns(path.as_str(), [time], cols)
-                        .map_err(anyhow::Error::new)
-                });
-            if let Err(err) = result {
-                self.keep_error(err.context(format!("cannot log the scalars of {path}")));
-            }
+            let cols = rerun::Scalars::new(values).columns_of_unit_batches();
+            self.send_chunk(&path, "scalars", nanos, cols);
         }
         for (path, c) in columns.boxes {
             let rows = c.nanos.len();
-            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, c.nanos);
             let shapes = rerun::Boxes3D::update_fields()
                 .with_centers(c.centres)
                 .with_half_sizes(c.half_sizes)
@@ -222,20 +202,10 @@ impl Stream {
                 .with_colors(c.colours)
                 .with_many_fill_mode(vec![rerun::components::FillMode::Solid; rows])
                 .columns_of_unit_batches();
-            let result = shapes
-                .and_then(|shapes| Ok(shapes.chain(styles?)))
-                .map_err(anyhow::Error::new)
-                .and_then(|cols| {
-                    self.recording
-                        .send_columns(path.as_str(), [time], cols)
-                        .map_err(anyhow::Error::new)
-                });
-            if let Err(err) = result {
-                self.keep_error(err.context(format!("cannot log the boxes of {path}")));
-            }
+            let cols = shapes.and_then(|shapes| Ok(shapes.chain(styles?)));
+            self.send_chunk(&path, "boxes", c.nanos, cols);
         }
         for (path, c) in columns.points {
-            let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, c.nanos);
             let positions = rerun::Points3D::update_fields()
                 .with_positions(c.positions)
                 .columns(c.lengths);
@@ -243,17 +213,26 @@ impl Stream {
                 .with_colors(c.colours)
                 .with_radii(c.radii)
                 .columns_of_unit_batches();
-            let result = positions
-                .and_then(|positions| Ok(positions.chain(styles?)))
+            let cols = positions.and_then(|positions| Ok(positions.chain(styles?)));
+            self.send_chunk(&path, "points", c.nanos, cols);
+        }
+    }
+
+    /// Sends one entity's columns as one chunk on the sim timeline; a failure is kept (the
+    /// first one is reported by `finish`), naming what and where.
+    fn send_chunk<C, E>(&mut self, path: &str, what: &str, nanos: Vec<i64>, cols: Result<C, E>)
+    where
+        C: IntoIterator<Item = rerun::SerializedComponentColumn>,
+        E: std::error::Error + Send + Sync + 'static,
+    {
+        let time = rerun::TimeColumn::new_duration_nanos(SIM_TIMELINE, nanos);
+        let result = cols.map_err(anyhow::Error::new).and_then(|cols| {
+            self.recording
+                .send_columns(path, [time], cols)
                 .map_err(anyhow::Error::new)
-                .and_then(|cols| {
-                    self.recording
-                        .send_columns(path.as_str(), [time], cols)
-                        .map_err(anyhow::Error::new)
-                });
-            if let Err(err) = result {
-                self.keep_error(err.context(format!("cannot log the points of {path}")));
-            }
+        });
+        if let Err(err) = result {
+            self.keep_error(err.context(format!("cannot log the {what} of {path}")));
         }
     }
 
