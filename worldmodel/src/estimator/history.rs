@@ -134,6 +134,17 @@ pub(crate) enum Coverage {
     Before(f64),
 }
 
+/// What [`History::insert`] did: enough to undo it.
+#[derive(Debug)]
+pub(crate) struct Inserted {
+    id: ObservationId,
+    /// Where the sample is after the drops.
+    position: usize,
+    /// The samples dropped from the front, oldest first.
+    dropped: Vec<Stamped>,
+    newest_before: Option<f64>,
+}
+
 /// Bounded, time-ordered sample histories per observation (time-aware estimator).
 ///
 /// Samples older than `newest − window` are dropped when their sensor takes a new sample,
@@ -203,24 +214,51 @@ impl History {
     }
 
     /// Puts a checked sample where its stamp belongs and drops its sensor's samples that
-    /// left the window.
-    pub(crate) fn insert(&mut self, id: ObservationId, stamped: Stamped, window_secs: f64) {
+    /// left the window; what it did, for [`History::undo`].
+    pub(crate) fn insert(
+        &mut self,
+        id: ObservationId,
+        stamped: Stamped,
+        window_secs: f64,
+    ) -> Inserted {
         let index = id.0 as usize;
         if self.per.len() <= index {
             self.per.resize_with(index + 1, VecDeque::new);
         }
+        let newest_before = self.newest_secs;
         let stamp = stamped.stamp_secs;
         let newest = self.newest_secs.map_or(stamp, |n| n.max(stamp));
         self.newest_secs = Some(newest);
         let h = &mut self.per[index];
         let i = h.partition_point(|s| s.stamp_secs < stamp);
         h.insert(i, stamped);
+        let mut dropped = Vec::new();
         while h.len() > 2
             && h.front()
                 .is_some_and(|s| s.stamp_secs < newest - window_secs)
         {
-            h.pop_front();
+            dropped.extend(h.pop_front());
         }
+        Inserted {
+            id,
+            // The sample itself is never dropped: its stamp is within the window of the
+            // newest (checked), so the drops stop before it.
+            position: i - dropped.len(),
+            dropped,
+            newest_before,
+        }
+    }
+
+    /// Reverts the insertion `inserted` (the last change made): the history is as before
+    /// it, and the sample is returned.
+    pub(crate) fn undo(&mut self, inserted: Inserted) -> Option<Stamped> {
+        let h = self.per.get_mut(inserted.id.0 as usize)?;
+        let stamped = h.remove(inserted.position);
+        for s in inserted.dropped.into_iter().rev() {
+            h.push_front(s);
+        }
+        self.newest_secs = inserted.newest_before;
+        stamped
     }
 
     /// Forgets an observation's samples.

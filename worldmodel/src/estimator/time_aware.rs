@@ -24,12 +24,25 @@
 //!   stands on the floor, after it it is in the gripper). No answer blends two epochs;
 //!   within an epoch, sensor signals (continuous) may be read from before its start. Epochs
 //!   older than the window are dropped.
+//! - **Held values, evaluated lazily**: the value of each estimate at the present time is
+//!   kept after every sample it depends on, for when its data later leave the window. A
+//!   sample does not evaluate it: it records the time of the value wanted (the estimate is
+//!   *pending*), and the value is computed when it is needed (a query that falls back on
+//!   it, a change of the model) or when the next sample would alter the data it is computed
+//!   from. The value is bit for bit that of an evaluation at the sample: a pending estimate
+//!   reads its inputs' histories only (no other estimate, no held value), and these are
+//!   unchanged while it is pending — a sample of one of its inputs either supersedes it (its
+//!   value at the new present time surely exists: its inputs have a consistent time then,
+//!   and that evaluation would replace the held value) or is taken back, the pending value
+//!   computed, and taken again. The model changes only through [`Estimator::on_change`],
+//!   which computes every pending value first, on the model of the samples.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
 
 use super::cycle::sample_pose;
 use super::history::{Coverage, History, Stamped};
+use super::structure::Estimate;
 use super::structure::Structure;
 use super::{EstimateId, EstimateInfo, Estimator, Explanation, Step};
 use crate::{
@@ -147,8 +160,13 @@ pub struct TimeAwareEstimator {
     /// Observations removed from the model, with the present time then (their samples are
     /// kept for past epochs while those are in the window).
     removed: Vec<(ObservationId, f64)>,
-    /// Per estimate: its value at the newest consistent time reached so far.
+    /// Per estimate: its value at the newest consistent time reached so far (for a pending
+    /// estimate: the value before it became pending).
     held: std::collections::HashMap<EstimateId, Held>,
+    /// Estimates whose held value is that at this present time, not computed yet (see the
+    /// module documentation: always ones with no estimate among their steps, evaluated on
+    /// the current epoch's model snapshot).
+    pending: std::collections::HashMap<EstimateId, f64>,
 }
 
 impl TimeAwareEstimator {
@@ -175,6 +193,7 @@ impl TimeAwareEstimator {
             history: History::default(),
             removed: Vec::new(),
             held: std::collections::HashMap::new(),
+            pending: std::collections::HashMap::new(),
         }
     }
 
@@ -379,7 +398,7 @@ impl TimeAwareEstimator {
         &self,
         model: &Model,
         structure: &Structure,
-        e: &super::structure::Estimate,
+        e: &Estimate,
         t: f64,
         rates: Rates,
     ) -> Result<Held> {
@@ -471,8 +490,8 @@ impl TimeAwareEstimator {
             Ok(held) => held,
             // The snapshot's data may have left the window (a sensor that stopped while
             // others went on): the value taken when they were last complete.
-            Err(err @ Error::QueryTimeOutOfRange { .. }) => match self.held.get(&id) {
-                Some(h) if h.t_c_secs <= t => *h,
+            Err(err @ Error::QueryTimeOutOfRange { .. }) => match self.held_value(id) {
+                Some(h) if h.t_c_secs <= t => h,
                 _ => return Err(err),
             },
             Err(err) => return Err(err),
@@ -501,22 +520,128 @@ impl TimeAwareEstimator {
         Ok((moved, twist))
     }
 
-    /// Re-evaluates at the present time the estimates that depend on `oid`, keeping the
-    /// value for when their data leave the window.
-    fn hold(&mut self, model: &Model, oid: ObservationId) {
-        let Some(now) = self.history.newest_secs() else {
+    /// The held value of an estimate: a pending one's computed now (its inputs' histories
+    /// are those of the sample it waits for), else the one kept.
+    fn held_value(&self, id: EstimateId) -> Option<Held> {
+        if let Some(&at) = self.pending.get(&id)
+            && let Some(model) = self.snapshot.as_deref()
+            && let Some(e) = self.structure.estimate(id)
+            && let Ok(h) = self.evaluate(model, &self.structure, e, at, Rates::Consistent)
+        {
+            return Some(h);
+        }
+        self.held.get(&id).copied()
+    }
+
+    /// Whether an estimate's held value may wait (be pending): it reads no other estimate
+    /// (so no held value) and its observations are all among its inputs.
+    fn may_wait(e: &Estimate) -> bool {
+        e.gseq.iter().all(|(s, _)| match s {
+            Step::Fixed(_) => true,
+            Step::Estimate(_) => false,
+            Step::Observation(oid) => e.inputs.contains(oid),
+        })
+    }
+
+    /// Whether [`TimeAwareEstimator::evaluate`] of an estimate that may wait succeeds at `t`
+    /// on the current histories: its fixed steps exist and its inputs have a consistent time
+    /// (then every observation step has data at it, and nothing else can fail).
+    fn surely_evaluates(&self, model: &Model, e: &Estimate, t: f64) -> bool {
+        e.gseq.iter().all(|(s, _)| match s {
+            Step::Fixed(rid) => Structure::fixed_value(model, *rid).is_ok(),
+            _ => true,
+        }) && self.consistent_time(model, &e.inputs, t).is_ok()
+    }
+
+    /// Computes the pending values of `ids` (the histories are still those of the samples
+    /// they wait for) and keeps those that exist.
+    fn settle(&mut self, model: &Model, ids: &[EstimateId]) {
+        for id in ids {
+            let Some(at) = self.pending.remove(id) else {
+                continue;
+            };
+            if let Some(e) = self.structure.estimate(*id)
+                && let Ok(h) = self.evaluate(model, &self.structure, e, at, Rates::Consistent)
+            {
+                self.held.insert(*id, h);
+            }
+        }
+    }
+
+    /// Computes every pending value, on the model of the samples they wait for.
+    fn settle_all(&mut self) {
+        let Some(model) = self.snapshot.clone() else {
+            self.pending.clear();
             return;
         };
+        let mut ids: Vec<EstimateId> = self.pending.keys().copied().collect();
+        ids.sort_by_key(|id| id.0);
+        self.settle(&model, &ids);
+    }
+
+    /// Takes a sample into the history and keeps the value at the present time of the
+    /// estimates that depend on its observation `oid` (for when their data leave the
+    /// window): pending for those that may wait and surely have one, evaluated now for the
+    /// others. The result is that of evaluating every one of them after the insertion.
+    fn take(&mut self, model: &Model, oid: ObservationId, stamped: Stamped) {
+        let deps: Vec<(EstimateId, bool)> = self
+            .structure
+            .iter()
+            .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
+            .map(|(id, e)| (id, Self::may_wait(e)))
+            .collect();
+        let pending_deps: Vec<EstimateId> = deps
+            .iter()
+            .map(|(id, _)| *id)
+            .filter(|id| self.pending.contains_key(id))
+            .collect();
+        // An estimate evaluated now may read the held values of those it is composed of as
+        // they were before this sample: settle the pending ones this sample would change.
+        if deps.iter().any(|(_, may_wait)| !may_wait) {
+            self.settle(model, &pending_deps);
+        }
+        let inserted = self.history.insert(oid, stamped, self.config.window_secs);
+        let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
+        let sure = |this: &Self, id: EstimateId| {
+            this.structure
+                .estimate(id)
+                .is_some_and(|e| this.surely_evaluates(model, e, now))
+        };
+        // A pending value this sample does not surely supersede is computed on the
+        // histories it waits for: take the sample back, compute, take it again.
+        let unsure: Vec<EstimateId> = pending_deps
+            .iter()
+            .copied()
+            .filter(|id| self.pending.contains_key(id) && !sure(self, *id))
+            .collect();
+        if !unsure.is_empty()
+            && let Some(stamped) = self.history.undo(inserted)
+        {
+            self.settle(model, &unsure);
+            let _ = self.history.insert(oid, stamped, self.config.window_secs);
+            now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
+        }
+        if self.snapshot_stale {
+            self.snapshot = Some(Arc::new(model.clone()));
+            self.snapshot_stale = false;
+        }
         let mut updates = Vec::new();
-        for (id, e) in self.structure.iter() {
-            if e.prior || !e.inputs.contains(&oid) {
+        let mut waiting = Vec::new();
+        for (id, may_wait) in deps {
+            let Some(e) = self.structure.estimate(id) else {
                 continue;
-            }
-            if let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent) {
-                updates.push((id, h));
+            };
+            if may_wait && self.surely_evaluates(model, e, now) {
+                waiting.push(id);
+            } else {
+                self.pending.remove(&id);
+                if let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent) {
+                    updates.push((id, h));
+                }
             }
         }
         self.held.extend(updates);
+        self.pending.extend(waiting.into_iter().map(|id| (id, now)));
     }
 
     fn check_query_time(&self, t: f64) -> Result<()> {
@@ -559,6 +684,8 @@ fn history_pose(model: &Model, oid: ObservationId, value: &Measurement) -> Resul
 
 impl Estimator for TimeAwareEstimator {
     fn on_change(&mut self, model: &Model, change: &Change) {
+        // The pending values are those of the model and structure of the samples.
+        self.settle_all();
         if let Some(now) = self.history.newest_secs()
             && self.current_start.is_none_or(|start| now > start)
         {
@@ -597,20 +724,15 @@ impl Estimator for TimeAwareEstimator {
             return Ok(());
         }
         let pose = history_pose(model, oid, &sample.value)?;
-        self.history.insert(
+        self.take(
+            model,
             oid,
             Stamped {
                 stamp_secs: sample.stamp_secs,
                 value: sample.value.clone(),
                 pose,
             },
-            self.config.window_secs,
         );
-        if self.snapshot_stale {
-            self.snapshot = Some(Arc::new(model.clone()));
-            self.snapshot_stale = false;
-        }
-        self.hold(model, oid);
         self.prune();
         Ok(())
     }
