@@ -533,24 +533,28 @@ impl TimeAwareEstimator {
         self.held.get(&id).copied()
     }
 
-    /// Whether an estimate's held value may wait (be pending): it reads no other estimate
-    /// (so no held value) and its observations are all among its inputs.
-    fn may_wait(e: &Estimate) -> bool {
-        e.gseq.iter().all(|(s, _)| match s {
-            Step::Fixed(_) => true,
-            Step::Estimate(_) => false,
-            Step::Observation(oid) => e.inputs.contains(oid),
-        })
-    }
-
-    /// Whether [`TimeAwareEstimator::evaluate`] of an estimate that may wait succeeds at `t`
-    /// on the current histories: its fixed steps exist and its inputs have a consistent time
-    /// (then every observation step has data at it, and nothing else can fail).
-    fn surely_evaluates(&self, model: &Model, e: &Estimate, t: f64) -> bool {
-        e.gseq.iter().all(|(s, _)| match s {
-            Step::Fixed(rid) => Structure::fixed_value(model, *rid).is_ok(),
-            _ => true,
-        }) && self.consistent_time(model, &e.inputs, t).is_ok()
+    /// Whether [`TimeAwareEstimator::evaluate`] of an estimate at `t` (with consistent
+    /// rates) reads no held value, so that its result is a function of the model and of its
+    /// inputs' histories alone. It is so when its inputs have a consistent time `t_c ≤ t`
+    /// and, `span` being the longest segment of an input at `t_c`, one at `t_c − span`:
+    /// a held value is read only when an evaluation finds no data (no consistent time),
+    /// and every evaluation it makes (of the estimates it is composed of, at `t_c` and at
+    /// their earlier snapshots, none before `t_c − span`) is over a subset of its inputs at
+    /// a time `≥ t_c − span`, where the consistent time, monotone in the time and in the set
+    /// of inputs, exists.
+    fn reads_no_held(&self, model: &Model, e: &Estimate, t: f64) -> bool {
+        let Ok(t_c) = self.consistent_time(model, &e.inputs, t) else {
+            return false;
+        };
+        let span_secs = e
+            .inputs
+            .iter()
+            .map(|&oid| self.history.segment_secs(oid, t_c))
+            .fold(0.0, f64::max);
+        span_secs <= 0.0
+            || self
+                .consistent_time(model, &e.inputs, t_c - span_secs)
+                .is_ok()
     }
 
     /// Computes the pending values of `ids` (the histories are still those of the samples
@@ -581,67 +585,63 @@ impl TimeAwareEstimator {
 
     /// Takes a sample into the history and keeps the value at the present time of the
     /// estimates that depend on its observation `oid` (for when their data leave the
-    /// window): pending for those that may wait and surely have one, evaluated now for the
-    /// others. The result is that of evaluating every one of them after the insertion.
+    /// window): pending for those whose value reads no held value (the result is a function
+    /// of histories that stay as they are while it waits), evaluated now for the others
+    /// (those read the held values as they were before this sample, as when every estimate
+    /// was evaluated at every sample).
     fn take(&mut self, model: &Model, oid: ObservationId, stamped: Stamped) {
-        let deps: Vec<(EstimateId, bool)> = self
+        let deps: Vec<EstimateId> = self
             .structure
             .iter()
             .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
-            .map(|(id, e)| (id, Self::may_wait(e)))
+            .map(|(id, _)| id)
             .collect();
-        let pending_deps: Vec<EstimateId> = deps
-            .iter()
-            .map(|(id, _)| *id)
-            .filter(|id| self.pending.contains_key(id))
-            .collect();
-        // An estimate evaluated now may read the held values of those it is composed of as
-        // they were before this sample: settle the pending ones this sample would change.
-        if deps.iter().any(|(_, may_wait)| !may_wait) {
-            self.settle(model, &pending_deps);
-        }
         let inserted = self.history.insert(oid, stamped, self.config.window_secs);
         let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-        let sure = |this: &Self, id: EstimateId| {
-            this.structure
-                .estimate(id)
-                .is_some_and(|e| this.surely_evaluates(model, e, now))
+        let waits = |this: &Self, now: f64| -> Vec<bool> {
+            deps.iter()
+                .map(|id| {
+                    this.structure
+                        .estimate(*id)
+                        .is_some_and(|e| this.reads_no_held(model, e, now))
+                })
+                .collect()
         };
-        // A pending value this sample does not surely supersede is computed on the
+        let mut wait = waits(self, now);
+        // A pending value this sample alters, and that is not superseded by one that waits
+        // in its place, or that an estimate evaluated now may read, is computed on the
         // histories it waits for: take the sample back, compute, take it again.
-        let unsure: Vec<EstimateId> = pending_deps
-            .iter()
-            .copied()
-            .filter(|id| self.pending.contains_key(id) && !sure(self, *id))
-            .collect();
-        if !unsure.is_empty()
+        if wait.iter().any(|w| !w)
+            && deps.iter().any(|id| self.pending.contains_key(id))
             && let Some(stamped) = self.history.undo(inserted)
         {
-            self.settle(model, &unsure);
+            self.settle(model, &deps);
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
             now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
+            wait = waits(self, now);
         }
         if self.snapshot_stale {
             self.snapshot = Some(Arc::new(model.clone()));
             self.snapshot_stale = false;
         }
         let mut updates = Vec::new();
-        let mut waiting = Vec::new();
-        for (id, may_wait) in deps {
-            let Some(e) = self.structure.estimate(id) else {
+        for (&id, waits) in deps.iter().zip(&wait) {
+            if *waits {
                 continue;
-            };
-            if may_wait && self.surely_evaluates(model, e, now) {
-                waiting.push(id);
-            } else {
-                self.pending.remove(&id);
-                if let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent) {
-                    updates.push((id, h));
-                }
+            }
+            self.pending.remove(&id);
+            if let Some(e) = self.structure.estimate(id)
+                && let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent)
+            {
+                updates.push((id, h));
             }
         }
         self.held.extend(updates);
-        self.pending.extend(waiting.into_iter().map(|id| (id, now)));
+        for (&id, waits) in deps.iter().zip(&wait) {
+            if *waits {
+                self.pending.insert(id, now);
+            }
+        }
     }
 
     fn check_query_time(&self, t: f64) -> Result<()> {
@@ -813,5 +813,175 @@ mod tests {
         let b = crate::planar_pose(0.0, 0.0, -std::f64::consts::PI + 0.01);
         let twist = crate::estimator::cycle::finite_difference(&a, &b, 0.01);
         assert!((twist.angular.z - 2.0).abs() < 1e-9, "{}", twist.angular.z);
+    }
+
+    /// The held values (what a query falls back on once an estimate's data left the window)
+    /// are bit for bit those of evaluating every dependent estimate at every sample (the
+    /// eager reference, computed here beside the estimator), through out-of-order samples,
+    /// a dropout, and sensors that stop while others go on.
+    #[test]
+    #[allow(clippy::unwrap_used)] // test set-up
+    fn lazy_held_values_are_the_eager_ones_bit_for_bit() {
+        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind, planar_pose};
+        let mut m = Model::new();
+        for f in [
+            "Origin", "Tracking", "Start", "Base", "Marker", "Sensor", "Baton",
+        ] {
+            m.add_frame(f).unwrap();
+        }
+        m.add_system("robot").unwrap();
+        let placement = || RelationKind::Placement {
+            dof: PlacementDof::Planar,
+            prior: None,
+        };
+        let fixed = |x: f64, z: f64| RelationKind::Static {
+            transform: Pose::translation(x, 0.0, z),
+        };
+        m.add_relation("Origin", "Tracking", fixed(-1.0, 0.0))
+            .unwrap();
+        m.add_relation("Origin", "Start", placement()).unwrap();
+        let motion = MotionModel::OmniBase;
+        m.add_relation("Start", "Base", RelationKind::Dynamic { motion })
+            .unwrap();
+        m.add_relation("Base", "Marker", fixed(0.0, 0.3)).unwrap();
+        m.add_relation("Base", "Sensor", fixed(0.2, 0.1)).unwrap();
+        m.add_relation("Origin", "Baton", placement()).unwrap();
+        let owner = ["robot"];
+        m.observe(
+            "odometry",
+            ObservationKind::Pose,
+            "Start",
+            "Base",
+            vec![0.01; 6],
+            &owner,
+        )
+        .unwrap();
+        m.observe(
+            "vicon",
+            ObservationKind::Pose,
+            "Tracking",
+            "Marker",
+            vec![0.001; 6],
+            &owner,
+        )
+        .unwrap();
+        m.observe(
+            "laser",
+            ObservationKind::Position,
+            "Sensor",
+            "Baton",
+            vec![0.01; 3],
+            &owner,
+        )
+        .unwrap();
+        let mut view = TimeAwareEstimator::new(&m, "robot");
+        // 2.5 s: odometry at 100 Hz throughout; Vicon at 20 Hz with a 0.15 s dropout, stopping
+        // at 1.5 s; the laser at 10 Hz, each sample arriving 0.03 s late, stopping at 1.0 s.
+        let mut samples = Vec::new();
+        for k in 0..=250 {
+            let t = f64::from(k) * 0.01;
+            let base = planar_pose(0.3 * t, 0.1 * t * t, 0.2 * t);
+            samples.push((t, Sample::new(t, "odometry", Measurement::Pose(base))));
+            let vicon_k = k % 5 == 0 && t <= 1.5 && !(0.6..0.75).contains(&t);
+            if vicon_k {
+                let marker = planar_pose(1.0 + 0.3 * t, 0.1 * t * t + 0.002 * t, 0.2 * t);
+                samples.push((t, Sample::new(t, "vicon", Measurement::Pose(marker))));
+            }
+            if k % 10 == 0 && t <= 1.0 {
+                let at = nalgebra::Vector3::new(1.0 - 0.3 * t, 0.5 - 0.05 * t, -0.1);
+                samples.push((t + 0.03, Sample::new(t, "laser", Measurement::Position(at))));
+            }
+        }
+        samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let bits = |h: &Held| {
+            let (p, v) = (&h.pose, &h.twist);
+            let mut b = vec![h.t_c_secs.to_bits()];
+            b.extend(p.translation.vector.iter().map(|x| x.to_bits()));
+            b.extend(p.rotation.coords.iter().map(|x| x.to_bits()));
+            b.extend(v.linear.iter().chain(v.angular.iter()).map(|x| x.to_bits()));
+            b
+        };
+        // The reference: the same estimator taking every sample eagerly (as before the
+        // held values were lazy), evaluating every dependent estimate at once.
+        let mut eager = view.clone();
+        let eager_take = |v: &mut TimeAwareEstimator, s: &Sample| {
+            let oid = m.observation_of(&s.sensor).unwrap();
+            let pose = history_pose(&m, oid, &s.value).unwrap();
+            let stamped = Stamped {
+                stamp_secs: s.stamp_secs,
+                value: s.value.clone(),
+                pose,
+            };
+            let _ = v.history.insert(oid, stamped, v.config.window_secs);
+            if v.snapshot_stale {
+                v.snapshot = Some(Arc::new(m.clone()));
+                v.snapshot_stale = false;
+            }
+            let now = v.history.newest_secs().unwrap();
+            let mut updates = Vec::new();
+            for (id, e) in v.structure.iter() {
+                if e.prior || !e.inputs.contains(&oid) {
+                    continue;
+                }
+                if let Ok(h) = v.evaluate(&m, &v.structure, e, now, Rates::Consistent) {
+                    updates.push((id, h));
+                }
+            }
+            v.held.extend(updates);
+            v.prune();
+        };
+        let frames: Vec<FrameId> = ["Origin", "Start", "Base", "Baton", "Marker"]
+            .iter()
+            .map(|f| m.frame(f).unwrap())
+            .collect();
+        let (mut max_pending, mut compared, mut fallbacks) = (0, 0, 0);
+        for (_, s) in &samples {
+            view.on_sample(&m, s).unwrap();
+            eager_take(&mut eager, s);
+            assert!(eager.pending.is_empty());
+            max_pending = max_pending.max(view.pending.len());
+            for (id, _) in eager.structure.iter() {
+                let (lazy, reference) = (view.held_value(id), eager.held.get(&id));
+                assert_eq!(
+                    lazy.as_ref().map(bits),
+                    reference.map(bits),
+                    "estimate #{} after {s:?}",
+                    id.0
+                );
+                compared += usize::from(reference.is_some());
+            }
+            let now = eager.present_secs().unwrap();
+            for t in [now, now - 0.1, now - 0.3] {
+                for (&a, &b) in frames.iter().zip(frames.iter().skip(1)) {
+                    let lazy = view.pose_and_twist_at(&m, a, b, t);
+                    let reference = eager.pose_and_twist_at(&m, a, b, t);
+                    let bits = |r: &Result<(Pose, Twist)>| {
+                        r.as_ref().ok().map(|(p, v)| {
+                            bits(&Held {
+                                t_c_secs: t,
+                                pose: *p,
+                                twist: *v,
+                            })
+                        })
+                    };
+                    assert_eq!(bits(&lazy), bits(&reference), "{a:?}->{b:?} at {t}");
+                    fallbacks += usize::from(reference.is_err());
+                }
+            }
+        }
+        // Not vacuous: values waited, many were compared, and some evaluations failed (the
+        // laser's data left the window), so the kept values are those of the last success.
+        assert!(max_pending >= 1, "{max_pending}");
+        assert!(compared > 300, "{compared}");
+        assert!(fallbacks > 10, "{fallbacks}");
+        // After the laser stopped, the baton's estimate keeps its last complete snapshot.
+        let baton = view
+            .structure
+            .iter()
+            .find(|(_, e)| e.to == m.frame("Baton").unwrap())
+            .map(|(id, _)| id)
+            .unwrap();
+        let held = view.held_value(baton).unwrap();
+        assert!(held.t_c_secs <= 1.0 + 1e-9, "{}", held.t_c_secs);
     }
 }
