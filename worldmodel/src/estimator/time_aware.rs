@@ -26,16 +26,17 @@
 //!   older than the window are dropped.
 //! - **Held values, evaluated lazily**: the value of each estimate at the present time is
 //!   kept after every sample it depends on, for when its data later leave the window. A
-//!   sample does not evaluate it: it records the time of the value wanted (the estimate is
-//!   *pending*), and the value is computed when it is needed (a query that falls back on
-//!   it, a change of the model) or when the next sample would alter the data it is computed
-//!   from. The value is bit for bit that of an evaluation at the sample: a pending estimate
-//!   reads its inputs' histories only (no other estimate, no held value), and these are
-//!   unchanged while it is pending — a sample of one of its inputs either supersedes it (its
-//!   value at the new present time surely exists: its inputs have a consistent time then,
-//!   and that evaluation would replace the held value) or is taken back, the pending value
-//!   computed, and taken again. The model changes only through [`Estimator::on_change`],
-//!   which computes every pending value first, on the model of the samples.
+//!   sample does not evaluate it when that value reads no held value (its inputs have a
+//!   consistent time, and one at the earlier snapshot of its twist): it records the time of
+//!   the value wanted (the estimate is *pending*), and the value is computed when it is
+//!   needed (a query that falls back on it, a change of the model). It is bit for bit the
+//!   value an evaluation at the sample gives: it is a function of the model and of its
+//!   inputs' histories, and these stay as they were while it waits — the next sample of one
+//!   of its inputs supersedes it by a value that also waits, or else is taken back, the
+//!   pending values are computed, and it is taken again. Estimates whose value would read
+//!   held values are evaluated at the sample, as before. The model changes only through
+//!   [`Estimator::on_change`], which computes every pending value first, on the model of the
+//!   samples (the epoch's snapshot).
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -120,6 +121,18 @@ enum Rates {
     PoseOnly,
 }
 
+/// What evaluating an estimate at the present time does (see
+/// `TimeAwareEstimator::outlook`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Outlook {
+    /// It fails (no consistent time).
+    Fails,
+    /// It succeeds and reads no held value: it may wait.
+    Waits,
+    /// It reads held values (as they are before the sample): evaluated at once.
+    ReadsHeld,
+}
+
 /// A topology valid from `start_secs` until the next epoch's start.
 #[derive(Clone, Debug)]
 struct Epoch {
@@ -164,8 +177,8 @@ pub struct TimeAwareEstimator {
     /// estimate: the value before it became pending).
     held: std::collections::HashMap<EstimateId, Held>,
     /// Estimates whose held value is that at this present time, not computed yet (see the
-    /// module documentation: always ones with no estimate among their steps, evaluated on
-    /// the current epoch's model snapshot).
+    /// module documentation: the value reads no held value; it is computed on the current
+    /// epoch's structure and model snapshot).
     pending: std::collections::HashMap<EstimateId, f64>,
 }
 
@@ -273,6 +286,28 @@ impl TimeAwareEstimator {
 
     /// The newest time `≤ t` at which every input has data.
     fn consistent_time(&self, model: &Model, inputs: &[ObservationId], t: f64) -> Result<f64> {
+        self.try_consistent_time(inputs, t).map_err(|oid| {
+            let sensor = Self::sensor_name(model, oid);
+            match self.history.oldest_stamp(oid) {
+                None => Error::NoData {
+                    sensor,
+                    system: self.system().to_string(),
+                },
+                Some(oldest) => Error::QueryTimeOutOfRange {
+                    system: self.system().to_string(),
+                    t_secs: t,
+                    reason: format!("the oldest sample held of sensor `{sensor}` is at {oldest} s"),
+                },
+            }
+        })
+    }
+
+    /// [`TimeAwareEstimator::consistent_time`], or else the first input with no data then.
+    fn try_consistent_time(
+        &self,
+        inputs: &[ObservationId],
+        t: f64,
+    ) -> std::result::Result<f64, ObservationId> {
         let mut tau = t;
         loop {
             let mut next = tau;
@@ -283,22 +318,7 @@ impl TimeAwareEstimator {
                 {
                     Coverage::At => {}
                     Coverage::Before(s) => next = next.min(s),
-                    Coverage::Nothing => {
-                        let sensor = Self::sensor_name(model, oid);
-                        return Err(match self.history.oldest_stamp(oid) {
-                            None => Error::NoData {
-                                sensor,
-                                system: self.system().to_string(),
-                            },
-                            Some(oldest) => Error::QueryTimeOutOfRange {
-                                system: self.system().to_string(),
-                                t_secs: t,
-                                reason: format!(
-                                    "the oldest sample held of sensor `{sensor}` is at {oldest} s"
-                                ),
-                            },
-                        });
-                    }
+                    Coverage::Nothing => return Err(oid),
                 }
             }
             if next == tau {
@@ -533,28 +553,29 @@ impl TimeAwareEstimator {
         self.held.get(&id).copied()
     }
 
-    /// Whether [`TimeAwareEstimator::evaluate`] of an estimate at `t` (with consistent
-    /// rates) reads no held value, so that its result is a function of the model and of its
-    /// inputs' histories alone. It is so when its inputs have a consistent time `t_c ≤ t`
-    /// and, `span` being the longest segment of an input at `t_c`, one at `t_c − span`:
-    /// a held value is read only when an evaluation finds no data (no consistent time),
-    /// and every evaluation it makes (of the estimates it is composed of, at `t_c` and at
-    /// their earlier snapshots, none before `t_c − span`) is over a subset of its inputs at
-    /// a time `≥ t_c − span`, where the consistent time, monotone in the time and in the set
-    /// of inputs, exists.
-    fn reads_no_held(&self, model: &Model, e: &Estimate, t: f64) -> bool {
-        let Ok(t_c) = self.consistent_time(model, &e.inputs, t) else {
-            return false;
+    /// What [`TimeAwareEstimator::evaluate`] of an estimate at `t` (with consistent rates)
+    /// does. It fails when its inputs have no consistent time `t_c ≤ t` (an estimate read
+    /// from one covered sensor has one: `t`). It reads no held value, so that its result is
+    /// a function of the model and of its inputs' histories alone, when, `span` being the
+    /// longest segment of an input at `t_c`, they have one at `t_c − span` too: a held value
+    /// is read only when an evaluation finds no consistent time, and every evaluation it
+    /// makes (of the estimates it is composed of, at `t_c` and at their earlier snapshots,
+    /// none before `t_c − span`) is over a subset of its inputs at a time `≥ t_c − span`,
+    /// where the consistent time, monotone in the time and in the set of inputs, exists.
+    fn outlook(&self, e: &Estimate, t: f64) -> Outlook {
+        let Ok(t_c) = self.try_consistent_time(&e.inputs, t) else {
+            return Outlook::Fails;
         };
         let span_secs = e
             .inputs
             .iter()
             .map(|&oid| self.history.segment_secs(oid, t_c))
             .fold(0.0, f64::max);
-        span_secs <= 0.0
-            || self
-                .consistent_time(model, &e.inputs, t_c - span_secs)
-                .is_ok()
+        if span_secs <= 0.0 || self.try_consistent_time(&e.inputs, t_c - span_secs).is_ok() {
+            Outlook::Waits
+        } else {
+            Outlook::ReadsHeld
+        }
     }
 
     /// Computes the pending values of `ids` (the histories are still those of the samples
@@ -598,47 +619,49 @@ impl TimeAwareEstimator {
             .collect();
         let inserted = self.history.insert(oid, stamped, self.config.window_secs);
         let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-        let waits = |this: &Self, now: f64| -> Vec<bool> {
+        let outlooks = |this: &Self, now: f64| -> Vec<Outlook> {
             deps.iter()
                 .map(|id| {
                     this.structure
                         .estimate(*id)
-                        .is_some_and(|e| this.reads_no_held(model, e, now))
+                        .map_or(Outlook::Fails, |e| this.outlook(e, now))
                 })
                 .collect()
         };
-        let mut wait = waits(self, now);
+        let mut outlook = outlooks(self, now);
         // A pending value this sample alters, and that is not superseded by one that waits
         // in its place, or that an estimate evaluated now may read, is computed on the
         // histories it waits for: take the sample back, compute, take it again.
-        if wait.iter().any(|w| !w)
+        if outlook.iter().any(|o| *o != Outlook::Waits)
             && deps.iter().any(|id| self.pending.contains_key(id))
             && let Some(stamped) = self.history.undo(inserted)
         {
             self.settle(model, &deps);
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
             now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-            wait = waits(self, now);
+            outlook = outlooks(self, now);
         }
         if self.snapshot_stale {
             self.snapshot = Some(Arc::new(model.clone()));
             self.snapshot_stale = false;
         }
         let mut updates = Vec::new();
-        for (&id, waits) in deps.iter().zip(&wait) {
-            if *waits {
+        for (&id, o) in deps.iter().zip(&outlook) {
+            if *o == Outlook::Waits {
                 continue;
             }
             self.pending.remove(&id);
-            if let Some(e) = self.structure.estimate(id)
+            // An evaluation that fails changes nothing.
+            if *o == Outlook::ReadsHeld
+                && let Some(e) = self.structure.estimate(id)
                 && let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent)
             {
                 updates.push((id, h));
             }
         }
         self.held.extend(updates);
-        for (&id, waits) in deps.iter().zip(&wait) {
-            if *waits {
+        for (&id, o) in deps.iter().zip(&outlook) {
+            if *o == Outlook::Waits {
                 self.pending.insert(id, now);
             }
         }
