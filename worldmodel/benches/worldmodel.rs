@@ -323,6 +323,21 @@ fn bench_time_aware(c: &mut Criterion) {
             })
         });
     }
+    // Ingesting one tick of all of robot 0's sensors (odometry, Vicon, laser, five arm
+    // joints, all flowing at 100 Hz) into its time-aware view of 10 robots: every estimate
+    // that depends on them has its data (the ingest above keeps odometry only flowing).
+    let mut model = robots_model(10);
+    model.set_default_estimator(EstimatorKind::TimeAware);
+    let mut world = World::from_model(model);
+    let mut k = 0u32;
+    group.bench_function("ingest one tick of all sensors, time_aware", |bench| {
+        bench.iter(|| {
+            k += 1;
+            for s in robot_0_samples(f64::from(k) * 0.01) {
+                world.push_sample("robot_0", black_box(s)).unwrap();
+            }
+        })
+    });
     // A grasp in robot 0's time-aware view of 100 robots, samples flowing between grasps
     // (each grasp freezes the topology of the moment before it; the model snapshot of the
     // new epoch is taken at the next sample, timed separately below).
