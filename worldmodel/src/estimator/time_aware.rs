@@ -927,9 +927,9 @@ mod tests {
         // The reference: the same estimator taking every sample eagerly (as before the
         // held values were lazy), evaluating every dependent estimate at once.
         let mut eager = view.clone();
-        let eager_take = |v: &mut TimeAwareEstimator, s: &Sample| {
+        let eager_take = |m: &Model, v: &mut TimeAwareEstimator, s: &Sample| {
             let oid = m.observation_of(&s.sensor).unwrap();
-            let pose = history_pose(&m, oid, &s.value).unwrap();
+            let pose = history_pose(m, oid, &s.value).unwrap();
             let stamped = Stamped {
                 stamp_secs: s.stamp_secs,
                 value: s.value.clone(),
@@ -946,7 +946,7 @@ mod tests {
                 if e.prior || !e.inputs.contains(&oid) {
                     continue;
                 }
-                if let Ok(h) = v.evaluate(&m, &v.structure, e, now, Rates::Consistent) {
+                if let Ok(h) = v.evaluate(m, &v.structure, e, now, Rates::Consistent) {
                     updates.push((id, h));
                 }
             }
@@ -958,9 +958,51 @@ mod tests {
             .map(|f| m.frame(f).unwrap())
             .collect();
         let (mut max_pending, mut compared, mut fallbacks) = (0, 0, 0);
+        let mut grasped = false;
         for (_, s) in &samples {
+            // At 0.8 s the baton is grasped: it leaves the floor for the sensor's frame (a
+            // change of the model settles the pending values, on the model of the samples).
+            if !grasped && s.stamp_secs >= 0.8 {
+                grasped = true;
+                assert!(!view.pending.is_empty());
+                let removed = m.remove_relation("Origin", "Baton").unwrap();
+                view.on_change(&m, &removed);
+                eager.on_change(&m, &removed);
+                let (_, added) = m.add_relation("Sensor", "Baton", placement()).unwrap();
+                view.on_change(&m, &added);
+                eager.on_change(&m, &added);
+                // And the sensor's mounting is corrected: the values that waited are those
+                // of the model of their samples, not of this one.
+                let removed = m.remove_relation("Base", "Sensor").unwrap();
+                view.on_change(&m, &removed);
+                eager.on_change(&m, &removed);
+                let (_, added) = m.add_relation("Base", "Sensor", fixed(0.25, 0.1)).unwrap();
+                view.on_change(&m, &added);
+                eager.on_change(&m, &added);
+                let (mut same, mut queried) = (0, 0);
+                for id in (0..16).map(EstimateId) {
+                    let reference = eager.held.get(&id).map(bits);
+                    assert_eq!(view.held_value(id).as_ref().map(bits), reference);
+                    same += usize::from(reference.is_some());
+                    for t in [0.7, 0.75, 0.79] {
+                        let h = |v: &TimeAwareEstimator| {
+                            v.pose_at(&m, frames[0], frames[3], t).ok().map(|p| {
+                                p.translation
+                                    .vector
+                                    .iter()
+                                    .map(|x| x.to_bits())
+                                    .collect::<Vec<_>>()
+                            })
+                        };
+                        let r = h(&eager);
+                        assert_eq!(h(&view), r, "{t}");
+                        queried += usize::from(r.is_some());
+                    }
+                }
+                assert!(same >= 2 && queried > 0, "{same} {queried}");
+            }
             view.on_sample(&m, s).unwrap();
-            eager_take(&mut eager, s);
+            eager_take(&m, &mut eager, s);
             assert!(eager.pending.is_empty());
             max_pending = max_pending.max(view.pending.len());
             for (id, _) in eager.structure.iter() {
