@@ -24,12 +24,26 @@
 //!   stands on the floor, after it it is in the gripper). No answer blends two epochs;
 //!   within an epoch, sensor signals (continuous) may be read from before its start. Epochs
 //!   older than the window are dropped.
+//! - **Held values, evaluated lazily**: the value of each estimate at the present time is
+//!   kept after every sample it depends on, for when its data later leave the window. A
+//!   sample does not evaluate it when that value reads no held value (its inputs have a
+//!   consistent time, and one at the earlier snapshot of its twist): it records the time of
+//!   the value wanted (the estimate is *pending*), and the value is computed when it is
+//!   needed (a query that falls back on it, a change of the model). It is bit for bit the
+//!   value an evaluation at the sample gives: it is a function of the model and of its
+//!   inputs' histories, and these stay as they were while it waits — the next sample of one
+//!   of its inputs supersedes it by a value that also waits, or else is taken back, the
+//!   pending values are computed, and it is taken again. Estimates whose value would read
+//!   held values are evaluated at the sample, as before. The model changes only through
+//!   [`Estimator::on_change`], which computes every pending value first, on the model of the
+//!   samples (the epoch's snapshot).
 
 use std::collections::VecDeque;
 use std::sync::Arc;
 
 use super::cycle::sample_pose;
 use super::history::{Coverage, History, Stamped};
+use super::structure::Estimate;
 use super::structure::Structure;
 use super::{EstimateId, EstimateInfo, Estimator, Explanation, Step};
 use crate::{
@@ -107,6 +121,18 @@ enum Rates {
     PoseOnly,
 }
 
+/// What evaluating an estimate at the present time does (see
+/// `TimeAwareEstimator::outlook`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Outlook {
+    /// It fails (no consistent time).
+    Fails,
+    /// It succeeds and reads no held value: it may wait.
+    Waits,
+    /// It reads held values (as they are before the sample): evaluated at once.
+    ReadsHeld,
+}
+
 /// A topology valid from `start_secs` until the next epoch's start.
 #[derive(Clone, Debug)]
 struct Epoch {
@@ -147,8 +173,13 @@ pub struct TimeAwareEstimator {
     /// Observations removed from the model, with the present time then (their samples are
     /// kept for past epochs while those are in the window).
     removed: Vec<(ObservationId, f64)>,
-    /// Per estimate: its value at the newest consistent time reached so far.
+    /// Per estimate: its value at the newest consistent time reached so far (for a pending
+    /// estimate: the value before it became pending).
     held: std::collections::HashMap<EstimateId, Held>,
+    /// Estimates whose held value is that at this present time, not computed yet (see the
+    /// module documentation: the value reads no held value; it is computed on the current
+    /// epoch's structure and model snapshot).
+    pending: std::collections::HashMap<EstimateId, f64>,
 }
 
 impl TimeAwareEstimator {
@@ -175,6 +206,7 @@ impl TimeAwareEstimator {
             history: History::default(),
             removed: Vec::new(),
             held: std::collections::HashMap::new(),
+            pending: std::collections::HashMap::new(),
         }
     }
 
@@ -254,6 +286,28 @@ impl TimeAwareEstimator {
 
     /// The newest time `≤ t` at which every input has data.
     fn consistent_time(&self, model: &Model, inputs: &[ObservationId], t: f64) -> Result<f64> {
+        self.try_consistent_time(inputs, t).map_err(|oid| {
+            let sensor = Self::sensor_name(model, oid);
+            match self.history.oldest_stamp(oid) {
+                None => Error::NoData {
+                    sensor,
+                    system: self.system().to_string(),
+                },
+                Some(oldest) => Error::QueryTimeOutOfRange {
+                    system: self.system().to_string(),
+                    t_secs: t,
+                    reason: format!("the oldest sample held of sensor `{sensor}` is at {oldest} s"),
+                },
+            }
+        })
+    }
+
+    /// [`TimeAwareEstimator::consistent_time`], or else the first input with no data then.
+    fn try_consistent_time(
+        &self,
+        inputs: &[ObservationId],
+        t: f64,
+    ) -> std::result::Result<f64, ObservationId> {
         let mut tau = t;
         loop {
             let mut next = tau;
@@ -264,22 +318,7 @@ impl TimeAwareEstimator {
                 {
                     Coverage::At => {}
                     Coverage::Before(s) => next = next.min(s),
-                    Coverage::Nothing => {
-                        let sensor = Self::sensor_name(model, oid);
-                        return Err(match self.history.oldest_stamp(oid) {
-                            None => Error::NoData {
-                                sensor,
-                                system: self.system().to_string(),
-                            },
-                            Some(oldest) => Error::QueryTimeOutOfRange {
-                                system: self.system().to_string(),
-                                t_secs: t,
-                                reason: format!(
-                                    "the oldest sample held of sensor `{sensor}` is at {oldest} s"
-                                ),
-                            },
-                        });
-                    }
+                    Coverage::Nothing => return Err(oid),
                 }
             }
             if next == tau {
@@ -379,7 +418,7 @@ impl TimeAwareEstimator {
         &self,
         model: &Model,
         structure: &Structure,
-        e: &super::structure::Estimate,
+        e: &Estimate,
         t: f64,
         rates: Rates,
     ) -> Result<Held> {
@@ -471,8 +510,8 @@ impl TimeAwareEstimator {
             Ok(held) => held,
             // The snapshot's data may have left the window (a sensor that stopped while
             // others went on): the value taken when they were last complete.
-            Err(err @ Error::QueryTimeOutOfRange { .. }) => match self.held.get(&id) {
-                Some(h) if h.t_c_secs <= t => *h,
+            Err(err @ Error::QueryTimeOutOfRange { .. }) => match self.held_value(id) {
+                Some(h) if h.t_c_secs <= t => h,
                 _ => return Err(err),
             },
             Err(err) => return Err(err),
@@ -501,22 +540,131 @@ impl TimeAwareEstimator {
         Ok((moved, twist))
     }
 
-    /// Re-evaluates at the present time the estimates that depend on `oid`, keeping the
-    /// value for when their data leave the window.
-    fn hold(&mut self, model: &Model, oid: ObservationId) {
-        let Some(now) = self.history.newest_secs() else {
+    /// The held value of an estimate: a pending one's computed now (its inputs' histories
+    /// are those of the sample it waits for), else the one kept.
+    fn held_value(&self, id: EstimateId) -> Option<Held> {
+        if let Some(&at) = self.pending.get(&id)
+            && let Some(model) = self.snapshot.as_deref()
+            && let Some(e) = self.structure.estimate(id)
+            && let Ok(h) = self.evaluate(model, &self.structure, e, at, Rates::Consistent)
+        {
+            return Some(h);
+        }
+        self.held.get(&id).copied()
+    }
+
+    /// What [`TimeAwareEstimator::evaluate`] of an estimate at `t` (with consistent rates)
+    /// does. It fails when its inputs have no consistent time `t_c ≤ t` (an estimate read
+    /// from one covered sensor has one: `t`). It reads no held value, so that its result is
+    /// a function of the model and of its inputs' histories alone, when, `span` being the
+    /// longest segment of an input at `t_c`, they have one at `t_c − span` too: a held value
+    /// is read only when an evaluation finds no consistent time, and every evaluation it
+    /// makes (of the estimates it is composed of, at `t_c` and at their earlier snapshots,
+    /// none before `t_c − span`) is over a subset of its inputs at a time `≥ t_c − span`,
+    /// where the consistent time, monotone in the time and in the set of inputs, exists.
+    fn outlook(&self, e: &Estimate, t: f64) -> Outlook {
+        let Ok(t_c) = self.try_consistent_time(&e.inputs, t) else {
+            return Outlook::Fails;
+        };
+        let span_secs = e
+            .inputs
+            .iter()
+            .map(|&oid| self.history.segment_secs(oid, t_c))
+            .fold(0.0, f64::max);
+        if span_secs <= 0.0 || self.try_consistent_time(&e.inputs, t_c - span_secs).is_ok() {
+            Outlook::Waits
+        } else {
+            Outlook::ReadsHeld
+        }
+    }
+
+    /// Computes the pending values of `ids` (the histories are still those of the samples
+    /// they wait for) and keeps those that exist.
+    fn settle(&mut self, model: &Model, ids: &[EstimateId]) {
+        for id in ids {
+            let Some(at) = self.pending.remove(id) else {
+                continue;
+            };
+            if let Some(e) = self.structure.estimate(*id)
+                && let Ok(h) = self.evaluate(model, &self.structure, e, at, Rates::Consistent)
+            {
+                self.held.insert(*id, h);
+            }
+        }
+    }
+
+    /// Computes every pending value, on the model of the samples they wait for.
+    fn settle_all(&mut self) {
+        let Some(model) = self.snapshot.clone() else {
+            self.pending.clear();
             return;
         };
+        let mut ids: Vec<EstimateId> = self.pending.keys().copied().collect();
+        ids.sort_by_key(|id| id.0);
+        self.settle(&model, &ids);
+    }
+
+    /// Takes a sample into the history and keeps the value at the present time of the
+    /// estimates that depend on its observation `oid` (for when their data leave the
+    /// window): pending for those whose value reads no held value (the result is a function
+    /// of histories that stay as they are while it waits), evaluated now for the others
+    /// (those read the held values as they were before this sample, as when every estimate
+    /// was evaluated at every sample).
+    fn take(&mut self, model: &Model, oid: ObservationId, stamped: Stamped) {
+        let deps: Vec<EstimateId> = self
+            .structure
+            .iter()
+            .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
+            .map(|(id, _)| id)
+            .collect();
+        let inserted = self.history.insert(oid, stamped, self.config.window_secs);
+        let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
+        let outlooks = |this: &Self, now: f64| -> Vec<Outlook> {
+            deps.iter()
+                .map(|id| {
+                    this.structure
+                        .estimate(*id)
+                        .map_or(Outlook::Fails, |e| this.outlook(e, now))
+                })
+                .collect()
+        };
+        let mut outlook = outlooks(self, now);
+        // A pending value this sample alters, and that is not superseded by one that waits
+        // in its place, or that an estimate evaluated now may read, is computed on the
+        // histories it waits for: take the sample back, compute, take it again.
+        if outlook.iter().any(|o| *o != Outlook::Waits)
+            && deps.iter().any(|id| self.pending.contains_key(id))
+            && let Some(stamped) = self.history.undo(inserted)
+        {
+            self.settle(model, &deps);
+            let _ = self.history.insert(oid, stamped, self.config.window_secs);
+            now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
+            outlook = outlooks(self, now);
+        }
+        if self.snapshot_stale {
+            self.snapshot = Some(Arc::new(model.clone()));
+            self.snapshot_stale = false;
+        }
         let mut updates = Vec::new();
-        for (id, e) in self.structure.iter() {
-            if e.prior || !e.inputs.contains(&oid) {
+        for (&id, o) in deps.iter().zip(&outlook) {
+            if *o == Outlook::Waits {
                 continue;
             }
-            if let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent) {
+            self.pending.remove(&id);
+            // An evaluation that fails changes nothing.
+            if *o == Outlook::ReadsHeld
+                && let Some(e) = self.structure.estimate(id)
+                && let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent)
+            {
                 updates.push((id, h));
             }
         }
         self.held.extend(updates);
+        for (&id, o) in deps.iter().zip(&outlook) {
+            if *o == Outlook::Waits {
+                self.pending.insert(id, now);
+            }
+        }
     }
 
     fn check_query_time(&self, t: f64) -> Result<()> {
@@ -559,6 +707,8 @@ fn history_pose(model: &Model, oid: ObservationId, value: &Measurement) -> Resul
 
 impl Estimator for TimeAwareEstimator {
     fn on_change(&mut self, model: &Model, change: &Change) {
+        // The pending values are those of the model and structure of the samples.
+        self.settle_all();
         if let Some(now) = self.history.newest_secs()
             && self.current_start.is_none_or(|start| now > start)
         {
@@ -597,20 +747,15 @@ impl Estimator for TimeAwareEstimator {
             return Ok(());
         }
         let pose = history_pose(model, oid, &sample.value)?;
-        self.history.insert(
+        self.take(
+            model,
             oid,
             Stamped {
                 stamp_secs: sample.stamp_secs,
                 value: sample.value.clone(),
                 pose,
             },
-            self.config.window_secs,
         );
-        if self.snapshot_stale {
-            self.snapshot = Some(Arc::new(model.clone()));
-            self.snapshot_stale = false;
-        }
-        self.hold(model, oid);
         self.prune();
         Ok(())
     }
@@ -691,5 +836,217 @@ mod tests {
         let b = crate::planar_pose(0.0, 0.0, -std::f64::consts::PI + 0.01);
         let twist = crate::estimator::cycle::finite_difference(&a, &b, 0.01);
         assert!((twist.angular.z - 2.0).abs() < 1e-9, "{}", twist.angular.z);
+    }
+
+    /// The held values (what a query falls back on once an estimate's data left the window)
+    /// are bit for bit those of evaluating every dependent estimate at every sample (the
+    /// eager reference, computed here beside the estimator), through out-of-order samples,
+    /// a dropout, and sensors that stop while others go on.
+    #[test]
+    #[allow(clippy::unwrap_used)] // test set-up
+    fn lazy_held_values_are_the_eager_ones_bit_for_bit() {
+        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind, planar_pose};
+        let mut m = Model::new();
+        for f in [
+            "Origin", "Tracking", "Start", "Base", "Marker", "Sensor", "Baton",
+        ] {
+            m.add_frame(f).unwrap();
+        }
+        m.add_system("robot").unwrap();
+        let placement = || RelationKind::Placement {
+            dof: PlacementDof::Planar,
+            prior: None,
+        };
+        let fixed = |x: f64, z: f64| RelationKind::Static {
+            transform: Pose::translation(x, 0.0, z),
+        };
+        m.add_relation("Origin", "Tracking", fixed(-1.0, 0.0))
+            .unwrap();
+        m.add_relation("Origin", "Start", placement()).unwrap();
+        let motion = MotionModel::OmniBase;
+        m.add_relation("Start", "Base", RelationKind::Dynamic { motion })
+            .unwrap();
+        m.add_relation("Base", "Marker", fixed(0.0, 0.3)).unwrap();
+        m.add_relation("Base", "Sensor", fixed(0.2, 0.1)).unwrap();
+        m.add_relation("Origin", "Baton", placement()).unwrap();
+        let owner = ["robot"];
+        m.observe(
+            "odometry",
+            ObservationKind::Pose,
+            "Start",
+            "Base",
+            vec![0.01; 6],
+            &owner,
+        )
+        .unwrap();
+        m.observe(
+            "vicon",
+            ObservationKind::Pose,
+            "Tracking",
+            "Marker",
+            vec![0.001; 6],
+            &owner,
+        )
+        .unwrap();
+        m.observe(
+            "laser",
+            ObservationKind::Position,
+            "Sensor",
+            "Baton",
+            vec![0.01; 3],
+            &owner,
+        )
+        .unwrap();
+        let mut view = TimeAwareEstimator::new(&m, "robot");
+        // 2.5 s: odometry at 100 Hz throughout; Vicon at 20 Hz with a 0.15 s dropout, stopping
+        // at 1.5 s; the laser at 10 Hz, each sample arriving 0.03 s late, stopping at 1.0 s.
+        let mut samples = Vec::new();
+        for k in 0..=250 {
+            let t = f64::from(k) * 0.01;
+            let base = planar_pose(0.3 * t, 0.1 * t * t, 0.2 * t);
+            samples.push((t, Sample::new(t, "odometry", Measurement::Pose(base))));
+            let vicon_k = k % 5 == 0 && t <= 1.5 && !(0.6..0.75).contains(&t);
+            if vicon_k {
+                let marker = planar_pose(1.0 + 0.3 * t, 0.1 * t * t + 0.002 * t, 0.2 * t);
+                samples.push((t, Sample::new(t, "vicon", Measurement::Pose(marker))));
+            }
+            if k % 10 == 0 && t <= 1.0 {
+                let at = nalgebra::Vector3::new(1.0 - 0.3 * t, 0.5 - 0.05 * t, -0.1);
+                samples.push((t + 0.03, Sample::new(t, "laser", Measurement::Position(at))));
+            }
+        }
+        samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let bits = |h: &Held| {
+            let (p, v) = (&h.pose, &h.twist);
+            let mut b = vec![h.t_c_secs.to_bits()];
+            b.extend(p.translation.vector.iter().map(|x| x.to_bits()));
+            b.extend(p.rotation.coords.iter().map(|x| x.to_bits()));
+            b.extend(v.linear.iter().chain(v.angular.iter()).map(|x| x.to_bits()));
+            b
+        };
+        // The reference: the same estimator taking every sample eagerly (as before the
+        // held values were lazy), evaluating every dependent estimate at once.
+        let mut eager = view.clone();
+        let eager_take = |m: &Model, v: &mut TimeAwareEstimator, s: &Sample| {
+            let oid = m.observation_of(&s.sensor).unwrap();
+            let pose = history_pose(m, oid, &s.value).unwrap();
+            let stamped = Stamped {
+                stamp_secs: s.stamp_secs,
+                value: s.value.clone(),
+                pose,
+            };
+            let _ = v.history.insert(oid, stamped, v.config.window_secs);
+            if v.snapshot_stale {
+                v.snapshot = Some(Arc::new(m.clone()));
+                v.snapshot_stale = false;
+            }
+            let now = v.history.newest_secs().unwrap();
+            let mut updates = Vec::new();
+            for (id, e) in v.structure.iter() {
+                if e.prior || !e.inputs.contains(&oid) {
+                    continue;
+                }
+                if let Ok(h) = v.evaluate(m, &v.structure, e, now, Rates::Consistent) {
+                    updates.push((id, h));
+                }
+            }
+            v.held.extend(updates);
+            v.prune();
+        };
+        let frames: Vec<FrameId> = ["Origin", "Start", "Base", "Baton", "Marker"]
+            .iter()
+            .map(|f| m.frame(f).unwrap())
+            .collect();
+        let (mut max_pending, mut compared, mut fallbacks) = (0, 0, 0);
+        let mut grasped = false;
+        for (_, s) in &samples {
+            // At 0.8 s the baton is grasped: it leaves the floor for the sensor's frame (a
+            // change of the model settles the pending values, on the model of the samples).
+            if !grasped && s.stamp_secs >= 0.8 {
+                grasped = true;
+                assert!(!view.pending.is_empty());
+                let removed = m.remove_relation("Origin", "Baton").unwrap();
+                view.on_change(&m, &removed);
+                eager.on_change(&m, &removed);
+                let (_, added) = m.add_relation("Sensor", "Baton", placement()).unwrap();
+                view.on_change(&m, &added);
+                eager.on_change(&m, &added);
+                // And the sensor's mounting is corrected: the values that waited are those
+                // of the model of their samples, not of this one.
+                let removed = m.remove_relation("Base", "Sensor").unwrap();
+                view.on_change(&m, &removed);
+                eager.on_change(&m, &removed);
+                let (_, added) = m.add_relation("Base", "Sensor", fixed(0.25, 0.1)).unwrap();
+                view.on_change(&m, &added);
+                eager.on_change(&m, &added);
+                let (mut same, mut queried) = (0, 0);
+                for id in (0..16).map(EstimateId) {
+                    let reference = eager.held.get(&id).map(bits);
+                    assert_eq!(view.held_value(id).as_ref().map(bits), reference);
+                    same += usize::from(reference.is_some());
+                    for t in [0.7, 0.75, 0.79] {
+                        let h = |v: &TimeAwareEstimator| {
+                            v.pose_at(&m, frames[0], frames[3], t).ok().map(|p| {
+                                p.translation
+                                    .vector
+                                    .iter()
+                                    .map(|x| x.to_bits())
+                                    .collect::<Vec<_>>()
+                            })
+                        };
+                        let r = h(&eager);
+                        assert_eq!(h(&view), r, "{t}");
+                        queried += usize::from(r.is_some());
+                    }
+                }
+                assert!(same >= 2 && queried > 0, "{same} {queried}");
+            }
+            view.on_sample(&m, s).unwrap();
+            eager_take(&m, &mut eager, s);
+            assert!(eager.pending.is_empty());
+            max_pending = max_pending.max(view.pending.len());
+            for (id, _) in eager.structure.iter() {
+                let (lazy, reference) = (view.held_value(id), eager.held.get(&id));
+                assert_eq!(
+                    lazy.as_ref().map(bits),
+                    reference.map(bits),
+                    "estimate #{} after {s:?}",
+                    id.0
+                );
+                compared += usize::from(reference.is_some());
+            }
+            let now = eager.present_secs().unwrap();
+            for t in [now, now - 0.1, now - 0.3] {
+                for (&a, &b) in frames.iter().zip(frames.iter().skip(1)) {
+                    let lazy = view.pose_and_twist_at(&m, a, b, t);
+                    let reference = eager.pose_and_twist_at(&m, a, b, t);
+                    let bits = |r: &Result<(Pose, Twist)>| {
+                        r.as_ref().ok().map(|(p, v)| {
+                            bits(&Held {
+                                t_c_secs: t,
+                                pose: *p,
+                                twist: *v,
+                            })
+                        })
+                    };
+                    assert_eq!(bits(&lazy), bits(&reference), "{a:?}->{b:?} at {t}");
+                    fallbacks += usize::from(reference.is_err());
+                }
+            }
+        }
+        // Not vacuous: values waited, many were compared, and some evaluations failed (the
+        // laser's data left the window), so the kept values are those of the last success.
+        assert!(max_pending >= 1, "{max_pending}");
+        assert!(compared > 300, "{compared}");
+        assert!(fallbacks > 10, "{fallbacks}");
+        // After the laser stopped, the baton's estimate keeps its last complete snapshot.
+        let baton = view
+            .structure
+            .iter()
+            .find(|(_, e)| e.to == m.frame("Baton").unwrap())
+            .map(|(id, _)| id)
+            .unwrap();
+        let held = view.held_value(baton).unwrap();
+        assert!(held.t_c_secs <= 1.0 + 1e-9, "{}", held.t_c_secs);
     }
 }
