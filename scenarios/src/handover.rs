@@ -404,7 +404,8 @@ impl HandoverRun {
         RunMetrics {
             scenario: self.name.clone(),
             seed: self.seed,
-            success: verdict.success() && failure_reason.is_none(),
+            // The verdict's unmet conditions are in `failure_reason` when nothing else is.
+            success: failure_reason.is_none(),
             failure_reason,
             handover_success: self.phase.handed_over && verdict.held_by_receiver_at_end,
             baton_on_floor_at_end: verdict.on_floor_at_end,

@@ -99,11 +99,7 @@ impl Verdict {
     /// never touched the floor after the pick-up, is not on the floor at the end, and the
     /// robots are apart.
     pub fn success(&self) -> bool {
-        self.lifted
-            && self.held_by_receiver_at_end
-            && !self.floor_after_pickup
-            && !self.on_floor_at_end
-            && self.apart
+        self.failure().is_none()
     }
 
     /// What ground truth says went wrong, `None` when [`Verdict::success`]: the unmet

@@ -130,7 +130,8 @@ fn record_then_replay_is_bit_identical_for_the_cycle_estimator() {
 
 #[test]
 fn record_then_replay_is_bit_identical_for_the_time_aware_estimator() {
-    handover_record_then_replay(asset("handover_time_aware.toml"), "time_aware", 12.0);
+    // The shipped file runs the time-aware estimator.
+    handover_record_then_replay(asset("handover.toml"), "time_aware", 12.0);
 }
 
 // ---------------------------------------------------------------------------------------
