@@ -98,8 +98,10 @@ pub struct Observation {
     pub systems: Vec<String>,
     /// How old (relative to the newest sample the view has of any sensor) its latest sample
     /// may be for estimates to use it; `None`: any age (the paper's cycle estimator assumes
-    /// data are always present). Like tf2 refusing to extrapolate, an estimate whose data are
-    /// older is unavailable ([`crate::Error::StaleData`]) rather than wrong.
+    /// data are always present). Like tf2 refusing to extrapolate, an estimate of a Dynamic
+    /// Connection whose data are older is unavailable ([`crate::Error::StaleData`],
+    /// [`crate::Error::StaleSensor`]) rather than wrong; an estimate of Placements and Static
+    /// Connections alone keeps its last value from fresh data (they are constant).
     pub max_age_secs: Option<f64>,
 }
 

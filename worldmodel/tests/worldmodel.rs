@@ -226,7 +226,12 @@ mod paper_world {
 /// The youBot world plus a gripper on the youBot, a second robot "youBot B" with its own
 /// marker and gripper, all seen by the "youbot" system (one view with every sensor).
 fn two_gripper_world() -> World {
-    let mut world = youbot_world();
+    with_grippers(youbot_world())
+}
+
+/// `world` (the paper's youBot world) with Gripper A on the youBot and a second youBot B
+/// with its Gripper B and Vicon.
+fn with_grippers(mut world: World) -> World {
     for f in ["Gripper A", "Start B", "youBot B", "Marker B", "Gripper B"] {
         world.add_frame(f).unwrap();
     }
@@ -1117,54 +1122,93 @@ mod properties {
 mod stale_data {
     use super::*;
 
+    /// Hand computation: Tracking Origin sits at (-1, -1) in Origin; Vicon (3, 3, 0.3) at
+    /// yaw 90° puts the youBot at (2, 2) facing +y, its Sensor 0.3 m ahead at (2, 2.3), and
+    /// a laser reading 1.2 m ahead the baton at (2, 3.5). Odometry (1, 0) at yaw 0 puts the
+    /// Start Position at (2, 1), facing +y.
     #[test]
-    fn an_estimate_on_data_older_than_max_age_is_unavailable_not_wrong() {
+    fn a_dynamic_estimate_on_stale_data_is_unavailable_and_a_placement_keeps_its_fresh_value() {
         let text = std::fs::read_to_string(
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/youbot_world.toml"),
         )
         .unwrap();
-        let edited = text.replace(
-            "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]",
-            "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]\nmax_age_secs = 0.5",
-        );
-        assert_ne!(edited, text, "the laser observation must take max_age_secs");
-        let mut world = World::from_model(parse_model(&edited, "aged.toml").unwrap());
-        feed_paper_samples(&mut world, 0.0);
-        assert!(world.pose("youbot", "Origin", "Baton").is_ok());
-        // 0.6 s later odometry moved on, the laser said nothing: its sample is 0.6 s old.
-        let odometry = Sample::new(
-            0.6,
-            "odometry",
-            Measurement::Pose(planar_pose(1.0, 0.0, 0.0)),
-        );
-        world.push_sample("youbot", odometry).unwrap();
-        let err = world.pose("youbot", "Origin", "Baton").unwrap_err();
-        let Error::StaleData {
-            sensor,
-            age_secs,
-            max_age_secs,
-            ..
-        } = err
-        else {
-            panic!("{err}")
+        let edited = text
+            .replace(
+                "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]",
+                "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]\nmax_age_secs = 0.5",
+            )
+            .replace(
+                "noise = [0.01, 0.01, 0.001, 0.001, 0.001, 0.01]\nsystems = [\"youbot\"]",
+                "noise = [0.01, 0.01, 0.001, 0.001, 0.001, 0.01]\nsystems = [\"youbot\"]\nmax_age_secs = 0.5",
+            );
+        assert_eq!(edited.matches("max_age_secs = 0.5").count(), 2);
+        let vicon = |t: f64, y: f64| {
+            Sample::new(
+                t,
+                "vicon",
+                Measurement::Pose(Pose::from_parts(
+                    nalgebra::Translation3::new(3.0, y, 0.3),
+                    nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), FRAC_PI_2),
+                )),
+            )
         };
-        assert_eq!((sensor.as_str(), max_age_secs), ("laser", 0.5));
-        assert!((age_secs - 0.6).abs() < 1e-12);
-        // Estimates that do not use the laser are unaffected.
-        assert!(world.pose("youbot", "Origin", "youBot").is_ok());
-        let laser = Sample::new(
-            0.6,
-            "laser",
-            Measurement::Position(Vector3::new(1.2, 0.0, 0.0)),
-        );
-        world.push_sample("youbot", laser).unwrap();
-        assert_pose(
-            &world.pose("youbot", "Origin", "Baton").unwrap(),
-            2.0,
-            3.5,
-            0.0,
-            FRAC_PI_2,
-        );
+        let laser = |t: f64, x: f64| {
+            Sample::new(t, "laser", Measurement::Position(Vector3::new(x, 0.0, 0.0)))
+        };
+        let odometry = |t: f64, x: f64| {
+            Sample::new(t, "odometry", Measurement::Pose(planar_pose(x, 0.0, 0.0)))
+        };
+        for kind in [EstimatorKind::Cycle, EstimatorKind::TimeAware] {
+            let mut world = World::from_model(parse_model(&edited, "aged.toml").unwrap());
+            world.set_estimator("youbot", kind).unwrap();
+            for s in [odometry(0.0, 1.0), vicon(0.0, 3.0), laser(0.0, 1.2)] {
+                world.push_sample("youbot", s).unwrap();
+            }
+            let baton = |world: &World| world.pose("youbot", "Origin", "Baton").unwrap();
+            assert_pose(&baton(&world), 2.0, 3.5, 0.0, FRAC_PI_2);
+            // 0.6 s later the youBot has driven 0.5 m towards the baton (odometry and Vicon
+            // say so), the laser said nothing: its reading is 0.6 s old. Composed with the
+            // new pose it would put the baton 0.5 m too far, at (2, 4); the baton is a
+            // Placement (constant): its value from fresh data stays.
+            for s in [odometry(0.6, 1.5), vicon(0.6, 3.5)] {
+                world.push_sample("youbot", s).unwrap();
+            }
+            assert_pose(&baton(&world), 2.0, 3.5, 0.0, FRAC_PI_2);
+            // At 1.2 s odometry is silent (0.6 s old): the youBot in its Start Position (a
+            // Dynamic Connection) is unavailable, naming odometry; the Start Position (a
+            // Placement through Vicon and odometry) keeps (2, 1).
+            for s in [vicon(1.2, 3.5), laser(1.2, 0.7)] {
+                world.push_sample("youbot", s).unwrap();
+            }
+            let err = world
+                .pose("youbot", "Start Position", "youBot")
+                .unwrap_err();
+            let (sensor, age_secs, max_age_secs) = match err {
+                Error::StaleData {
+                    sensor,
+                    age_secs,
+                    max_age_secs,
+                    ..
+                }
+                | Error::StaleSensor {
+                    sensor,
+                    age_secs,
+                    max_age_secs,
+                    ..
+                } => (sensor, age_secs, max_age_secs),
+                err => panic!("{kind:?}: {err}"),
+            };
+            assert_eq!(
+                (sensor.as_str(), max_age_secs),
+                ("odometry", 0.5),
+                "{kind:?}"
+            );
+            assert!((age_secs - 0.6).abs() < 1e-9, "{kind:?}: {age_secs}");
+            let start = world.pose("youbot", "Origin", "Start Position").unwrap();
+            assert_pose(&start, 2.0, 1.0, 0.0, FRAC_PI_2);
+            // The fresh scan (0.7 m ahead of the youBot at (2, 2.5)): the baton where it stands.
+            assert_pose(&baton(&world), 2.0, 3.5, 0.0, FRAC_PI_2);
+        }
         // A non-positive limit is refused when the file is read.
         let bad = edited.replace("max_age_secs = 0.5", "max_age_secs = -1.0");
         assert!(matches!(
@@ -2015,6 +2059,59 @@ mod time_aware {
         assert!((g.translation.vector.x - 0.05).abs() < 1e-9, "{g}");
         let g = world.pose_at("youbot", "Gripper A", "Baton", 1.05).unwrap();
         assert!(g.translation.vector.xy().norm() < 1e-9, "{g}");
+    }
+
+    /// A baton grasped after the laser lost it (its last scan 0.5 s before the grasp, older
+    /// than the 0.35 s window at the grasp): no snapshot of the new Placement has data at
+    /// one time. With a prior (the grasp pose the application commanded: 5 cm ahead of the
+    /// gripper) the baton is there; without one it is unknown, not made up.
+    #[test]
+    fn a_grasped_baton_no_scan_has_corrected_is_at_the_grasp_prior() {
+        // The laser's data go stale after 0.3 s (as in the handover files).
+        let text = youbot_world_text().replace(
+            "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]",
+            "noise = [0.01, 0.01, 0.05]\nsystems = [\"youbot\"]\nmax_age_secs = 0.3",
+        );
+        assert!(text.contains("max_age_secs = 0.3"));
+        for prior in [Some(Pose::translation(0.05, 0.0, 0.0)), None] {
+            let model = parse_model(&text, "aged.toml").unwrap();
+            let mut world = with_grippers(World::from_model(model));
+            world
+                .set_estimator("youbot", EstimatorKind::TimeAware)
+                .unwrap();
+            let feed = |world: &mut World, k: u32| {
+                let t = f64::from(k) * 0.01;
+                world.push_sample("youbot", odometry(t)).unwrap();
+                world.push_sample("youbot", vicon(t)).unwrap();
+                if k.is_multiple_of(10) && k <= 50 {
+                    world.push_sample("youbot", laser(t)).unwrap();
+                }
+            };
+            for k in 0..=100 {
+                feed(&mut world, k);
+            }
+            // The baton on the floor keeps its last value from the scans: (2, 3.5).
+            let standing = world.pose("youbot", "Origin", "Baton").unwrap();
+            assert!(distance(&standing, 2.0, 3.5) < 1e-9, "{standing}");
+            world.remove_relation("Origin", "Baton").unwrap();
+            let kind = RelationKind::Placement {
+                dof: PlacementDof::Full,
+                prior,
+            };
+            world.add_relation("Gripper A", "Baton", kind).unwrap();
+            for k in 101..=120 {
+                feed(&mut world, k);
+            }
+            // At 1.2 s the youBot is at (2, 3.2) facing +y, Gripper A 0.5 m ahead at (2, 3.7).
+            let baton = world.pose("youbot", "Origin", "Baton");
+            match prior {
+                Some(_) => {
+                    let b = baton.unwrap();
+                    assert!(distance(&b, 2.0, 3.75) < 1e-9, "{b}");
+                }
+                None => assert!(baton.is_err(), "{baton:?}"),
+            }
+        }
     }
 
     fn fingerprint(world: &World) -> String {

@@ -266,8 +266,6 @@ pub struct Robot {
     pub last_detection_secs: Option<f64>,
     /// Its own laser track of the baton: where the last accepted pole detection put it.
     track: Option<Track>,
-    /// The Start Position in Origin as its own view last told it (see [`Self::base_in`]).
-    origin_from_start: std::cell::Cell<Option<Pose>>,
     /// A track older than this is lost (the laser observation's `max_age_secs`), s.
     track_max_age_secs: f64,
     /// Heading and a point of the lane it holds while driving (in Origin).
@@ -334,7 +332,6 @@ impl Robot {
             last_detection_secs: None,
             track: None,
             track_max_age_secs,
-            origin_from_start: std::cell::Cell::new(None),
             lane: None,
             grasp_in_base: None,
             last_fingers_m: None,
@@ -380,12 +377,7 @@ impl Robot {
             Some((frame_from_parent * parent_from_baton).translation.vector)
         });
         from_prior.or_else(|| {
-            let frame_from_origin = world.pose(system, frame, &app.origin).ok().or_else(|| {
-                // The own base by the kept Start Position and odometry (`base_in`).
-                let origin_from_base = self.base_in(world, app, system)?;
-                let base_from_frame = world.pose(system, &self.spec.base, frame).ok()?;
-                Some((origin_from_base * base_from_frame).inverse())
-            })?;
+            let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
             handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
         })
     }
@@ -532,22 +524,11 @@ impl Robot {
         Some((origin_from_base * nalgebra::Point3::from(self.chain.mount_point())).coords)
     }
 
-    /// This robot's base in Origin, per `system`'s view. In the robot's own view, when the
-    /// view cannot tell it now (its Start Position placement rests on Vicon, stale in an
-    /// outage): the Start Position as the view last knew it (a Placement: it changes only
-    /// to correct measurement errors) and the base in it by odometry (paper Fig. 6).
+    /// This robot's base in Origin, per `system`'s view. In a Vicon outage the robot's own
+    /// view still tells it: its Start Position is a Placement, held at its last value, and
+    /// odometry moves the base in it (paper Fig. 6); another robot's view cannot (stale).
     fn base_in(&self, world: &World, app: &HandoverConfig, system: &str) -> Option<Pose> {
-        let own = system == self.system;
-        match world.pose(system, &app.origin, &self.spec.base) {
-            Ok(p) => {
-                if own && let Ok(start) = world.pose(system, &app.origin, &self.spec.start) {
-                    self.origin_from_start.set(Some(start));
-                }
-                Some(p)
-            }
-            Err(_) if own => Some(self.origin_from_start.get()? * self.base_in_start(world)?),
-            Err(_) => None,
-        }
+        world.pose(system, &app.origin, &self.spec.base).ok()
     }
 
     /// Drives the base towards `target` (x, y in Origin) with heading `yaw`, at most `speed`.

@@ -7,6 +7,11 @@
 //! `from` frame (a State observation is turned into poses by its motion model first, so
 //! parent-frame rates are never mistaken for body velocities and yaw differences wrap).
 //!
+//! Placements and Static Connections are held constant (they change only to correct
+//! measurement errors): an estimate of those alone whose data have gone stale (past an
+//! observation's `max_age_secs`) answers the value it had when they were last fresh; a
+//! Placement with a prior that no fresh data have corrected yet is at its prior.
+//!
 //! It keeps no history: [`Estimator::pose_and_twist_at`] is refused with
 //! [`Error::TimeQueryUnsupported`]; use the time-aware estimator for queries at a time.
 
@@ -24,6 +29,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 pub struct CycleEstimator {
     structure: Structure,
     samples: Latest,
+    /// Per estimate of Placements and Static Connections alone whose data can go stale: its
+    /// value when its data were last fresh (held constant once they are stale: those
+    /// relations change only to correct measurement errors).
+    held: std::collections::HashMap<EstimateId, (Pose, Twist)>,
 }
 
 /// The pose a sample gives for its observation `from → to` (a position completes the pose
@@ -76,6 +85,7 @@ impl CycleEstimator {
         Self {
             structure: Structure::new(model, system),
             samples: Latest::default(),
+            held: std::collections::HashMap::new(),
         }
     }
 
@@ -142,8 +152,38 @@ impl CycleEstimator {
             })?;
         let composed = Structure::compose_with(&e.gseq, with_twist, |s| {
             self.step_value(model, s, with_twist)
-        })?;
-        Structure::finish(model, e, composed)
+        });
+        match composed {
+            Ok(composed) => Structure::finish(model, e, composed),
+            // Placements and Static Connections are held constant; one with a prior that
+            // no fresh data have corrected yet is at its prior.
+            Err(err @ (Error::StaleData { .. } | Error::NoData { .. })) if !e.dynamic => self
+                .held
+                .get(&id)
+                .copied()
+                .or_else(|| Structure::prior_of(model, e))
+                .ok_or(err),
+            Err(err) => Err(err),
+        }
+    }
+
+    /// Keeps the values of the estimates of Placements and Static Connections alone that
+    /// depend on `oid` and whose data can go stale, for when they do.
+    fn hold(&mut self, model: &Model, oid: ObservationId) {
+        let ages = |e: &super::structure::Estimate| {
+            e.inputs.iter().any(|&i| {
+                model
+                    .observation(i)
+                    .is_some_and(|o| o.max_age_secs.is_some())
+            })
+        };
+        let updates: Vec<(EstimateId, (Pose, Twist))> = self
+            .structure
+            .iter()
+            .filter(|(_, e)| !e.prior && !e.dynamic && e.inputs.contains(&oid) && ages(e))
+            .filter_map(|(id, _)| Some((id, self.estimate_value(model, id, true).ok()?)))
+            .collect();
+        self.held.extend(updates);
     }
 }
 
@@ -153,11 +193,15 @@ impl Estimator for CycleEstimator {
             self.samples.clear(*oid);
         }
         self.structure.on_change(model, change);
+        let structure = &self.structure;
+        self.held.retain(|id, _| structure.estimate(*id).is_some());
     }
 
     fn on_sample(&mut self, model: &Model, sample: &Sample) -> Result<()> {
         let oid = model.observation_of(&sample.sensor)?;
-        self.samples.push(oid, sample)
+        self.samples.push(oid, sample)?;
+        self.hold(model, oid);
+        Ok(())
     }
 
     fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)> {

@@ -1081,9 +1081,10 @@ impl Structure {
         Ok((pose, twist))
     }
 
-    /// A query `from → to` over the current estimates: among the shortest geometric paths,
-    /// one whose data are available (a path whose step fails for want of data is retried
-    /// without that step while an equally short path remains).
+    /// A query `from → to` over the current estimates: the shortest geometric path whose
+    /// data are available (a path whose step fails for want of data is retried without that
+    /// step: an equally short path first, else the next longer one; when none has data, the
+    /// first path's error).
     pub(crate) fn query(
         &self,
         model: &Model,
@@ -1116,7 +1117,6 @@ impl Structure {
             }
         };
         let mut path: std::borrow::Cow<'_, [(Step, bool)]> = std::borrow::Cow::Borrowed(&first);
-        let length = path.len();
         let mut avoid = Vec::new();
         let mut first_error = None;
         loop {
@@ -1140,8 +1140,8 @@ impl Structure {
                     };
                     avoid.push(step);
                     match self.query_path(model, from, to, &avoid) {
-                        Some(p) if p.len() == length => path = std::borrow::Cow::Owned(p),
-                        _ => return Err(error),
+                        Some(p) => path = std::borrow::Cow::Owned(p),
+                        None => return Err(error),
                     }
                 }
             }
@@ -1162,6 +1162,21 @@ impl Structure {
 
     /// An estimate's value from its composed gseq: projected on its relation's degrees of
     /// freedom; a Placement has zero twist; a prior estimate is the prior.
+    /// The prior of the Placement an estimate stands for, if it has one: the value of an
+    /// estimate of that Placement while no consistent data have corrected it yet.
+    pub(crate) fn prior_of(model: &Model, e: &Estimate) -> Option<(Pose, Twist)> {
+        match e
+            .project_onto
+            .and_then(|rid| model.relation(rid))
+            .map(|r| &r.kind)
+        {
+            Some(RelationKind::Placement {
+                prior: Some(prior), ..
+            }) => Some((*prior, Twist::zero())),
+            _ => None,
+        }
+    }
+
     pub(crate) fn finish(
         model: &Model,
         e: &Estimate,

@@ -14,15 +14,21 @@
 //! - **Bringing to the query time**: an estimate whose lseq holds a Dynamic Connection is
 //!   extrapolated from `t_c` to `t` with constant velocity (its linear velocity and its
 //!   angular velocity about its origin, both in its `from` frame, held); Placements and
-//!   Static Connections are held constant (they change only to correct measurement errors).
-//!   Extrapolation stops at each observation's `max_age_secs`
-//!   ([`Error::StaleSensor`] names the sensor and its last sample).
+//!   Static Connections are held constant (they change only to correct measurement errors):
+//!   an estimate of those alone keeps the value of its last consistent snapshot however old
+//!   its data (a Start Position through Vicon in a Vicon outage, a baton in a gripper that
+//!   the laser no longer sees). Extrapolation stops at each observation's `max_age_secs`
+//!   ([`Error::StaleSensor`] names the sensor and its last sample). A Placement with a
+//!   prior that no consistent snapshot has corrected yet (no data yet, or none at one
+//!   time since it was added) is at its prior.
 //! - **Present time**: the newest stamp of any sample it took; [`Estimator::pose_and_twist`]
 //!   answers at that time.
 //! - **Topology history**: a change of the model at present time `T` starts a new epoch; a
 //!   query at `t < T` uses the model and the cycles valid then (before a grasp the baton
 //!   stands on the floor, after it it is in the gripper). No answer blends two epochs;
-//!   within an epoch, sensor signals (continuous) may be read from before its start. Epochs
+//!   within an epoch, sensor signals (continuous) may be read from before its start, except
+//!   by an estimate of a Placement added at its start: that one uses data from then on (a
+//!   scan of the baton on the floor says nothing of where it sits in the gripper). Epochs
 //!   older than the window are dropped.
 //! - **Held values, evaluated lazily**: the value of each estimate at the present time is
 //!   kept after every sample it depends on, for when its data later leave the window. A
@@ -180,6 +186,9 @@ pub struct TimeAwareEstimator {
     /// module documentation: the value reads no held value; it is computed on the current
     /// epoch's structure and model snapshot).
     pending: std::collections::HashMap<EstimateId, f64>,
+    /// Placements added while the view had samples, with the present time then: an
+    /// estimate of one uses no data from before it (the situation it states began then).
+    placed: Vec<(crate::RelationId, f64)>,
 }
 
 impl TimeAwareEstimator {
@@ -207,6 +216,7 @@ impl TimeAwareEstimator {
             removed: Vec::new(),
             held: std::collections::HashMap::new(),
             pending: std::collections::HashMap::new(),
+            placed: Vec::new(),
         }
     }
 
@@ -389,17 +399,20 @@ impl TimeAwareEstimator {
         match step {
             Step::Fixed(rid) => Structure::fixed_value(model, rid),
             Step::Estimate(eid) => self.estimate_at(model, structure, eid, t, rates),
-            Step::Observation(oid) => self
-                .history
-                .value_at(oid, t, rates != Rates::PoseOnly)
-                .ok_or_else(|| Error::QueryTimeOutOfRange {
-                    system: self.system().to_string(),
-                    t_secs: t,
-                    reason: format!(
-                        "sensor `{}` has no data then",
-                        Self::sensor_name(model, oid)
-                    ),
-                }),
+            Step::Observation(oid) => {
+                // A query's path may read a sensor directly: never past its max age.
+                self.check_age(model, &[oid], t)?;
+                self.history
+                    .value_at(oid, t, rates != Rates::PoseOnly)
+                    .ok_or_else(|| Error::QueryTimeOutOfRange {
+                        system: self.system().to_string(),
+                        t_secs: t,
+                        reason: format!(
+                            "sensor `{}` has no data then",
+                            Self::sensor_name(model, oid)
+                        ),
+                    })
+            }
         }
     }
 
@@ -422,11 +435,13 @@ impl TimeAwareEstimator {
         t: f64,
         rates: Rates,
     ) -> Result<Held> {
+        let since = self.since_secs(e);
         // An estimate read from one sensor whose data cover `t` (the arm joints, odometry):
         // its consistent time is `t` and its value the sensor's, found with one search.
         if let ([(Step::Observation(oid), forward)], [input]) =
             (e.gseq.as_slice(), e.inputs.as_slice())
             && oid == input
+            && t >= since
             && let Some(value) = self.history.covered_value_at(
                 *oid,
                 t,
@@ -448,6 +463,15 @@ impl TimeAwareEstimator {
             });
         }
         let t_c = self.consistent_time(model, &e.inputs, t)?;
+        if t_c < since {
+            return Err(Error::QueryTimeOutOfRange {
+                system: self.system().to_string(),
+                t_secs: t,
+                reason: format!(
+                    "its data have no consistent time since its Placement was added at {since} s"
+                ),
+            });
+        }
         // A pose query wants no twist, unless this estimate is brought forward in time.
         let rates = match rates {
             Rates::PoseOnly if e.dynamic && t > t_c => Rates::Consistent,
@@ -505,15 +529,30 @@ impl TimeAwareEstimator {
         if e.prior {
             return Structure::finish(model, e, (Pose::identity(), Twist::zero()));
         }
-        self.check_age(model, &e.inputs, t)?;
+        // A Placement or Static Connection is held constant (it changes only to correct
+        // measurement errors): its value stays that of its last consistent snapshot however
+        // old the data are. Only a Dynamic Connection's extrapolation has a max age.
+        let held_constant = !e.dynamic;
+        if !held_constant {
+            self.check_age(model, &e.inputs, t)?;
+        }
         let held = match self.evaluate(model, structure, e, t, rates) {
             Ok(held) => held,
             // The snapshot's data may have left the window (a sensor that stopped while
             // others went on): the value taken when they were last complete.
             Err(err @ Error::QueryTimeOutOfRange { .. }) => match self.held_value(id) {
                 Some(h) if h.t_c_secs <= t => h,
-                _ => return Err(err),
+                // A Placement that no consistent data have corrected yet: its prior (a
+                // baton just grasped that the laser no longer sees: the grasp pose).
+                _ => {
+                    return Structure::prior_of(model, e)
+                        .filter(|_| held_constant)
+                        .ok_or(err);
+                }
             },
+            Err(err @ Error::NoData { .. }) if held_constant => {
+                return Structure::prior_of(model, e).ok_or(err);
+            }
             Err(err) => return Err(err),
         };
         let Held {
@@ -521,12 +560,12 @@ impl TimeAwareEstimator {
             pose,
             twist,
         } = held;
-        // The value is that of the snapshot at t_c, however fresh the newest samples are:
-        // no observation is used (held or extrapolated) past its `max_age_secs` from it.
-        self.check_snapshot_age(model, &e.inputs, t_c, t)?;
-        if !e.dynamic || t <= t_c {
+        if held_constant || t <= t_c {
             return Ok((pose, twist));
         }
+        // The value is that of the snapshot at t_c, however fresh the newest samples are:
+        // no observation is extrapolated past its `max_age_secs` from it.
+        self.check_snapshot_age(model, &e.inputs, t_c, t)?;
         // Constant velocity from t_c to t.
         let dt = t - t_c;
         let moved = Pose::from_parts(
@@ -538,6 +577,16 @@ impl TimeAwareEstimator {
             None => moved,
         };
         Ok((moved, twist))
+    }
+
+    /// The earliest time whose data an estimate may use: when the newest Placement of its
+    /// lseq was added (else any time).
+    fn since_secs(&self, e: &Estimate) -> f64 {
+        self.placed
+            .iter()
+            .filter(|(rid, _)| e.lseq.contains(rid))
+            .map(|&(_, at)| at)
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 
     /// The held value of an estimate: a pending one's computed now (its inputs' histories
@@ -566,6 +615,9 @@ impl TimeAwareEstimator {
         let Ok(t_c) = self.try_consistent_time(&e.inputs, t) else {
             return Outlook::Fails;
         };
+        if t_c < self.since_secs(e) {
+            return Outlook::Fails;
+        }
         let span_secs = e
             .inputs
             .iter()
@@ -720,6 +772,19 @@ impl Estimator for TimeAwareEstimator {
                 });
             }
             self.current_start = Some(now);
+        }
+        match change {
+            Change::RelationAdded(rid)
+                if model
+                    .relation(*rid)
+                    .is_some_and(|r| matches!(r.kind, crate::RelationKind::Placement { .. })) =>
+            {
+                if let Some(now) = self.history.newest_secs() {
+                    self.placed.push((*rid, now));
+                }
+            }
+            Change::RelationRemoved(rid, _) => self.placed.retain(|(r, _)| r != rid),
+            _ => {}
         }
         if let Change::ObservationRemoved(oid, _) = change {
             match self.history.newest_secs() {
