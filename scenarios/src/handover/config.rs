@@ -52,6 +52,11 @@ pub struct HandoverConfig {
     pub carry_lateral_m: f64,
     /// How far before the grasp point the gripper waits before moving in.
     pub pregrasp_offset_m: f64,
+    /// Speed of the gripper moving in from the pre-grasp point, along a straight line (a
+    /// jump of the arm's target would swing the fingers through the baton in joint space).
+    pub insert_speed_mps: f64,
+    /// Speed of the gripper on its straight line to the pre-grasp point.
+    pub reach_speed_mps: f64,
     /// How far a gripper backs off after letting go.
     pub retract_m: f64,
     /// Base speed limit while approaching the baton.
@@ -124,6 +129,8 @@ impl HandoverConfig {
             ("baton_diameter_m", self.baton_diameter_m),
             ("approach_speed_mps", self.approach_speed_mps),
             ("cruise_speed_mps", self.cruise_speed_mps),
+            ("insert_speed_mps", self.insert_speed_mps),
+            ("reach_speed_mps", self.reach_speed_mps),
             ("position_gain_per_s", self.position_gain_per_s),
             ("yaw_gain_per_s", self.yaw_gain_per_s),
             ("lane_half_length_m", self.lane_half_length_m),

@@ -272,6 +272,10 @@ pub struct Robot {
     lane: Option<(f64, Vector2<f64>)>,
     /// Grasp point in the base frame, kept from the close command.
     grasp_in_base: Option<Vector3<f64>>,
+    /// The baton in the base frame as the view saw it at each tick of the current reach.
+    sightings: Vec<Vector3<f64>>,
+    /// Where the gripper was (base frame) when the current reach began.
+    reach_from: Option<Vector3<f64>>,
     /// The smoothed handover point this robot holds the baton at (giver), in Origin.
     hold_point: Option<Vector3<f64>>,
     /// The handover point as this robot's view last knew it, in Origin (kept while the view
@@ -334,6 +338,8 @@ impl Robot {
             track_max_age_secs,
             lane: None,
             grasp_in_base: None,
+            sightings: Vec::new(),
+            reach_from: None,
             last_fingers_m: None,
             fingers,
             hold_point: None,
@@ -642,6 +648,38 @@ impl Robot {
     }
 }
 
+/// The point `distance_m` from `from` towards `to` on the straight line between them, or
+/// `to` once that is nearer.
+fn along(from: &Vector3<f64>, to: &Vector3<f64>, distance_m: f64) -> Vector3<f64> {
+    let d = to - from;
+    let length = d.norm();
+    if distance_m >= length {
+        *to
+    } else {
+        from + d * (distance_m / length)
+    }
+}
+
+/// The component-wise median of points (`None` for none).
+fn median(points: &[Vector3<f64>]) -> Option<Vector3<f64>> {
+    if points.is_empty() {
+        return None;
+    }
+    let mut m = Vector3::zeros();
+    for axis in 0..3 {
+        let mut v: Vec<f64> = points.iter().map(|p| p[axis]).collect();
+        v.sort_by(f64::total_cmp);
+        m[axis] = v[v.len() / 2];
+    }
+    Some(m)
+}
+
+/// How far short of the grasp point the gripper's target is `since_secs` into moving in
+/// from the pre-grasp point (straight, at `insert_speed_mps`), m.
+fn insert_back_m(app: &HandoverConfig, since_secs: f64) -> f64 {
+    (app.pregrasp_offset_m - app.insert_speed_mps * since_secs).max(0.0)
+}
+
 fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
@@ -902,26 +940,62 @@ pub fn tick(
         Phase::Reach | Phase::Insert => {
             hold(sim, &robots[g])?;
             hold(sim, &robots[r])?;
-            if let Some(baton) = baton_in_giver_base {
-                let grasp = baton + Vector3::new(0.0, 0.0, app.grasp_height_m);
-                let inserting = m.phase == Phase::Insert;
-                let target = if inserting {
-                    grasp
+            let inserting = m.phase == Phase::Insert;
+            // While reaching to the pre-grasp point the view's sightings of the baton are
+            // gathered; the gripper moves in on the grasp point of their median, kept: near
+            // the baton the arm and fingers occlude the pole's edges from the laser, and
+            // the baton (a Placement) stays where it stands.
+            let grasp = if inserting {
+                robots[g].grasp_in_base
+            } else {
+                if let Some(baton) = baton_in_giver_base {
+                    robots[g].sightings.push(baton);
+                }
+                baton_in_giver_base.map(|b| b + Vector3::new(0.0, 0.0, app.grasp_height_m))
+            };
+            if let Some(grasp) = grasp {
+                let back = if inserting {
+                    insert_back_m(app, since)
                 } else {
-                    grasp - robots[g].approach_dir(&grasp) * app.pregrasp_offset_m
+                    app.pregrasp_offset_m
+                };
+                let pregrasp = grasp - robots[g].approach_dir(&grasp) * back;
+                // To the pre-grasp point on a straight line from where the gripper was (a
+                // joint-space swing from the folded arm passes over the baton's top).
+                let from = match robots[g].reach_from {
+                    Some(from) => from,
+                    None => {
+                        let from = robots[g].gripper_in_base(world).unwrap_or(pregrasp);
+                        robots[g].reach_from = Some(from);
+                        from
+                    }
+                };
+                let target = if inserting {
+                    pregrasp
+                } else {
+                    along(&from, &pregrasp, app.reach_speed_mps * since)
                 };
                 robots[g].reach(sim, &target)?;
                 let open = robots[g]
                     .finger_gap(world)
                     .is_some_and(|gap| gap > app.gripper_open_m - 0.005);
                 let tolerance = if inserting { 0.006 } else { 0.01 };
-                if since > 0.5 && open && robots[g].gripper_at(world, &target, tolerance) {
+                if since > 0.5
+                    && (!inserting || back == 0.0)
+                    && target == pregrasp
+                    && open
+                    && robots[g].gripper_at(world, &target, tolerance)
+                {
                     if inserting {
-                        robots[g].grasp_in_base = Some(grasp);
                         robots[g].last_fingers_m = None;
                         sim.set_gripper(robots[g].sim_index, app.gripper_closed_m)?;
                         m.enter(Phase::Close, t);
                     } else {
+                        let seen = median(&robots[g].sightings).unwrap_or(grasp);
+                        robots[g].sightings.clear();
+                        robots[g].reach_from = None;
+                        robots[g].grasp_in_base =
+                            Some(seen + Vector3::new(0.0, 0.0, app.grasp_height_m));
                         m.enter(Phase::Insert, t);
                     }
                 }
@@ -1155,6 +1229,9 @@ pub fn tick(
             aim.z = carry_z_in_base - app.grasp_height_m + app.receiver_grasp_height_m;
             let target_r = match (m.phase, robots[r].grasp_in_base) {
                 (Phase::Engage, _) => aim - robots[r].approach_dir(&aim) * app.pregrasp_offset_m,
+                (Phase::ReceiverInsert, _) => {
+                    aim - robots[r].approach_dir(&aim) * insert_back_m(app, since)
+                }
                 // Holding it: the gripper stays where it took the baton (base frame).
                 (Phase::Release | Phase::Retract, Some(held)) => held,
                 _ => aim,
@@ -1164,6 +1241,7 @@ pub fn tick(
                 Phase::Engage if since > 0.6 => m.enter(Phase::ReceiverInsert, t),
                 Phase::ReceiverInsert
                     if since > 0.5
+                        && insert_back_m(app, since) == 0.0
                         && robots[r].gripper_at(world, &target_r, app.insert_tolerance_m) =>
                 {
                     robots[r].last_fingers_m = None;
