@@ -443,33 +443,21 @@ impl Robot {
         )
     }
 
-    /// Where the baton is in `frame` while this robot's own gripper holds it: the grasp
-    /// placement's prior (the grasp pose as the view had it when it took the baton) through
-    /// the arm chain (joint encoders). `None` while it does not hold it.
+    /// Where the baton is in `frame` while this robot's own gripper holds it, per its view
+    /// (the grasp Placement's estimate, or its prior until a scan has corrected it, through
+    /// the arm chain). `None` while it does not hold it.
     fn held_baton_in(
         &self,
         world: &World,
         app: &HandoverConfig,
         frame: &str,
     ) -> Option<Vector3<f64>> {
-        let model = world.model();
-        let id = model
+        world
+            .model()
             .relation_between_names(&self.spec.gripper, &app.baton)
             .ok()?;
-        let relation = model.relation(id)?;
-        let RelationKind::Placement {
-            prior: Some(prior), ..
-        } = &relation.kind
-        else {
-            return None;
-        };
-        let gripper_from_baton = if model.frame_name(relation.from) == self.spec.gripper {
-            *prior
-        } else {
-            prior.inverse()
-        };
-        let frame_from_gripper = world.pose(&self.system, frame, &self.spec.gripper).ok()?;
-        Some((frame_from_gripper * gripper_from_baton).translation.vector)
+        let p = world.pose(&self.system, frame, &app.baton).ok()?;
+        Some(p.translation.vector)
     }
 
     /// Takes a pole detection (the baton's centre in the Sensor frame, scan stamped
