@@ -21,6 +21,7 @@ fn options() -> HandoverOptions {
         scenario: PathBuf::from(scenarios::DEFAULT_HANDOVER_SCENARIO),
         seed: None,
         duration_secs: None,
+        estimator: None,
     }
 }
 

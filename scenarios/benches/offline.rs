@@ -33,6 +33,7 @@ fn replay_throughput(c: &mut Criterion) {
         scenario: asset("handover.toml"),
         seed: None,
         duration_secs: Some(60.0),
+        estimator: None,
     };
     run_handover_logged(&options, &mut Recorder::disabled(), Some(&path)).unwrap();
     let model = worldmodel::load_model_file(&asset("handover.toml")).unwrap();

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use clap::{Args, Parser, Subcommand};
 
 use crate::{Recorder, recording_id};
+use worldmodel::EstimatorKind;
 
 /// The scenario file shipped with the workspace, used when `--scenario` is not given.
 pub const DEFAULT_HANDOVER_SCENARIO: &str =
@@ -72,9 +73,18 @@ pub struct HandoverArgs {
     #[arg(long, value_name = "PATH.csv")]
     pub record_log: Option<PathBuf>,
 
+    /// Run every view on this estimator instead of the scenario file's choice.
+    #[arg(long, value_name = "cycle|time-aware|ukf", value_parser = parse_estimator)]
+    pub estimator: Option<EstimatorKind>,
+
     /// Where the recording goes.
     #[command(flatten)]
     pub recording: RecordingArgs,
+}
+
+/// An estimator's name as the model file and `--estimator` spell it.
+pub(crate) fn parse_estimator(text: &str) -> Result<EstimatorKind, String> {
+    text.parse().map_err(|e: worldmodel::Error| e.to_string())
 }
 
 /// `--save` / `--spawn`, shared by every application.
@@ -99,6 +109,8 @@ pub struct HandoverOptions {
     pub seed: Option<u64>,
     /// The simulated duration in seconds, or `None` for the scenario file's.
     pub duration_secs: Option<f64>,
+    /// Every view on this estimator, or `None` for the scenario file's choice.
+    pub estimator: Option<EstimatorKind>,
 }
 
 impl HandoverArgs {
@@ -116,6 +128,7 @@ impl HandoverArgs {
             scenario: self.scenario_path(),
             seed,
             duration_secs: self.duration,
+            estimator: self.estimator,
         }
     }
 }
@@ -227,7 +240,8 @@ mod tests {
             HandoverOptions {
                 scenario: PathBuf::from(DEFAULT_HANDOVER_SCENARIO),
                 seed: None,
-                duration_secs: None
+                duration_secs: None,
+                estimator: None,
             }
         );
     }
@@ -248,12 +262,15 @@ mod tests {
             "m.json",
             "--save",
             "r.rrd",
+            "--estimator",
+            "ukf",
         ])
         .unwrap()
         .command
         else {
             panic!("not handover")
         };
+        assert_eq!(args.options(None).estimator, Some(EstimatorKind::Ukf));
         assert_eq!(args.scenario.as_deref(), Some(Path::new("my.toml")));
         assert_eq!(args.seed, Some(7));
         assert_eq!(args.runs, 3);
@@ -270,6 +287,7 @@ mod tests {
         assert!(parse(&["handover", "--duration", "inf"]).is_err());
         assert!(parse(&["handover", "--duration", "abc"]).is_err());
         assert!(parse(&["handover", "--save", "a.rrd", "--spawn"]).is_err());
+        assert!(parse(&["handover", "--estimator", "kalman"]).is_err());
         assert!(parse(&[]).is_err());
     }
 

@@ -149,7 +149,12 @@ impl HandoverRun {
         } = load(options)?;
         let duration_secs = options.duration_secs.unwrap_or(app.duration_secs);
         let sim = sim::World::new(&sim_config)?;
-        let world = World::from_model(model);
+        let mut world = World::from_model(model);
+        if let Some(kind) = options.estimator {
+            for system in world.model().systems().to_vec() {
+                world.set_estimator(&system, kind)?;
+            }
+        }
         let robots = app
             .robots
             .iter()

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! scenarios handover [--scenario PATH.toml] [--seed N] [--runs N] [--duration SECS]
-//!                    [--json PATH] [--save PATH.rrd] [--spawn]
+//!                    [--estimator cycle|time-aware|ukf] [--json PATH] [--save PATH.rrd] [--spawn]
 //! scenarios multilateration [--scenario PATH.toml] [--seed N] [--runs N] [--duration SECS]
 //!                           [--json PATH] [--save PATH.rrd] [--spawn]
 //! scenarios replay --scenario MODEL.toml --log LOG.csv [--system NAME]

@@ -84,6 +84,7 @@ fn handover_record_then_replay(scenario: PathBuf, estimator: &str, duration_secs
         scenario: scenario.clone(),
         seed: Some(3),
         duration_secs: Some(duration_secs),
+        estimator: None,
     };
     let live = run_handover_logged(&options, &mut Recorder::disabled(), Some(&log_path)).unwrap();
     let model = worldmodel::load_model_file(&scenario).unwrap();
@@ -131,7 +132,7 @@ fn record_then_replay_is_bit_identical_for_the_cycle_estimator() {
 #[test]
 fn record_then_replay_is_bit_identical_for_the_time_aware_estimator() {
     // The shipped file runs the time-aware estimator.
-    handover_record_then_replay(asset("handover.toml"), "time_aware", 12.0);
+    handover_record_then_replay(asset("handover.toml"), "time_aware", 13.0);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -331,6 +332,7 @@ fn a_sender_moved_by_20_cm_is_recovered_within_1_cm() {
             scenario: path,
             seed: Some(1),
             duration_secs: Some(2.5),
+            estimator: None,
         },
         &mut MultilaterationRecording::disabled(),
     )

@@ -15,6 +15,7 @@ fn run(seed: u64) -> scenarios::RunMetrics {
         scenario: shipped(),
         seed: Some(seed),
         duration_secs: None,
+        estimator: None,
     };
     run_handover(&options, &mut Recorder::disabled()).unwrap()
 }
@@ -93,6 +94,7 @@ fn malformed_scenario_names_file_line_and_column() {
         scenario: path.clone(),
         seed: None,
         duration_secs: None,
+        estimator: None,
     };
     let err = run_handover(&options, &mut Recorder::disabled()).unwrap_err();
     let text = format!("{err:#}");
@@ -118,6 +120,7 @@ fn handover_recording_holds_its_layout_the_arms_and_both_views() {
         scenario: shipped(),
         seed: Some(3),
         duration_secs: None,
+        estimator: None,
     };
     let m = run_handover(&options, &mut recorder).unwrap();
     recorder.finish().unwrap();
@@ -246,6 +249,7 @@ fn same_seed_gives_recordings_with_the_same_content() {
             scenario: shipped(),
             seed: Some(seed),
             duration_secs: Some(8.0),
+            estimator: None,
         };
         run_handover(&options, &mut recorder).unwrap();
         recorder.finish().unwrap();

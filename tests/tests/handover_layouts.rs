@@ -168,6 +168,7 @@ fn run_layout(dir: &Path, seed: u64) -> RunMetrics {
         scenario: path,
         seed: Some(seed),
         duration_secs: None,
+        estimator: None,
     };
     run_handover(&options, &mut Recorder::disabled()).unwrap()
 }

@@ -1147,7 +1147,8 @@ fn the_shipped_handover_model_on_the_ukf_partitions_each_view_as_derived_by_hand
     // youbot_a has its odometry and arm encoders (sensor-given), its Vicon and its laser:
     // the laser's path Sensor A → youBot A → Start Position A → Origin → Baton ties the
     // baton to A's start, the Vicon constrains A's start. B's base is seen by Vicon only:
-    // its start and its base share one filter; B's joints and fingers are seen by nothing.
+    // its start and its base share one filter; B's joints are sensor-given (B's arm
+    // encoders go to both views), B's fingers are seen by nothing.
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/handover.toml");
     let model = worldmodel::load_model_file(&path).unwrap();
     let world = World::from_model_with(model, EstimatorKind::Ukf);
@@ -1170,8 +1171,8 @@ fn the_shipped_handover_model_on_the_ukf_partitions_each_view_as_derived_by_hand
     );
     assert_eq!(blocks[1].sensors, ["vicon_b"]);
     assert_eq!(blocks[1].state_variables.len(), 9);
-    // B's five joints and its two fingers (gripper encoder), seen by nothing in A's view.
-    assert_eq!(blocks.len(), 9);
+    // B's two fingers (its gripper encoder goes to B's view only), seen by nothing in A's.
+    assert_eq!(blocks.len(), 4);
     assert!(
         blocks[2..]
             .iter()
@@ -1183,7 +1184,11 @@ fn the_shipped_handover_model_on_the_ukf_partitions_each_view_as_derived_by_hand
         "{text}"
     );
     assert!(
-        text.contains("unresolved dynamic youBot B -> Arm B Joint 1: filter #"),
+        text.contains("estimate youBot B -> Arm B Joint 1 for [dynamic youBot B -> Arm B Joint 1] from cycle [observation arm_b_j1"),
+        "{text}"
+    );
+    assert!(
+        text.contains("unresolved dynamic Gripper B -> Finger B 1: filter #"),
         "{text}"
     );
 }

@@ -28,7 +28,7 @@ pub struct ReplayArgs {
     pub system: Option<String>,
 
     /// The estimator to run (default: the model file's choice).
-    #[arg(long, value_name = "cycle|time-aware|ukf", value_parser = parse_estimator)]
+    #[arg(long, value_name = "cycle|time-aware|ukf", value_parser = crate::cli::parse_estimator)]
     pub estimator: Option<EstimatorKind>,
 
     /// Write the estimates (every frame, in the model's first frame, with covariance where
@@ -44,10 +44,6 @@ pub struct ReplayArgs {
     /// `--save PATH.rrd` / `--spawn`: each view's estimates, the log's truth and the errors.
     #[command(flatten)]
     pub recording: crate::RecordingArgs,
-}
-
-fn parse_estimator(text: &str) -> Result<EstimatorKind, String> {
-    text.parse().map_err(|e: worldmodel::Error| e.to_string())
 }
 
 /// `path` resolved as the scenario files of the other commands.
