@@ -73,6 +73,10 @@ pub struct HandoverConfig {
     pub track_gate_m: f64,
     /// How close the receiver's gripper must be to its aim (its view) to close.
     pub insert_tolerance_m: f64,
+    /// Std devs of a grasp Placement's prior `[x, y, z, rx, ry, rz]` (m, rad): how well the
+    /// gripper's encoders and the commanded grasp tell where the baton sits in it (the UKF
+    /// starts the new Placement's state there).
+    pub grasp_prior_std: [f64; 6],
     /// Distance of the arm bases after the handover at which the arms stop.
     pub depart_distance_m: f64,
     /// Finger gap commanded to open.
@@ -145,6 +149,13 @@ impl HandoverConfig {
             if !(value.is_finite() && value > 0.0) {
                 anyhow::bail!("{file}: application.{key} must be a positive number, not {value}");
             }
+        }
+        if let Some(s) = self
+            .grasp_prior_std
+            .iter()
+            .find(|s| !(s.is_finite() && **s > 0.0))
+        {
+            anyhow::bail!("{file}: application.grasp_prior_std must be positive numbers, not {s}");
         }
         for name in [&self.giver, &self.receiver] {
             if !self.robots.iter().any(|r| &r.name == name) {

@@ -710,6 +710,22 @@ fn grasp_placement(world: &World, robot: &Robot, baton: &str, grasp_height_m: f6
     }
 }
 
+/// Adds the grasp Placement `kind` of the baton in `robot`'s gripper, its prior as certain as
+/// `grasp_prior_std` says (the default, 10 m / 1 rad, is a Placement nothing is known of).
+fn add_grasp(
+    world: &mut World,
+    app: &HandoverConfig,
+    robot: &Robot,
+    kind: RelationKind,
+) -> anyhow::Result<()> {
+    let noise = worldmodel::RelationNoise {
+        prior_std: app.grasp_prior_std.to_vec(),
+        ..worldmodel::RelationNoise::default_for(&kind)
+    };
+    world.add_relation_with_noise(&robot.spec.gripper, &app.baton, kind, noise)?;
+    Ok(())
+}
+
 /// The next point to drive to on the way from `from` to `goal`: `goal` when the straight
 /// segment keeps clear of every obstacle `(centre, clearance)`, else a point beside the
 /// first obstacle in the way.
@@ -1000,7 +1016,7 @@ pub fn tick(
                 Grip::Holding if since > app.close_wait_secs => {
                     let kind = grasp_placement(world, &robots[g], &app.baton, app.grasp_height_m);
                     world.remove_relation(&app.origin, &app.baton)?;
-                    world.add_relation(&robots[g].spec.gripper, &app.baton, kind)?;
+                    add_grasp(world, app, &robots[g], kind)?;
                     changes.push(format!(
                         "grasp: removed placement {} -> {}, added placement {} -> {}",
                         app.origin, app.baton, robots[g].spec.gripper, app.baton
@@ -1250,7 +1266,7 @@ pub fn tick(
                             &app.baton,
                             app.receiver_grasp_height_m,
                         );
-                        world.add_relation(&robots[r].spec.gripper, &app.baton, kind)?;
+                        add_grasp(world, app, &robots[r], kind)?;
                         changes.push(format!(
                             "handover: added placement {} -> {}",
                             robots[r].spec.gripper, app.baton
