@@ -283,6 +283,14 @@ impl HandoverRun {
             // The giver has no use for the baton once it gave it: it only keeps a track.
             !(self.phase.handed_over && r.spec.name == app.giver),
         );
+        // Where the baton should be out of the scanner's field of view, a pole-like cluster
+        // is something else (an arm link beside it).
+        let in_view = |p: &nalgebra::Vector3<f64>| {
+            let bearing = p.y.atan2(p.x);
+            let last = scan.ranges_m.len().saturating_sub(1);
+            (scan.angle_min_rad..=scan.angle_rad(last)).contains(&bearing)
+        };
+        let search = search.filter(|(expected, _)| in_view(expected));
         let detection = search.and_then(|(expected, radius_m)| {
             let params = sim::PoleDetectionConfig {
                 search_radius_m: radius_m,

@@ -962,6 +962,50 @@ process_noise = [1e-4, 1e-4, 1e-4]
 mod full_pose {
     use super::*;
 
+    /// A Placement with a prior whose sensor has not reported yet: the UKF answers the prior
+    /// (its state's mean, as the other estimators answer it); without a prior, no data.
+    #[test]
+    fn a_placement_no_sample_has_updated_is_at_its_prior_and_without_one_unknown() {
+        let prior = Pose::from_parts(
+            Vector3::new(0.4, 0.005, 0.0).into(),
+            UnitQuaternion::from_euler_angles(0.0, 1.2, 0.3),
+        );
+        for with_prior in [true, false] {
+            let mut world = World::new();
+            world.add_system_with("robot", EstimatorKind::Ukf).unwrap();
+            for f in ["Origin", "Camera", "Baton"] {
+                world.add_frame(f).unwrap();
+            }
+            let fixed = RelationKind::Static {
+                transform: Pose::translation(1.0, 0.0, 0.5),
+            };
+            world.add_relation("Origin", "Camera", fixed).unwrap();
+            let placement = RelationKind::Placement {
+                dof: PlacementDof::Full,
+                prior: with_prior.then_some(prior),
+            };
+            world.add_relation("Origin", "Baton", placement).unwrap();
+            world
+                .observe(
+                    "camera",
+                    ObservationKind::Position,
+                    "Camera",
+                    "Baton",
+                    vec![0.01; 3],
+                    &["robot"],
+                )
+                .unwrap();
+            let answer = world.pose("robot", "Origin", "Baton");
+            if with_prior {
+                let p = answer.unwrap();
+                assert!((p.translation.vector - prior.translation.vector).norm() < 1e-12);
+                assert!(p.rotation.angle_to(&prior.rotation) < 1e-9, "{p}");
+            } else {
+                assert!(matches!(answer, Err(Error::NoData { .. })), "{answer:?}");
+            }
+        }
+    }
+
     #[test]
     fn a_full_placement_seen_as_a_noisy_pose_converges_to_the_true_rotation_and_position() {
         let mut world = World::new();

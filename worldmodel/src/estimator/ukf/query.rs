@@ -50,7 +50,19 @@ impl UkfEstimator {
                     .to_string(),
             ));
         }
-        if !block.updated {
+        // A filter of Placements with priors alone that no sample has updated yet answers
+        // their priors (as the other estimators do); any other is not known before data.
+        let priors_alone = || {
+            block.vars.iter().all(|v| {
+                model.relation(v.rid).is_some_and(|r| {
+                    matches!(
+                        r.kind,
+                        crate::RelationKind::Placement { prior: Some(_), .. }
+                    )
+                })
+            })
+        };
+        if !block.updated && !priors_alone() {
             let sensor = block
                 .spec
                 .observations
