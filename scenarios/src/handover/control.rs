@@ -1280,7 +1280,7 @@ pub fn tick(
                 Phase::Release => {
                     let open = robots[g]
                         .finger_gap(world)
-                        .is_some_and(|gap| gap > app.baton_diameter_m + 0.01);
+                        .is_some_and(|gap| gap > app.baton_diameter_m + 0.005);
                     if since > app.release_wait_secs && open {
                         world.remove_relation(&robots[g].spec.gripper, &app.baton)?;
                         changes.push(format!(
