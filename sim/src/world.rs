@@ -362,6 +362,9 @@ impl World {
         for e in &mut self.encoders {
             if let Some(r) = self.robots.get(e.robot) {
                 for (delay, s) in e.update(t, &r.arm.angles_rad) {
+                    for other in &e.shared_with {
+                        outbox.send(t + delay, other, Payload::Sample(s.clone()));
+                    }
                     outbox.send(t + delay, &r.system, Payload::Sample(s));
                 }
             }

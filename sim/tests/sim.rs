@@ -654,6 +654,8 @@ senders = [
     let yaw_b = yaw_of(&world.truth_pose("youBot B").unwrap());
     let base_a = world.truth_pose("youBot A").unwrap().translation.vector;
     let (mut yaws, mut ranges, mut joints) = (Vec::new(), Vec::new(), Vec::new());
+    // B's joint readings as A receives them (`shared_with`): (stamp, value) bits.
+    let mut shared = Vec::new();
     while world.time_secs() < 2.0 {
         for d in world.step().samples {
             match (d.sample.sensor.as_str(), d.sample.value) {
@@ -662,7 +664,13 @@ senders = [
                     yaws.push(y);
                 }
                 ("ranging_1", Measurement::Distance(r)) => ranges.push(r),
-                ("arm_b_j3", Measurement::State(s)) => joints.push(s[0]),
+                ("arm_b_j3", Measurement::State(s)) if d.receiver == "youbot_a" => {
+                    shared.push((d.sample.stamp_secs.to_bits(), s[0].to_bits()));
+                }
+                ("arm_b_j3", Measurement::State(s)) => {
+                    assert_eq!(d.receiver, "youbot_b");
+                    joints.push(s[0]);
+                }
                 _ => {}
             }
         }
@@ -681,6 +689,10 @@ senders = [
         "noisy"
     );
     assert!(joints.len() >= 99 && mean(&joints).abs() < 0.001);
+    // The shipped file shares B's joint states with A: A gets every reading B gets, the
+    // same readings (not drawn again). Both lists are in arrival order, equal delays.
+    let own: Vec<u64> = joints.iter().map(|j| j.to_bits()).collect();
+    assert_eq!(shared.iter().map(|(_, v)| *v).collect::<Vec<_>>(), own);
     assert!(world.truth_pose("Sender 2").is_some());
 }
 
@@ -711,6 +723,13 @@ fn bad_parameters_give_typed_errors_naming_the_parameter() {
     c.vicon.as_mut().unwrap().receivers.push("youbot_z".into());
     assert!(
         matches!(c.validate(), Err(Error::UnknownSystem { system, .. }) if system == "youbot_z")
+    );
+
+    let mut c = config();
+    c.robots[0].arm_encoders.as_mut().unwrap().shared_with = vec!["youbot_z".into()];
+    assert!(
+        matches!(c.validate(), Err(Error::UnknownSystem { parameter, system })
+        if parameter == "sim.robots[0].arm_encoders.shared_with[0]" && system == "youbot_z")
     );
 
     let mut c = config();

@@ -62,6 +62,19 @@ fn shipped_handover_succeeds_on_three_seeds_with_the_readme_figures() {
         let held = &m.baton_held_m["youbot_a"][scenarios::BATON_HELD];
         assert!(held.samples > 200, "seed {seed}: {held:?}");
         assert!(held.mean_m < 0.01, "seed {seed}: {held:?}");
+        // In the receiver's view, through the giver's arm encoders (they go to both views),
+        // and once it holds it, its grasp Placement (its laser no longer sees the baton);
+        // then the giver's view of the baton in the receiver's gripper. The README's
+        // means are 8.1, 8.0 and 9.6 mm; here each view is held to 2 cm.
+        for (view, key, least) in [
+            ("youbot_b", scenarios::BATON_HELD_BY_OTHER, 100),
+            ("youbot_b", scenarios::BATON_HELD, 20),
+            ("youbot_a", scenarios::BATON_HELD_BY_OTHER, 3),
+        ] {
+            let e = &m.baton_held_m[view][key];
+            assert!(e.samples >= least, "seed {seed} {view} {key}: {e:?}");
+            assert!(e.mean_m < 0.02, "seed {seed} {view} {key}: {e:?}");
+        }
     }
 }
 

@@ -59,6 +59,10 @@ pub struct ArmEncoderConfig {
     pub timing: TimingConfig,
     /// Std dev of each reading, rad.
     pub noise_rad: f64,
+    /// Other systems that receive the same readings, with the same delay (a team sharing
+    /// its joint states, as ROS broadcasts `/joint_states`); default: none.
+    #[serde(default)]
+    pub shared_with: Vec<String>,
 }
 
 /// The gripper encoder (`[sim.robots.gripper_encoder]`): the position of each finger, its

@@ -157,6 +157,13 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
     ground(c)?;
     pole_detection(c)?;
 
+    for (i, r) in c.robots.iter().enumerate() {
+        let shared = r.arm_encoders.iter().flat_map(|a| a.shared_with.iter());
+        for (j, s) in shared.enumerate() {
+            let q = format!("sim.robots[{i}].arm_encoders.shared_with[{j}]");
+            systems.require_system(&q, s)?;
+        }
+    }
     if let Some(v) = &c.vicon {
         timing("sim.vicon.timing", &v.timing)?;
         non_negative("sim.vicon.position_noise_m", v.position_noise_m)?;

@@ -12,6 +12,8 @@ use crate::youbot::arm::ARM_JOINT_COUNT;
 pub(crate) struct JointEncoders {
     pub(crate) robot: usize,
     sensors: Vec<String>,
+    /// Other systems that get the same readings.
+    pub(crate) shared_with: Vec<String>,
     noise_rad: f64,
     schedule: Schedule,
     link: Link,
@@ -24,6 +26,7 @@ impl JointEncoders {
         Self {
             robot,
             sensors: c.sensors.clone(),
+            shared_with: c.shared_with.clone(),
             noise_rad: c.noise_rad,
             schedule: Schedule::new(c.timing.rate_hz),
             link: Link::new(&c.timing),
