@@ -13,6 +13,7 @@ pub(crate) mod ukf;
 
 pub use cycle::CycleEstimator;
 pub(crate) use history::validate as validate_sample;
+pub(crate) use path::FrameMap;
 pub use time_aware::{TimeAwareConfig, TimeAwareEstimator};
 pub use ukf::{FilterBlock, UkfEstimator, UkfParameters};
 

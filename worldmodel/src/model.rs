@@ -34,12 +34,12 @@ pub struct Model {
     // Shared (copy on write) so that a snapshot of the model, which the time-aware
     // estimator keeps per topology epoch, costs little.
     frame_names: Arc<Vec<String>>,
-    frame_ids: Arc<HashMap<String, FrameId>>,
+    frame_ids: Arc<crate::estimator::FrameMap<String, FrameId>>,
     relations: Vec<Option<LogicalRelation>>,
     relation_between: HashMap<(FrameId, FrameId), RelationId>,
     relations_at: Vec<Vec<RelationId>>,
     observations: Vec<Option<Arc<Observation>>>,
-    observation_of_sensor: Arc<HashMap<String, ObservationId>>,
+    observation_of_sensor: Arc<crate::estimator::FrameMap<String, ObservationId>>,
     observations_at: Vec<Vec<ObservationId>>,
     systems: Vec<String>,
     /// Settings, not logical content: which estimator each system's view runs.

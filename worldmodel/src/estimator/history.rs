@@ -140,8 +140,9 @@ pub(crate) struct Inserted {
     id: ObservationId,
     /// Where the sample is after the drops.
     position: usize,
-    /// The samples dropped from the front, oldest first.
-    dropped: Vec<Stamped>,
+    /// How many samples were dropped from the front (held in [`History::dropped`] until
+    /// the next insertion).
+    dropped: usize,
     newest_before: Option<f64>,
 }
 
@@ -154,6 +155,9 @@ pub(crate) struct Inserted {
 pub(crate) struct History {
     per: Vec<VecDeque<Stamped>>,
     newest_secs: Option<f64>,
+    /// The samples the last insertion dropped, oldest first (for [`History::undo`]; one
+    /// buffer reused, not one allocation per sample).
+    dropped: Vec<Stamped>,
 }
 
 impl History {
@@ -199,7 +203,7 @@ impl History {
             }
         }
         if let Some(h) = self.samples(id) {
-            let i = h.partition_point(|s| s.stamp_secs < stamp);
+            let i = Self::count_where(h, |s| s < stamp);
             if let Some(same) = h.get(i).filter(|s| s.stamp_secs == stamp) {
                 if same.value == sample.value {
                     return Ok(false);
@@ -230,21 +234,21 @@ impl History {
         let newest = self.newest_secs.map_or(stamp, |n| n.max(stamp));
         self.newest_secs = Some(newest);
         let h = &mut self.per[index];
-        let i = h.partition_point(|s| s.stamp_secs < stamp);
+        let i = Self::count_where(h, |s| s < stamp);
         h.insert(i, stamped);
-        let mut dropped = Vec::new();
+        self.dropped.clear();
         while h.len() > 2
             && h.front()
                 .is_some_and(|s| s.stamp_secs < newest - window_secs)
         {
-            dropped.extend(h.pop_front());
+            self.dropped.extend(h.pop_front());
         }
         Inserted {
             id,
             // The sample itself is never dropped: its stamp is within the window of the
             // newest (checked), so the drops stop before it.
-            position: i - dropped.len(),
-            dropped,
+            position: i - self.dropped.len(),
+            dropped: self.dropped.len(),
             newest_before,
         }
     }
@@ -254,7 +258,8 @@ impl History {
     pub(crate) fn undo(&mut self, inserted: Inserted) -> Option<Stamped> {
         let h = self.per.get_mut(inserted.id.0 as usize)?;
         let stamped = h.remove(inserted.position);
-        for s in inserted.dropped.into_iter().rev() {
+        debug_assert_eq!(inserted.dropped, self.dropped.len());
+        for s in self.dropped.drain(..).rev() {
             h.push_front(s);
         }
         self.newest_secs = inserted.newest_before;
@@ -269,7 +274,39 @@ impl History {
     }
 
     fn last_at_or_before(h: &VecDeque<Stamped>, t: f64) -> Option<usize> {
-        h.partition_point(|s| s.stamp_secs <= t).checked_sub(1)
+        Self::count_where(h, |s| s <= t).checked_sub(1)
+    }
+
+    /// The number of leading samples whose stamp satisfies `before` (a predicate true up
+    /// to some stamp and false after it, as `partition_point` takes): the stamps are
+    /// strictly increasing, so it is the same index `partition_point` finds. Almost every
+    /// search is for a time at or near the newest sample (a new sample, the present time,
+    /// the snapshot before it), so the last few samples are looked at first and the binary
+    /// search is left for older times.
+    fn count_where(h: &VecDeque<Stamped>, before: impl Fn(f64) -> bool) -> usize {
+        const FROM_THE_BACK: usize = 4;
+        let n = h.len();
+        for k in 0..FROM_THE_BACK.min(n) {
+            if h.get(n - 1 - k).is_some_and(|s| before(s.stamp_secs)) {
+                return n - k;
+            }
+        }
+        if n <= FROM_THE_BACK {
+            return 0;
+        }
+        // The last FROM_THE_BACK samples are not before: the point is among the others.
+        let (a, b) = h.as_slices();
+        let rest = n - FROM_THE_BACK;
+        if rest <= a.len() {
+            a[..rest].partition_point(|s| before(s.stamp_secs))
+        } else {
+            let in_a = a.partition_point(|s| before(s.stamp_secs));
+            if in_a < a.len() {
+                in_a
+            } else {
+                a.len() + b[..rest - a.len()].partition_point(|s| before(s.stamp_secs))
+            }
+        }
     }
 
     /// The oldest stamp held.
@@ -443,5 +480,54 @@ mod tests {
         // Nearly equal rotations: no division by a vanishing sine.
         let tiny = slerp(&z(0.0), &z(1e-13), 0.5);
         assert!(tiny.angle_to(&z(5e-14)) < 1e-12);
+    }
+
+    #[test]
+    fn search_from_the_back_finds_what_partition_point_finds() {
+        // Deques of every length up to 12, laid out both contiguous and wrapped around
+        // their buffer, searched for every stamp, between stamps and outside them.
+        for n in 0..=12usize {
+            for wrap in [false, true] {
+                let mut h: VecDeque<Stamped> = VecDeque::with_capacity(16);
+                if wrap {
+                    for _ in 0..10 {
+                        h.push_back(stamped(-1.0));
+                    }
+                    for _ in 0..10 {
+                        h.pop_front();
+                    }
+                }
+                for i in 0..n {
+                    h.push_back(stamped(0.1 * i as f64));
+                }
+                if wrap && n > 6 {
+                    assert!(!h.as_slices().1.is_empty(), "n {n}: meant to wrap");
+                }
+                for k in -2..=(2 * n as i32 + 2) {
+                    let t = 0.05 * f64::from(k);
+                    for strict in [false, true] {
+                        let ours = if strict {
+                            History::count_where(&h, |s| s < t)
+                        } else {
+                            History::count_where(&h, |s| s <= t)
+                        };
+                        let theirs = if strict {
+                            h.partition_point(|s| s.stamp_secs < t)
+                        } else {
+                            h.partition_point(|s| s.stamp_secs <= t)
+                        };
+                        assert_eq!(ours, theirs, "n {n}, wrap {wrap}, t {t}, strict {strict}");
+                    }
+                }
+            }
+        }
+    }
+
+    fn stamped(stamp_secs: f64) -> Stamped {
+        Stamped {
+            stamp_secs,
+            value: Measurement::Position([0.0; 3].into()),
+            pose: Pose::identity(),
+        }
     }
 }

@@ -5,8 +5,9 @@ use std::collections::HashMap;
 use super::Step;
 use crate::FrameId;
 
-/// A hash map keyed by frames (or frame states): a multiplicative hash, since the keys are
-/// small ids chosen by the model, not by an adversary (SipHash dominated the searches).
+/// A hash map keyed by frames (or frame states, estimate ids, names of frames and sensors):
+/// a multiplicative hash, since the keys are chosen by the model, not by an adversary
+/// (SipHash dominated the searches). Nothing iterates such a map where the order shows.
 pub(crate) type FrameMap<K, V> = HashMap<K, V, std::hash::BuildHasherDefault<IdHasher>>;
 
 /// A multiplicative hasher for small integer keys.
@@ -18,9 +19,20 @@ impl std::hash::Hasher for IdHasher {
         self.0
     }
 
+    /// Eight bytes at a time (a name: a sensor's or a frame's, looked up on every sample
+    /// and query by name), the tail zero-padded.
     fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(u64::from(b));
+        let mut chunks = bytes.chunks_exact(8);
+        for chunk in &mut chunks {
+            let mut word = [0u8; 8];
+            word.copy_from_slice(chunk);
+            self.write_u64(u64::from_le_bytes(word));
+        }
+        let tail = chunks.remainder();
+        if !tail.is_empty() {
+            let mut word = [0u8; 8];
+            word[..tail.len()].copy_from_slice(tail);
+            self.write_u64(u64::from_le_bytes(word));
         }
     }
 

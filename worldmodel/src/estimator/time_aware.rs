@@ -51,7 +51,7 @@ use super::cycle::sample_pose;
 use super::history::{Coverage, History, Stamped};
 use super::structure::Estimate;
 use super::structure::Structure;
-use super::{EstimateId, EstimateInfo, Estimator, Explanation, Step};
+use super::{EstimateId, EstimateInfo, Estimator, Explanation, FrameMap, Step};
 use crate::{
     Change, Error, FrameId, Measurement, Model, ObservationId, Pose, Result, Sample, Twist,
 };
@@ -181,14 +181,20 @@ pub struct TimeAwareEstimator {
     removed: Vec<(ObservationId, f64)>,
     /// Per estimate: its value at the newest consistent time reached so far (for a pending
     /// estimate: the value before it became pending).
-    held: std::collections::HashMap<EstimateId, Held>,
+    held: FrameMap<EstimateId, Held>,
     /// Estimates whose held value is that at this present time, not computed yet (see the
     /// module documentation: the value reads no held value; it is computed on the current
     /// epoch's structure and model snapshot).
-    pending: std::collections::HashMap<EstimateId, f64>,
+    pending: FrameMap<EstimateId, f64>,
     /// Placements added while the view had samples, with the present time then: an
     /// estimate of one uses no data from before it (the situation it states began then).
     placed: Vec<(crate::RelationId, f64)>,
+    /// Per observation id: the estimates (not priors) whose inputs hold it, in id order, as
+    /// of the current structure (`None`: not listed yet; cleared at every change, the only
+    /// time the structure changes).
+    dependents: Vec<Option<Arc<[EstimateId]>>>,
+    /// A buffer for [`TimeAwareEstimator::take`] (the outlooks of a sample's dependents).
+    outlooks: Vec<Outlook>,
 }
 
 impl TimeAwareEstimator {
@@ -214,9 +220,11 @@ impl TimeAwareEstimator {
             past: VecDeque::new(),
             history: History::default(),
             removed: Vec::new(),
-            held: std::collections::HashMap::new(),
-            pending: std::collections::HashMap::new(),
+            held: FrameMap::default(),
+            pending: FrameMap::default(),
             placed: Vec::new(),
+            dependents: Vec::new(),
+            outlooks: Vec::new(),
         }
     }
 
@@ -656,6 +664,26 @@ impl TimeAwareEstimator {
         self.settle(&model, &ids);
     }
 
+    /// The estimates (not priors) that depend on observation `oid`, in id order: listed once
+    /// per structure.
+    fn dependents_of(&mut self, oid: ObservationId) -> Arc<[EstimateId]> {
+        let index = oid.0 as usize;
+        if let Some(Some(deps)) = self.dependents.get(index) {
+            return Arc::clone(deps);
+        }
+        let deps: Arc<[EstimateId]> = self
+            .structure
+            .iter()
+            .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
+            .map(|(id, _)| id)
+            .collect();
+        if self.dependents.len() <= index {
+            self.dependents.resize(index + 1, None);
+        }
+        self.dependents[index] = Some(Arc::clone(&deps));
+        deps
+    }
+
     /// Takes a sample into the history and keeps the value at the present time of the
     /// estimates that depend on its observation `oid` (for when their data leave the
     /// window): pending for those whose value reads no held value (the result is a function
@@ -663,24 +691,21 @@ impl TimeAwareEstimator {
     /// (those read the held values as they were before this sample, as when every estimate
     /// was evaluated at every sample).
     fn take(&mut self, model: &Model, oid: ObservationId, stamped: Stamped) {
-        let deps: Vec<EstimateId> = self
-            .structure
-            .iter()
-            .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
-            .map(|(id, _)| id)
-            .collect();
+        let deps = self.dependents_of(oid);
+        let deps = &deps[..];
         let inserted = self.history.insert(oid, stamped, self.config.window_secs);
         let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-        let outlooks = |this: &Self, now: f64| -> Vec<Outlook> {
-            deps.iter()
-                .map(|id| {
-                    this.structure
-                        .estimate(*id)
-                        .map_or(Outlook::Fails, |e| this.outlook(e, now))
-                })
-                .collect()
+        let outlooks = |this: &Self, now: f64, out: &mut Vec<Outlook>| {
+            out.clear();
+            out.extend(deps.iter().map(|id| {
+                this.structure
+                    .estimate(*id)
+                    .map_or(Outlook::Fails, |e| this.outlook(e, now))
+            }));
         };
-        let mut outlook = outlooks(self, now);
+        // One buffer for the outlooks of every sample, not one allocation each.
+        let mut outlook = std::mem::take(&mut self.outlooks);
+        outlooks(self, now, &mut outlook);
         // A pending value this sample alters, and that is not superseded by one that waits
         // in its place, or that an estimate evaluated now may read, is computed on the
         // histories it waits for: take the sample back, compute, take it again.
@@ -688,10 +713,10 @@ impl TimeAwareEstimator {
             && deps.iter().any(|id| self.pending.contains_key(id))
             && let Some(stamped) = self.history.undo(inserted)
         {
-            self.settle(model, &deps);
+            self.settle(model, deps);
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
             now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-            outlook = outlooks(self, now);
+            outlooks(self, now, &mut outlook);
         }
         if self.snapshot_stale {
             self.snapshot = Some(Arc::new(model.clone()));
@@ -717,6 +742,7 @@ impl TimeAwareEstimator {
                 self.pending.insert(id, now);
             }
         }
+        self.outlooks = outlook;
     }
 
     fn check_query_time(&self, t: f64) -> Result<()> {
@@ -793,6 +819,7 @@ impl Estimator for TimeAwareEstimator {
             }
         }
         Arc::make_mut(&mut self.structure).on_change(model, change);
+        self.dependents.clear();
         self.snapshot_stale = true;
         self.prune();
         if self.past.is_empty() {
