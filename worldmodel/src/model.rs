@@ -1,6 +1,5 @@
 //! The common logical model: frames, logical relations, observations and systems.
 
-use std::collections::HashMap;
 use std::sync::Arc;
 
 use crate::{
@@ -36,7 +35,7 @@ pub struct Model {
     frame_names: Arc<Vec<String>>,
     frame_ids: Arc<crate::estimator::FrameMap<String, FrameId>>,
     relations: Vec<Option<LogicalRelation>>,
-    relation_between: HashMap<(FrameId, FrameId), RelationId>,
+    relation_between: crate::estimator::FrameMap<(FrameId, FrameId), RelationId>,
     relations_at: Vec<Vec<RelationId>>,
     observations: Vec<Option<Arc<Observation>>>,
     observation_of_sensor: Arc<crate::estimator::FrameMap<String, ObservationId>>,

@@ -43,6 +43,21 @@
 //!   held values are evaluated at the sample, as before. The model changes only through
 //!   [`Estimator::on_change`], which computes every pending value first, on the model of the
 //!   samples (the epoch's snapshot).
+//! - **Which pending values a sample computes**: only those it would otherwise alter and
+//!   that are still wanted. A pending dependent of the sample whose outlook is to wait again
+//!   is superseded: the eager scheme overwrites its held value with the value at the new
+//!   present time, which is exactly the new pending one, so the old one is never read —
+//!   unless an evaluation of this same sample reads held values (an estimate that reads
+//!   held values, evaluated at once, reads them as they were before the sample). Hence:
+//!   when some dependent reads held values, every pending dependent is computed first (as
+//!   the eager scheme has them all); otherwise only the pending dependents whose evaluation
+//!   now fails (they keep their old value, which the new sample's history would alter).
+//!   Pending values of estimates that do not depend on the sample wait on: their inputs'
+//!   histories are untouched.
+//! - **Bookkeeping cost**: the dependents of each observation are listed once per structure
+//!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
+//!   keyed by a multiplicative hash; histories are searched from their newest samples, where
+//!   nearly every search ends, with the same result as a binary search.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -708,12 +723,27 @@ impl TimeAwareEstimator {
         outlooks(self, now, &mut outlook);
         // A pending value this sample alters, and that is not superseded by one that waits
         // in its place, or that an estimate evaluated now may read, is computed on the
-        // histories it waits for: take the sample back, compute, take it again.
-        if outlook.iter().any(|o| *o != Outlook::Waits)
-            && deps.iter().any(|id| self.pending.contains_key(id))
+        // histories it waits for: take the sample back, compute, take it again. Only the
+        // evaluations of this sample that read held values read any (a pending dependent
+        // whose outlook is to wait is superseded, as the eager evaluation overwrites it):
+        // when none does, only the pending dependents that do not wait again are computed.
+        let reads_held = outlook.contains(&Outlook::ReadsHeld);
+        let must_settle = |this: &Self, id: &EstimateId, o: &Outlook| {
+            (reads_held || *o != Outlook::Waits) && this.pending.contains_key(id)
+        };
+        if deps
+            .iter()
+            .zip(&outlook)
+            .any(|(id, o)| must_settle(self, id, o))
             && let Some(stamped) = self.history.undo(inserted)
         {
-            self.settle(model, deps);
+            let settled: Vec<EstimateId> = deps
+                .iter()
+                .zip(&outlook)
+                .filter(|(id, o)| must_settle(self, id, o))
+                .map(|(id, _)| *id)
+                .collect();
+            self.settle(model, &settled);
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
             now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
             outlooks(self, now, &mut outlook);
