@@ -210,6 +210,74 @@ pub struct TimeAwareEstimator {
     dependents: Vec<Option<Arc<[EstimateId]>>>,
     /// A buffer for [`TimeAwareEstimator::take`] (the outlooks of a sample's dependents).
     outlooks: Vec<Outlook>,
+    /// The estimates' values queried since the state last changed.
+    memo: Memo,
+    /// Whether [`TimeAwareEstimator::estimate_at`] may use the memo: off while a sample or
+    /// a change is taken (the histories and held values change between its evaluations).
+    memo_on: bool,
+}
+
+/// What an estimate's value at a time is asked with: the model and structure by address
+/// (the current ones, or a held epoch's, which stay put while the memo lives), the
+/// estimate, the time's bits and the rates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct MemoKey {
+    model: usize,
+    structure: usize,
+    id: EstimateId,
+    t_bits: u64,
+    rates: Rates,
+}
+
+/// The values (or errors) of estimates asked for since the estimator's state last changed:
+/// a control tick asks many queries at the same present time whose paths share estimates
+/// (a robot's base, the baton), and every metric queries them again. An estimate's value is
+/// a function of the model, the structure, the time, the rates and the estimator's state
+/// (histories, held and pending values), which changes only in [`Estimator::on_sample`] and
+/// [`Estimator::on_change`]; both empty the memo, and every change of the model reaches the
+/// estimator through `on_change`. So a remembered value is bit for bit the one computed
+/// again. Bounded (emptied when full); a clone starts empty.
+#[derive(Default)]
+struct Memo(std::sync::Mutex<Vec<(MemoKey, Result<(Pose, Twist)>)>>);
+
+impl Memo {
+    const CAPACITY: usize = 64;
+
+    fn get(&self, key: &MemoKey) -> Option<Result<(Pose, Twist)>> {
+        let entries = self.0.lock().ok()?;
+        entries
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, value)| value.clone())
+    }
+
+    fn put(&self, key: MemoKey, value: &Result<(Pose, Twist)>) {
+        if let Ok(mut entries) = self.0.lock() {
+            if entries.len() >= Self::CAPACITY {
+                entries.clear();
+            }
+            entries.push((key, value.clone()));
+        }
+    }
+
+    fn clear(&mut self) {
+        if let Ok(entries) = self.0.get_mut() {
+            entries.clear();
+        }
+    }
+}
+
+impl Clone for Memo {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for Memo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.0.lock().map_or(0, |m| m.len());
+        write!(f, "Memo({n} values)")
+    }
 }
 
 impl TimeAwareEstimator {
@@ -240,6 +308,8 @@ impl TimeAwareEstimator {
             placed: Vec::new(),
             dependents: Vec::new(),
             outlooks: Vec::new(),
+            memo: Memo::default(),
+            memo_on: true,
         }
     }
 
@@ -535,7 +605,35 @@ impl TimeAwareEstimator {
         })
     }
 
+    /// [`TimeAwareEstimator::estimate_at_uncached`], remembered between changes of the
+    /// estimator's state (see [`Memo`]).
     fn estimate_at(
+        &self,
+        model: &Model,
+        structure: &Structure,
+        id: EstimateId,
+        t: f64,
+        rates: Rates,
+    ) -> Result<(Pose, Twist)> {
+        if !self.memo_on {
+            return self.estimate_at_uncached(model, structure, id, t, rates);
+        }
+        let key = MemoKey {
+            model: std::ptr::from_ref(model) as usize,
+            structure: std::ptr::from_ref(structure) as usize,
+            id,
+            t_bits: t.to_bits(),
+            rates,
+        };
+        if let Some(value) = self.memo.get(&key) {
+            return value;
+        }
+        let value = self.estimate_at_uncached(model, structure, id, t, rates);
+        self.memo.put(key, &value);
+        value
+    }
+
+    fn estimate_at_uncached(
         &self,
         model: &Model,
         structure: &Structure,
@@ -775,46 +873,8 @@ impl TimeAwareEstimator {
         self.outlooks = outlook;
     }
 
-    fn check_query_time(&self, t: f64) -> Result<()> {
-        let out = |reason: String| Error::QueryTimeOutOfRange {
-            system: self.system().to_string(),
-            t_secs: t,
-            reason,
-        };
-        if !t.is_finite() {
-            return Err(out("not a finite time".to_string()));
-        }
-        if let Some(now) = self.history.newest_secs() {
-            if t < now - self.config.window_secs {
-                return Err(out(format!(
-                    "before the window ({} s back from the newest stamp {now} s)",
-                    self.config.window_secs
-                )));
-            }
-            if t > now + self.config.max_future_secs {
-                return Err(out(format!(
-                    "more than {} s after the newest stamp {now} s",
-                    self.config.max_future_secs
-                )));
-            }
-        }
-        Ok(())
-    }
-}
-
-/// A sample's pose for the history: full-pose kinds as [`sample_pose`] gives them; partial
-/// ones (distance, yaw, orientation, height), which no cycle uses, as the identity.
-fn history_pose(model: &Model, oid: ObservationId, value: &Measurement) -> Result<Pose> {
-    match value {
-        Measurement::Pose(_) | Measurement::Position(_) | Measurement::State(_) => {
-            sample_pose(model, oid, value)
-        }
-        _ => Ok(Pose::identity()),
-    }
-}
-
-impl Estimator for TimeAwareEstimator {
-    fn on_change(&mut self, model: &Model, change: &Change) {
+    /// [`Estimator::on_change`], the memo off.
+    fn change(&mut self, model: &Model, change: &Change) {
         // The pending values are those of the model and structure of the samples.
         self.settle_all();
         if let Some(now) = self.history.newest_secs()
@@ -857,7 +917,8 @@ impl Estimator for TimeAwareEstimator {
         }
     }
 
-    fn on_sample(&mut self, model: &Model, sample: &Sample) -> Result<()> {
+    /// [`Estimator::on_sample`], the memo off.
+    fn sample(&mut self, model: &Model, sample: &Sample) -> Result<()> {
         let oid = model.observation_of(&sample.sensor)?;
         let fresh = self.history.check(
             oid,
@@ -880,6 +941,60 @@ impl Estimator for TimeAwareEstimator {
         );
         self.prune();
         Ok(())
+    }
+
+    fn check_query_time(&self, t: f64) -> Result<()> {
+        let out = |reason: String| Error::QueryTimeOutOfRange {
+            system: self.system().to_string(),
+            t_secs: t,
+            reason,
+        };
+        if !t.is_finite() {
+            return Err(out("not a finite time".to_string()));
+        }
+        if let Some(now) = self.history.newest_secs() {
+            if t < now - self.config.window_secs {
+                return Err(out(format!(
+                    "before the window ({} s back from the newest stamp {now} s)",
+                    self.config.window_secs
+                )));
+            }
+            if t > now + self.config.max_future_secs {
+                return Err(out(format!(
+                    "more than {} s after the newest stamp {now} s",
+                    self.config.max_future_secs
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A sample's pose for the history: full-pose kinds as [`sample_pose`] gives them; partial
+/// ones (distance, yaw, orientation, height), which no cycle uses, as the identity.
+fn history_pose(model: &Model, oid: ObservationId, value: &Measurement) -> Result<Pose> {
+    match value {
+        Measurement::Pose(_) | Measurement::Position(_) | Measurement::State(_) => {
+            sample_pose(model, oid, value)
+        }
+        _ => Ok(Pose::identity()),
+    }
+}
+
+impl Estimator for TimeAwareEstimator {
+    fn on_change(&mut self, model: &Model, change: &Change) {
+        self.memo.clear();
+        self.memo_on = false;
+        self.change(model, change);
+        self.memo_on = true;
+    }
+
+    fn on_sample(&mut self, model: &Model, sample: &Sample) -> Result<()> {
+        self.memo.clear();
+        self.memo_on = false;
+        let taken = self.sample(model, sample);
+        self.memo_on = true;
+        taken
     }
 
     fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)> {
@@ -1057,6 +1172,8 @@ mod tests {
                 value: s.value.clone(),
                 pose,
             };
+            // The state changes behind the estimator's methods: its memo goes.
+            v.memo.clear();
             let _ = v.history.insert(oid, stamped, v.config.window_secs);
             if v.snapshot_stale {
                 v.snapshot = Some(Arc::new(m.clone()));
