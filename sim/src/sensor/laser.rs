@@ -93,19 +93,46 @@ impl Laser {
         #[allow(clippy::cast_possible_truncation)] // Rapier is f32.
         let max_toi = self.max_range_m as f32;
         let mut ranges_m = vec![None; self.rays];
-        for (i, range) in ranges_m.iter_mut().enumerate().take(last + 1) {
-            let mut hits = spans
-                .iter()
-                .filter(|(a, b, _)| *a <= i && i <= *b)
-                .peekable();
-            if hits.peek().is_none() {
-                continue;
+        // A sweep over the rays: the spans covering ray `i` (`active`, in the order of
+        // `spans`, as a filter of `spans` would give them) change only where a span starts
+        // or ends, so a ray costs the spans that cover it, and the rays no span covers
+        // (most, in an open room) are skipped at once.
+        let mut starts: Vec<usize> = (0..spans.len()).collect();
+        starts.sort_by_key(|&k| spans[k].0);
+        let mut next_start = 0;
+        let mut active: Vec<usize> = Vec::with_capacity(spans.len());
+        let mut i = 0;
+        while i <= last {
+            let mut added = false;
+            while let Some(&k) = starts.get(next_start).filter(|&&k| spans[k].0 <= i) {
+                active.push(k);
+                next_start += 1;
+                added = true;
             }
-            let (cos, sin) = self.directions.get(i).copied().unwrap_or((1.0, 0.0));
+            if added {
+                active.sort_unstable();
+            }
+            active.retain(|&k| i <= spans[k].1);
+            if active.is_empty() {
+                // No span covers the rays before the next start.
+                match starts.get(next_start) {
+                    Some(&k) => {
+                        i = spans[k].0;
+                        continue;
+                    }
+                    None => break,
+                }
+            }
+            let Some(range) = ranges_m.get_mut(i) else {
+                break;
+            };
+            i += 1;
+            let (cos, sin) = self.directions.get(i - 1).copied().unwrap_or((1.0, 0.0));
             let dir = origin_from_sensor.rotation * Vector3::new(cos, sin, 0.0);
             let ray = Ray::new(origin, vector_from_na(&dir));
             let mut nearest: Option<f32> = None;
-            for (_, _, collider) in hits {
+            for &k in &active {
+                let collider = spans[k].2;
                 let limit = nearest.unwrap_or(max_toi);
                 if let Some(toi) = cast_ray(collider, &ray, limit) {
                     nearest = Some(toi);
