@@ -286,26 +286,26 @@ impl History {
     fn count_where(h: &VecDeque<Stamped>, before: impl Fn(f64) -> bool) -> usize {
         const FROM_THE_BACK: usize = 4;
         let n = h.len();
-        for k in 0..FROM_THE_BACK.min(n) {
-            if h.get(n - 1 - k).is_some_and(|s| before(s.stamp_secs)) {
+        // The newest samples are at the end of the second slice (the first when the deque
+        // does not wrap around its buffer).
+        let (front, back) = h.as_slices();
+        let (newest, older) = if back.is_empty() {
+            (front, &[][..])
+        } else {
+            (back, front)
+        };
+        let looked = FROM_THE_BACK.min(newest.len());
+        for (k, s) in newest.iter().rev().take(looked).enumerate() {
+            if before(s.stamp_secs) {
                 return n - k;
             }
         }
-        if n <= FROM_THE_BACK {
-            return 0;
-        }
-        // The last FROM_THE_BACK samples are not before: the point is among the others.
-        let (a, b) = h.as_slices();
-        let rest = n - FROM_THE_BACK;
-        if rest <= a.len() {
-            a[..rest].partition_point(|s| before(s.stamp_secs))
-        } else {
-            let in_a = a.partition_point(|s| before(s.stamp_secs));
-            if in_a < a.len() {
-                in_a
-            } else {
-                a.len() + b[..rest - a.len()].partition_point(|s| before(s.stamp_secs))
-            }
+        // The last `looked` samples are not before: the point is among the others.
+        // When the newest slice's first sample is before, so is every older one.
+        let rest = newest.len() - looked;
+        match newest[..rest].partition_point(|s| before(s.stamp_secs)) {
+            0 => older.partition_point(|s| before(s.stamp_secs)),
+            in_newest => older.len() + in_newest,
         }
     }
 
