@@ -333,6 +333,39 @@ impl History {
         }
     }
 
+    /// [`History::coverage`] and [`History::segment_secs`] at the same time, with one
+    /// search.
+    pub(crate) fn coverage_and_segment(
+        &self,
+        id: ObservationId,
+        t: f64,
+        consistency_secs: f64,
+    ) -> (Coverage, f64) {
+        let Some(h) = self.samples(id) else {
+            return (Coverage::Nothing, 0.0);
+        };
+        let Some(j) = Self::last_at_or_before(h, t) else {
+            return (Coverage::Nothing, 0.0);
+        };
+        let a = h[j].stamp_secs;
+        let before = j.checked_sub(1).and_then(|i| h.get(i));
+        let next = h.get(j + 1);
+        let segment = match (a == t, before, next) {
+            (true, Some(prev), _) => a - prev.stamp_secs,
+            (_, _, Some(next)) => next.stamp_secs - a,
+            _ => 0.0,
+        };
+        let coverage = if a == t {
+            Coverage::At
+        } else {
+            match next {
+                Some(next) if next.stamp_secs - a <= consistency_secs => Coverage::At,
+                _ => Coverage::Before(a),
+            }
+        };
+        (coverage, segment)
+    }
+
     /// The time span of the segment whose finite difference gives the sensor's twist at
     /// `t` (see [`History::value_at`]); zero when there is none.
     pub(crate) fn segment_secs(&self, id: ObservationId, t: f64) -> f64 {
@@ -521,6 +554,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn coverage_and_segment_are_coverage_and_segment_secs() {
+        // 20 Hz samples with a 0.2 s dropout between 0.3 and 0.5 s; consistency 0.06 s.
+        let mut h = History::default();
+        let id = ObservationId(0);
+        for t in [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.5, 0.55, 0.6] {
+            let _ = h.insert(id, stamped(t), 10.0);
+        }
+        let mut kinds = [0usize; 3];
+        for k in -4..=70 {
+            let t = 0.01 * f64::from(k);
+            let (coverage, segment) = h.coverage_and_segment(id, t, 0.06);
+            assert_eq!(segment.to_bits(), h.segment_secs(id, t).to_bits(), "t {t}");
+            let (expected, k) = match h.coverage(id, t, 0.06) {
+                Coverage::Nothing => (None, 0),
+                Coverage::At => (Some(f64::NAN), 1),
+                Coverage::Before(s) => (Some(s), 2),
+            };
+            kinds[k] += 1;
+            let ours = match coverage {
+                Coverage::Nothing => None,
+                Coverage::At => Some(f64::NAN),
+                Coverage::Before(s) => Some(s),
+            };
+            assert_eq!(ours.map(f64::to_bits), expected.map(f64::to_bits), "t {t}");
+        }
+        // Every kind of answer was compared (before the data, inside, in the dropout).
+        assert!(kinds.iter().all(|n| *n > 0), "{kinds:?}");
+        // Hand check: at 0.4 s (the dropout) the newest sample before is at 0.3 s, and the
+        // segment there is the dropout itself, 0.2 s.
+        assert!(matches!(h.coverage_and_segment(id, 0.4, 0.06).0, Coverage::Before(s) if s == 0.3));
+        assert!((h.coverage_and_segment(id, 0.4, 0.06).1 - 0.2).abs() < 1e-12);
     }
 
     fn stamped(stamp_secs: f64) -> Stamped {

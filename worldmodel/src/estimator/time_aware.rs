@@ -431,6 +431,36 @@ impl TimeAwareEstimator {
         }
     }
 
+    /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and the longest segment any input's
+    /// twist spans at `t_c` (the fold of [`History::segment_secs`] over the inputs, in
+    /// order), found in the same searches: the last pass of the search is at `t_c`.
+    fn try_consistent_time_and_span(
+        &self,
+        inputs: &[ObservationId],
+        t: f64,
+    ) -> std::result::Result<(f64, f64), ObservationId> {
+        let mut tau = t;
+        loop {
+            let mut next = tau;
+            let mut span_secs = 0.0;
+            for &oid in inputs {
+                let (coverage, segment_secs) =
+                    self.history
+                        .coverage_and_segment(oid, tau, self.config.consistency_secs);
+                span_secs = f64::max(span_secs, segment_secs);
+                match coverage {
+                    Coverage::At => {}
+                    Coverage::Before(s) => next = next.min(s),
+                    Coverage::Nothing => return Err(oid),
+                }
+            }
+            if next == tau {
+                return Ok((tau, span_secs));
+            }
+            tau = next;
+        }
+    }
+
     fn check_age(&self, model: &Model, inputs: &[ObservationId], t: f64) -> Result<()> {
         for &oid in inputs {
             let Some(max_age_secs) = model.observation(oid).and_then(|o| o.max_age_secs) else {
@@ -733,17 +763,12 @@ impl TimeAwareEstimator {
     /// none before `t_c − span`) is over a subset of its inputs at a time `≥ t_c − span`,
     /// where the consistent time, monotone in the time and in the set of inputs, exists.
     fn outlook(&self, e: &Estimate, t: f64) -> Outlook {
-        let Ok(t_c) = self.try_consistent_time(&e.inputs, t) else {
+        let Ok((t_c, span_secs)) = self.try_consistent_time_and_span(&e.inputs, t) else {
             return Outlook::Fails;
         };
         if t_c < self.since_secs(e) {
             return Outlook::Fails;
         }
-        let span_secs = e
-            .inputs
-            .iter()
-            .map(|&oid| self.history.segment_secs(oid, t_c))
-            .fold(0.0, f64::max);
         if span_secs <= 0.0 || self.try_consistent_time(&e.inputs, t_c - span_secs).is_ok() {
             Outlook::Waits
         } else {
