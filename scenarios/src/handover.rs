@@ -124,6 +124,8 @@ pub struct HandoverRun {
     seed: u64,
     /// The sensor log being written (`--record-log`; disabled by default).
     log: LogWriter,
+    /// What the last step delivered (its buffers kept from step to step).
+    out: sim::StepOutput,
 }
 
 impl std::fmt::Debug for HandoverRun {
@@ -191,6 +193,7 @@ impl HandoverRun {
             seed: sim_config.seed,
             app,
             log: LogWriter::disabled(),
+            out: sim::StepOutput::default(),
         })
     }
 
@@ -210,10 +213,11 @@ impl HandoverRun {
     /// on each scan), then the control tick when one is due, then a recorded frame when one
     /// is due.
     pub fn step(&mut self, recorder: &mut Recorder) -> anyhow::Result<()> {
-        let out = self.sim.step();
+        let mut out = std::mem::take(&mut self.out);
+        self.sim.step_into(&mut out);
         self.step += 1;
         let t = self.sim.time_secs();
-        for delivery in out.samples {
+        for delivery in out.samples.drain(..) {
             self.log
                 .sample(t, &delivery.receiver, &delivery.sample, false)?;
             match self.world.push_sample(&delivery.receiver, delivery.sample) {
@@ -227,6 +231,7 @@ impl HandoverRun {
         for scan in &out.scans {
             self.scan(recorder, t, scan)?;
         }
+        self.out = out;
         if self.step.is_multiple_of(self.control_every) {
             self.control_tick(recorder)?;
         }

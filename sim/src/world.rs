@@ -300,6 +300,16 @@ impl World {
     /// Advances the simulation by one step of `dt_secs` and returns what arrives at the
     /// receivers during it.
     pub fn step(&mut self) -> StepOutput {
+        let mut out = StepOutput::default();
+        self.step_into(&mut out);
+        out
+    }
+
+    /// [`World::step`], into `out` (emptied first): a caller that steps in a loop keeps one
+    /// output and its buffers instead of growing new ones at every step.
+    pub fn step_into(&mut self, out: &mut StepOutput) {
+        out.samples.clear();
+        out.scans.clear();
         grasp::release_on_open(&mut self.physics, &mut self.robots);
         for r in &mut self.robots {
             r.prepare_step(&mut self.physics, &self.model, self.dt_secs);
@@ -330,7 +340,6 @@ impl World {
         );
         self.measure();
         let t = self.time_secs();
-        let mut out = StepOutput::default();
         self.outbox.arrived(t, |receiver, payload| match payload {
             Payload::Sample(sample) => out.samples.push(Delivery {
                 receiver: receiver.to_string(),
@@ -338,7 +347,6 @@ impl World {
             }),
             Payload::Scan(scan) => out.scans.push(scan),
         });
-        out
     }
 
     fn measure(&mut self) {

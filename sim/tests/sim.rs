@@ -890,3 +890,28 @@ fn grasp_holds_by_friction_and_a_jerk_beyond_the_limit_drops_the_baton() {
     assert!(world.slipped(a).unwrap() && world.holder().is_none());
     assert!(floor, "the baton must fall to the floor");
 }
+
+#[test]
+fn stepping_into_a_kept_output_delivers_what_step_returns() {
+    let build = || {
+        let mut world = World::new(&config()).unwrap();
+        world.set_base_twist(0, 0.3, 0.1, 0.2).unwrap();
+        world.set_arm_targets(0, [0.5, 0.3, 0.4, 0.2, 0.1]).unwrap();
+        world
+    };
+    let (mut fresh, mut kept) = (build(), build());
+    let mut out = sim::StepOutput::default();
+    let (mut samples, mut scans) = (0, 0);
+    while fresh.time_secs() < 3.0 {
+        let expected = fresh.step();
+        kept.step_into(&mut out);
+        assert_eq!(out, expected, "at {} s", fresh.time_secs());
+        samples += expected.samples.len();
+        scans += expected.scans.len();
+    }
+    // Not vacuous: 3 s of every sensor (odometry, encoders at 50 Hz; the lasers at 10 Hz).
+    assert!(
+        samples > 300 && scans >= 50,
+        "{samples} samples, {scans} scans"
+    );
+}
