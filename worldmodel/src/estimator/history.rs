@@ -273,6 +273,7 @@ impl History {
         }
     }
 
+    #[inline]
     fn last_at_or_before(h: &VecDeque<Stamped>, t: f64) -> Option<usize> {
         Self::count_where(h, |s| s <= t).checked_sub(1)
     }
@@ -283,6 +284,7 @@ impl History {
     /// search is for a time at or near the newest sample (a new sample, the present time,
     /// the snapshot before it), so the last few samples are looked at first and the binary
     /// search is left for older times.
+    #[inline]
     fn count_where(h: &VecDeque<Stamped>, before: impl Fn(f64) -> bool) -> usize {
         const FROM_THE_BACK: usize = 4;
         let n = h.len();
