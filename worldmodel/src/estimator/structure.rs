@@ -192,6 +192,14 @@ impl Structure {
         self.estimates.get(&id).map(|e| &**e)
     }
 
+    /// The estimates in creation order, shared (a caller may keep them while the structure
+    /// stays as it is).
+    pub(crate) fn iter_shared(
+        &self,
+    ) -> impl Iterator<Item = (EstimateId, &std::sync::Arc<Estimate>)> {
+        self.estimates.iter().map(|(id, e)| (*id, e))
+    }
+
     /// The estimates in creation order.
     pub(crate) fn iter(&self) -> impl Iterator<Item = (EstimateId, &Estimate)> {
         self.estimates.iter().map(|(id, e)| (*id, &**e))

@@ -207,7 +207,7 @@ pub struct TimeAwareEstimator {
     /// Per observation id: the estimates (not priors) whose inputs hold it, in id order, as
     /// of the current structure (`None`: not listed yet; cleared at every change, the only
     /// time the structure changes).
-    dependents: Vec<Option<Arc<[EstimateId]>>>,
+    dependents: Vec<Option<Dependents>>,
     /// A buffer for [`TimeAwareEstimator::take`] (the outlooks of a sample's dependents).
     outlooks: Vec<Outlook>,
     /// The estimates' values queried since the state last changed.
@@ -216,6 +216,9 @@ pub struct TimeAwareEstimator {
     /// a change is taken (the histories and held values change between its evaluations).
     memo_on: bool,
 }
+
+/// The estimates (not priors) that depend on one observation, with their ids, in id order.
+type Dependents = Arc<[(EstimateId, Arc<Estimate>)]>;
 
 /// What an estimate's value at a time is asked with: the model and structure by address
 /// (the current ones, or a held epoch's, which stay put while the memo lives), the
@@ -804,16 +807,16 @@ impl TimeAwareEstimator {
 
     /// The estimates (not priors) that depend on observation `oid`, in id order: listed once
     /// per structure.
-    fn dependents_of(&mut self, oid: ObservationId) -> Arc<[EstimateId]> {
+    fn dependents_of(&mut self, oid: ObservationId) -> Dependents {
         let index = oid.0 as usize;
         if let Some(Some(deps)) = self.dependents.get(index) {
             return Arc::clone(deps);
         }
-        let deps: Arc<[EstimateId]> = self
+        let deps: Dependents = self
             .structure
-            .iter()
+            .iter_shared()
             .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
-            .map(|(id, _)| id)
+            .map(|(id, e)| (id, Arc::clone(e)))
             .collect();
         if self.dependents.len() <= index {
             self.dependents.resize(index + 1, None);
@@ -835,11 +838,7 @@ impl TimeAwareEstimator {
         let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
         let outlooks = |this: &Self, now: f64, out: &mut Vec<Outlook>| {
             out.clear();
-            out.extend(deps.iter().map(|id| {
-                this.structure
-                    .estimate(*id)
-                    .map_or(Outlook::Fails, |e| this.outlook(e, now))
-            }));
+            out.extend(deps.iter().map(|(_, e)| this.outlook(e, now)));
         };
         // One buffer for the outlooks of every sample, not one allocation each.
         let mut outlook = std::mem::take(&mut self.outlooks);
@@ -857,14 +856,14 @@ impl TimeAwareEstimator {
         if deps
             .iter()
             .zip(&outlook)
-            .any(|(id, o)| must_settle(self, id, o))
+            .any(|((id, _), o)| must_settle(self, id, o))
             && let Some(stamped) = self.history.undo(inserted)
         {
             let settled: Vec<EstimateId> = deps
                 .iter()
                 .zip(&outlook)
-                .filter(|(id, o)| must_settle(self, id, o))
-                .map(|(id, _)| *id)
+                .filter(|((id, _), o)| must_settle(self, id, o))
+                .map(|((id, _), _)| *id)
                 .collect();
             self.settle(model, &settled);
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
@@ -876,23 +875,22 @@ impl TimeAwareEstimator {
             self.snapshot_stale = false;
         }
         let mut updates = Vec::new();
-        for (&id, o) in deps.iter().zip(&outlook) {
+        for ((id, e), o) in deps.iter().zip(&outlook) {
             if *o == Outlook::Waits {
                 continue;
             }
-            self.pending.remove(&id);
+            self.pending.remove(id);
             // An evaluation that fails changes nothing.
             if *o == Outlook::ReadsHeld
-                && let Some(e) = self.structure.estimate(id)
                 && let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent)
             {
-                updates.push((id, h));
+                updates.push((*id, h));
             }
         }
         self.held.extend(updates);
-        for (&id, o) in deps.iter().zip(&outlook) {
+        for ((id, _), o) in deps.iter().zip(&outlook) {
             if *o == Outlook::Waits {
-                self.pending.insert(id, now);
+                self.pending.insert(*id, now);
             }
         }
         self.outlooks = outlook;
