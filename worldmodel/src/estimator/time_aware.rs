@@ -241,12 +241,15 @@ struct MemoKey {
 /// estimator through `on_change`. So a remembered value is bit for bit the one computed
 /// again. Bounded (emptied when full); a clone starts empty.
 #[derive(Default)]
-struct Memo(std::sync::Mutex<Vec<(MemoKey, Result<(Pose, Twist)>)>>);
+struct Memo(std::sync::Mutex<Vec<(MemoKey, Value)>>);
+
+/// An estimate's value as a query gets it.
+type Value = Result<(Pose, Twist)>;
 
 impl Memo {
     const CAPACITY: usize = 64;
 
-    fn get(&self, key: &MemoKey) -> Option<Result<(Pose, Twist)>> {
+    fn get(&self, key: &MemoKey) -> Option<Value> {
         let entries = self.0.lock().ok()?;
         entries
             .iter()
@@ -254,7 +257,7 @@ impl Memo {
             .map(|(_, value)| value.clone())
     }
 
-    fn put(&self, key: MemoKey, value: &Result<(Pose, Twist)>) {
+    fn put(&self, key: MemoKey, value: &Value) {
         if let Ok(mut entries) = self.0.lock() {
             if entries.len() >= Self::CAPACITY {
                 entries.clear();
