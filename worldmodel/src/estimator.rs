@@ -197,6 +197,18 @@ pub trait Estimator: std::fmt::Debug + Send {
     fn on_change(&mut self, model: &Model, change: &Change);
     /// Takes a sample of an observation in this view (already validated by the view).
     fn on_sample(&mut self, model: &Model, sample: &Sample) -> Result<()>;
+    /// [`Estimator::on_sample`] of a sample the view validated as one of observation `id`
+    /// (the view found the id: an estimator may take it instead of looking the sensor up
+    /// again). The default ignores `id`.
+    fn on_sample_of(
+        &mut self,
+        model: &Model,
+        id: crate::ObservationId,
+        sample: &Sample,
+    ) -> Result<()> {
+        let _ = id;
+        self.on_sample(model, sample)
+    }
     /// The pose `from_from_to` and the twist of `to` relative to `from` (in `from`) at the
     /// view's present time: the cycle estimator answers at its latest data, the time-aware
     /// one at the newest time stamp it has seen.

@@ -299,8 +299,10 @@ impl World {
     /// not conflicting with a held sample of the same stamp.
     pub fn push_sample(&mut self, system: &str, sample: Sample) -> Result<()> {
         let index = self.view_index(system)?;
-        self.check_sample(system, &sample)?;
-        self.views[index].estimator.on_sample(&self.model, &sample)
+        let id = self.check_sample(system, &sample)?;
+        self.views[index]
+            .estimator
+            .on_sample_of(&self.model, id, &sample)
     }
 
     /// The pose `from_from_to` in `system`'s view, frames by name.
@@ -391,14 +393,14 @@ impl World {
 
     /// A sample's checks before any view takes it: known sensor, finite values, normalized
     /// rotations, the observation's kind, and a sensor of `system`'s view.
-    fn check_sample(&self, system: &str, sample: &Sample) -> Result<()> {
+    fn check_sample(&self, system: &str, sample: &Sample) -> Result<crate::ObservationId> {
         let id = crate::estimator::validate_sample(&self.model, sample)?;
         let in_view = self
             .model
             .observation(id)
             .is_some_and(|o| o.systems.iter().any(|s| s == system));
         if in_view {
-            Ok(())
+            Ok(id)
         } else {
             Err(Error::SensorNotInView {
                 sensor: sample.sensor.clone(),

@@ -944,8 +944,7 @@ impl TimeAwareEstimator {
     }
 
     /// [`Estimator::on_sample`], the memo off.
-    fn sample(&mut self, model: &Model, sample: &Sample) -> Result<()> {
-        let oid = model.observation_of(&sample.sensor)?;
+    fn sample(&mut self, model: &Model, oid: ObservationId, sample: &Sample) -> Result<()> {
         let fresh = self.history.check(
             oid,
             sample,
@@ -1016,9 +1015,14 @@ impl Estimator for TimeAwareEstimator {
     }
 
     fn on_sample(&mut self, model: &Model, sample: &Sample) -> Result<()> {
+        let oid = model.observation_of(&sample.sensor)?;
+        self.on_sample_of(model, oid, sample)
+    }
+
+    fn on_sample_of(&mut self, model: &Model, oid: ObservationId, sample: &Sample) -> Result<()> {
         self.memo.clear();
         self.memo_on = false;
-        let taken = self.sample(model, sample);
+        let taken = self.sample(model, oid, sample);
         self.memo_on = true;
         taken
     }
