@@ -58,6 +58,10 @@
 //!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
 //!   keyed by a multiplicative hash; histories are searched from their newest samples, where
 //!   nearly every search ends, with the same result as a binary search.
+//! - **Queries between samples**: an estimate's value at a time is remembered until the
+//!   estimator's state next changes (a sample, a change of the model): the queries of one
+//!   control tick share their estimates, computed once, bit for bit as if computed again
+//!   (see `Memo`).
 
 use std::collections::VecDeque;
 use std::sync::Arc;
