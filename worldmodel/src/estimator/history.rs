@@ -140,8 +140,9 @@ pub(crate) struct Inserted {
     id: ObservationId,
     /// Where the sample is after the drops.
     position: usize,
-    /// The samples dropped from the front, oldest first.
-    dropped: Vec<Stamped>,
+    /// How many samples were dropped from the front (held in [`History::dropped`] until
+    /// the next insertion).
+    dropped: usize,
     newest_before: Option<f64>,
 }
 
@@ -154,6 +155,9 @@ pub(crate) struct Inserted {
 pub(crate) struct History {
     per: Vec<VecDeque<Stamped>>,
     newest_secs: Option<f64>,
+    /// The samples the last insertion dropped, oldest first (for [`History::undo`]; one
+    /// buffer reused, not one allocation per sample).
+    dropped: Vec<Stamped>,
 }
 
 impl History {
@@ -199,7 +203,7 @@ impl History {
             }
         }
         if let Some(h) = self.samples(id) {
-            let i = h.partition_point(|s| s.stamp_secs < stamp);
+            let i = Self::count_where(h, |s| s < stamp);
             if let Some(same) = h.get(i).filter(|s| s.stamp_secs == stamp) {
                 if same.value == sample.value {
                     return Ok(false);
@@ -230,21 +234,21 @@ impl History {
         let newest = self.newest_secs.map_or(stamp, |n| n.max(stamp));
         self.newest_secs = Some(newest);
         let h = &mut self.per[index];
-        let i = h.partition_point(|s| s.stamp_secs < stamp);
+        let i = Self::count_where(h, |s| s < stamp);
         h.insert(i, stamped);
-        let mut dropped = Vec::new();
+        self.dropped.clear();
         while h.len() > 2
             && h.front()
                 .is_some_and(|s| s.stamp_secs < newest - window_secs)
         {
-            dropped.extend(h.pop_front());
+            self.dropped.extend(h.pop_front());
         }
         Inserted {
             id,
             // The sample itself is never dropped: its stamp is within the window of the
             // newest (checked), so the drops stop before it.
-            position: i - dropped.len(),
-            dropped,
+            position: i - self.dropped.len(),
+            dropped: self.dropped.len(),
             newest_before,
         }
     }
@@ -254,7 +258,8 @@ impl History {
     pub(crate) fn undo(&mut self, inserted: Inserted) -> Option<Stamped> {
         let h = self.per.get_mut(inserted.id.0 as usize)?;
         let stamped = h.remove(inserted.position);
-        for s in inserted.dropped.into_iter().rev() {
+        debug_assert_eq!(inserted.dropped, self.dropped.len());
+        for s in self.dropped.drain(..).rev() {
             h.push_front(s);
         }
         self.newest_secs = inserted.newest_before;
@@ -268,8 +273,42 @@ impl History {
         }
     }
 
+    #[inline]
     fn last_at_or_before(h: &VecDeque<Stamped>, t: f64) -> Option<usize> {
-        h.partition_point(|s| s.stamp_secs <= t).checked_sub(1)
+        Self::count_where(h, |s| s <= t).checked_sub(1)
+    }
+
+    /// The number of leading samples whose stamp satisfies `before` (a predicate true up
+    /// to some stamp and false after it, as `partition_point` takes): the stamps are
+    /// strictly increasing, so it is the same index `partition_point` finds. Almost every
+    /// search is for a time at or near the newest sample (a new sample, the present time,
+    /// the snapshot before it), so the last few samples are looked at first and the binary
+    /// search is left for older times.
+    #[inline]
+    fn count_where(h: &VecDeque<Stamped>, before: impl Fn(f64) -> bool) -> usize {
+        const FROM_THE_BACK: usize = 4;
+        let n = h.len();
+        // The newest samples are at the end of the second slice (the first when the deque
+        // does not wrap around its buffer).
+        let (front, back) = h.as_slices();
+        let (newest, older) = if back.is_empty() {
+            (front, &[][..])
+        } else {
+            (back, front)
+        };
+        let looked = FROM_THE_BACK.min(newest.len());
+        for (k, s) in newest.iter().rev().take(looked).enumerate() {
+            if before(s.stamp_secs) {
+                return n - k;
+            }
+        }
+        // The last `looked` samples are not before: the point is among the others.
+        // When the newest slice's first sample is before, so is every older one.
+        let rest = newest.len() - looked;
+        match newest[..rest].partition_point(|s| before(s.stamp_secs)) {
+            0 => older.partition_point(|s| before(s.stamp_secs)),
+            in_newest => older.len() + in_newest,
+        }
     }
 
     /// The oldest stamp held.
@@ -294,6 +333,39 @@ impl History {
             Some(next) if next.stamp_secs - s <= consistency_secs => Coverage::At,
             _ => Coverage::Before(s),
         }
+    }
+
+    /// [`History::coverage`] and [`History::segment_secs`] at the same time, with one
+    /// search.
+    pub(crate) fn coverage_and_segment(
+        &self,
+        id: ObservationId,
+        t: f64,
+        consistency_secs: f64,
+    ) -> (Coverage, f64) {
+        let Some(h) = self.samples(id) else {
+            return (Coverage::Nothing, 0.0);
+        };
+        let Some(j) = Self::last_at_or_before(h, t) else {
+            return (Coverage::Nothing, 0.0);
+        };
+        let a = h[j].stamp_secs;
+        let before = j.checked_sub(1).and_then(|i| h.get(i));
+        let next = h.get(j + 1);
+        let segment = match (a == t, before, next) {
+            (true, Some(prev), _) => a - prev.stamp_secs,
+            (_, _, Some(next)) => next.stamp_secs - a,
+            _ => 0.0,
+        };
+        let coverage = if a == t {
+            Coverage::At
+        } else {
+            match next {
+                Some(next) if next.stamp_secs - a <= consistency_secs => Coverage::At,
+                _ => Coverage::Before(a),
+            }
+        };
+        (coverage, segment)
     }
 
     /// The time span of the segment whose finite difference gives the sensor's twist at
@@ -443,5 +515,88 @@ mod tests {
         // Nearly equal rotations: no division by a vanishing sine.
         let tiny = slerp(&z(0.0), &z(1e-13), 0.5);
         assert!(tiny.angle_to(&z(5e-14)) < 1e-12);
+    }
+
+    #[test]
+    fn search_from_the_back_finds_what_partition_point_finds() {
+        // Deques of every length up to 12, laid out both contiguous and wrapped around
+        // their buffer, searched for every stamp, between stamps and outside them.
+        for n in 0..=12usize {
+            for wrap in [false, true] {
+                let mut h: VecDeque<Stamped> = VecDeque::with_capacity(16);
+                if wrap {
+                    for _ in 0..10 {
+                        h.push_back(stamped(-1.0));
+                    }
+                    for _ in 0..10 {
+                        h.pop_front();
+                    }
+                }
+                for i in 0..n {
+                    h.push_back(stamped(0.1 * i as f64));
+                }
+                if wrap && n > 6 {
+                    assert!(!h.as_slices().1.is_empty(), "n {n}: meant to wrap");
+                }
+                for k in -2..=(2 * n as i32 + 2) {
+                    let t = 0.05 * f64::from(k);
+                    for strict in [false, true] {
+                        let ours = if strict {
+                            History::count_where(&h, |s| s < t)
+                        } else {
+                            History::count_where(&h, |s| s <= t)
+                        };
+                        let theirs = if strict {
+                            h.partition_point(|s| s.stamp_secs < t)
+                        } else {
+                            h.partition_point(|s| s.stamp_secs <= t)
+                        };
+                        assert_eq!(ours, theirs, "n {n}, wrap {wrap}, t {t}, strict {strict}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn coverage_and_segment_are_coverage_and_segment_secs() {
+        // 20 Hz samples with a 0.2 s dropout between 0.3 and 0.5 s; consistency 0.06 s.
+        let mut h = History::default();
+        let id = ObservationId(0);
+        for t in [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.5, 0.55, 0.6] {
+            let _ = h.insert(id, stamped(t), 10.0);
+        }
+        let mut kinds = [0usize; 3];
+        for k in -4..=70 {
+            let t = 0.01 * f64::from(k);
+            let (coverage, segment) = h.coverage_and_segment(id, t, 0.06);
+            assert_eq!(segment.to_bits(), h.segment_secs(id, t).to_bits(), "t {t}");
+            let (expected, k) = match h.coverage(id, t, 0.06) {
+                Coverage::Nothing => (None, 0),
+                Coverage::At => (Some(f64::NAN), 1),
+                Coverage::Before(s) => (Some(s), 2),
+            };
+            kinds[k] += 1;
+            let ours = match coverage {
+                Coverage::Nothing => None,
+                Coverage::At => Some(f64::NAN),
+                Coverage::Before(s) => Some(s),
+            };
+            assert_eq!(ours.map(f64::to_bits), expected.map(f64::to_bits), "t {t}");
+        }
+        // Every kind of answer was compared (before the data, inside, in the dropout).
+        assert!(kinds.iter().all(|n| *n > 0), "{kinds:?}");
+        // Hand check: at 0.4 s (the dropout) the newest sample before is at 0.3 s, and the
+        // segment there is the dropout itself, 0.2 s.
+        assert!(matches!(h.coverage_and_segment(id, 0.4, 0.06).0, Coverage::Before(s) if s == 0.3));
+        assert!((h.coverage_and_segment(id, 0.4, 0.06).1 - 0.2).abs() < 1e-12);
+    }
+
+    fn stamped(stamp_secs: f64) -> Stamped {
+        Stamped {
+            stamp_secs,
+            value: Measurement::Position([0.0; 3].into()),
+            pose: Pose::identity(),
+        }
     }
 }

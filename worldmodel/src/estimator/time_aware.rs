@@ -43,6 +43,25 @@
 //!   held values are evaluated at the sample, as before. The model changes only through
 //!   [`Estimator::on_change`], which computes every pending value first, on the model of the
 //!   samples (the epoch's snapshot).
+//! - **Which pending values a sample computes**: only those it would otherwise alter and
+//!   that are still wanted. A pending dependent of the sample whose outlook is to wait again
+//!   is superseded: the eager scheme overwrites its held value with the value at the new
+//!   present time, which is exactly the new pending one, so the old one is never read —
+//!   unless an evaluation of this same sample reads held values (an estimate that reads
+//!   held values, evaluated at once, reads them as they were before the sample). Hence:
+//!   when some dependent reads held values, every pending dependent is computed first (as
+//!   the eager scheme has them all); otherwise only the pending dependents whose evaluation
+//!   now fails (they keep their old value, which the new sample's history would alter).
+//!   Pending values of estimates that do not depend on the sample wait on: their inputs'
+//!   histories are untouched.
+//! - **Bookkeeping cost**: the dependents of each observation are listed once per structure
+//!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
+//!   keyed by a multiplicative hash; histories are searched from their newest samples, where
+//!   nearly every search ends, with the same result as a binary search.
+//! - **Queries between samples**: an estimate's value at a time is remembered until the
+//!   estimator's state next changes (a sample, a change of the model): the queries of one
+//!   control tick share their estimates, computed once, bit for bit as if computed again
+//!   (see `Memo`).
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -51,7 +70,7 @@ use super::cycle::sample_pose;
 use super::history::{Coverage, History, Stamped};
 use super::structure::Estimate;
 use super::structure::Structure;
-use super::{EstimateId, EstimateInfo, Estimator, Explanation, Step};
+use super::{EstimateId, EstimateInfo, Estimator, Explanation, FrameMap, Step};
 use crate::{
     Change, Error, FrameId, Measurement, Model, ObservationId, Pose, Result, Sample, Twist,
 };
@@ -181,14 +200,94 @@ pub struct TimeAwareEstimator {
     removed: Vec<(ObservationId, f64)>,
     /// Per estimate: its value at the newest consistent time reached so far (for a pending
     /// estimate: the value before it became pending).
-    held: std::collections::HashMap<EstimateId, Held>,
+    held: FrameMap<EstimateId, Held>,
     /// Estimates whose held value is that at this present time, not computed yet (see the
     /// module documentation: the value reads no held value; it is computed on the current
     /// epoch's structure and model snapshot).
-    pending: std::collections::HashMap<EstimateId, f64>,
+    pending: FrameMap<EstimateId, f64>,
     /// Placements added while the view had samples, with the present time then: an
     /// estimate of one uses no data from before it (the situation it states began then).
     placed: Vec<(crate::RelationId, f64)>,
+    /// Per observation id: the estimates (not priors) whose inputs hold it, in id order, as
+    /// of the current structure (`None`: not listed yet; cleared at every change, the only
+    /// time the structure changes).
+    dependents: Vec<Option<Dependents>>,
+    /// A buffer for [`TimeAwareEstimator::take`] (the outlooks of a sample's dependents).
+    outlooks: Vec<Outlook>,
+    /// The estimates' values queried since the state last changed.
+    memo: Memo,
+    /// Whether [`TimeAwareEstimator::estimate_at`] may use the memo: off while a sample or
+    /// a change is taken (the histories and held values change between its evaluations).
+    memo_on: bool,
+}
+
+/// The estimates (not priors) that depend on one observation, with their ids, in id order.
+type Dependents = Arc<[(EstimateId, Arc<Estimate>)]>;
+
+/// What an estimate's value at a time is asked with: the model and structure by address
+/// (the current ones, or a held epoch's, which stay put while the memo lives), the
+/// estimate, the time's bits and the rates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct MemoKey {
+    model: usize,
+    structure: usize,
+    id: EstimateId,
+    t_bits: u64,
+    rates: Rates,
+}
+
+/// The values (or errors) of estimates asked for since the estimator's state last changed:
+/// a control tick asks many queries at the same present time whose paths share estimates
+/// (a robot's base, the baton), and every metric queries them again. An estimate's value is
+/// a function of the model, the structure, the time, the rates and the estimator's state
+/// (histories, held and pending values), which changes only in [`Estimator::on_sample`] and
+/// [`Estimator::on_change`]; both empty the memo, and every change of the model reaches the
+/// estimator through `on_change`. So a remembered value is bit for bit the one computed
+/// again. Bounded (emptied when full); a clone starts empty.
+#[derive(Default)]
+struct Memo(std::sync::Mutex<Vec<(MemoKey, Value)>>);
+
+/// An estimate's value as a query gets it.
+type Value = Result<(Pose, Twist)>;
+
+impl Memo {
+    const CAPACITY: usize = 64;
+
+    fn get(&self, key: &MemoKey) -> Option<Value> {
+        let entries = self.0.lock().ok()?;
+        entries
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, value)| value.clone())
+    }
+
+    fn put(&self, key: MemoKey, value: &Value) {
+        if let Ok(mut entries) = self.0.lock() {
+            if entries.len() >= Self::CAPACITY {
+                entries.clear();
+            }
+            entries.push((key, value.clone()));
+        }
+    }
+
+    fn clear(&mut self) {
+        if let Ok(entries) = self.0.get_mut() {
+            entries.clear();
+        }
+    }
+}
+
+impl Clone for Memo {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for Memo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.0.lock().map_or(0, |m| m.len());
+        write!(f, "Memo({n} values)")
+    }
 }
 
 impl TimeAwareEstimator {
@@ -214,9 +313,13 @@ impl TimeAwareEstimator {
             past: VecDeque::new(),
             history: History::default(),
             removed: Vec::new(),
-            held: std::collections::HashMap::new(),
-            pending: std::collections::HashMap::new(),
+            held: FrameMap::default(),
+            pending: FrameMap::default(),
             placed: Vec::new(),
+            dependents: Vec::new(),
+            outlooks: Vec::new(),
+            memo: Memo::default(),
+            memo_on: true,
         }
     }
 
@@ -333,6 +436,36 @@ impl TimeAwareEstimator {
             }
             if next == tau {
                 return Ok(tau);
+            }
+            tau = next;
+        }
+    }
+
+    /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and the longest segment any input's
+    /// twist spans at `t_c` (the fold of [`History::segment_secs`] over the inputs, in
+    /// order), found in the same searches: the last pass of the search is at `t_c`.
+    fn try_consistent_time_and_span(
+        &self,
+        inputs: &[ObservationId],
+        t: f64,
+    ) -> std::result::Result<(f64, f64), ObservationId> {
+        let mut tau = t;
+        loop {
+            let mut next = tau;
+            let mut span_secs = 0.0;
+            for &oid in inputs {
+                let (coverage, segment_secs) =
+                    self.history
+                        .coverage_and_segment(oid, tau, self.config.consistency_secs);
+                span_secs = f64::max(span_secs, segment_secs);
+                match coverage {
+                    Coverage::At => {}
+                    Coverage::Before(s) => next = next.min(s),
+                    Coverage::Nothing => return Err(oid),
+                }
+            }
+            if next == tau {
+                return Ok((tau, span_secs));
             }
             tau = next;
         }
@@ -512,7 +645,35 @@ impl TimeAwareEstimator {
         })
     }
 
+    /// [`TimeAwareEstimator::estimate_at_uncached`], remembered between changes of the
+    /// estimator's state (see [`Memo`]).
     fn estimate_at(
+        &self,
+        model: &Model,
+        structure: &Structure,
+        id: EstimateId,
+        t: f64,
+        rates: Rates,
+    ) -> Result<(Pose, Twist)> {
+        if !self.memo_on {
+            return self.estimate_at_uncached(model, structure, id, t, rates);
+        }
+        let key = MemoKey {
+            model: std::ptr::from_ref(model) as usize,
+            structure: std::ptr::from_ref(structure) as usize,
+            id,
+            t_bits: t.to_bits(),
+            rates,
+        };
+        if let Some(value) = self.memo.get(&key) {
+            return value;
+        }
+        let value = self.estimate_at_uncached(model, structure, id, t, rates);
+        self.memo.put(key, &value);
+        value
+    }
+
+    fn estimate_at_uncached(
         &self,
         model: &Model,
         structure: &Structure,
@@ -612,17 +773,12 @@ impl TimeAwareEstimator {
     /// none before `t_c − span`) is over a subset of its inputs at a time `≥ t_c − span`,
     /// where the consistent time, monotone in the time and in the set of inputs, exists.
     fn outlook(&self, e: &Estimate, t: f64) -> Outlook {
-        let Ok(t_c) = self.try_consistent_time(&e.inputs, t) else {
+        let Ok((t_c, span_secs)) = self.try_consistent_time_and_span(&e.inputs, t) else {
             return Outlook::Fails;
         };
         if t_c < self.since_secs(e) {
             return Outlook::Fails;
         }
-        let span_secs = e
-            .inputs
-            .iter()
-            .map(|&oid| self.history.segment_secs(oid, t_c))
-            .fold(0.0, f64::max);
         if span_secs <= 0.0 || self.try_consistent_time(&e.inputs, t_c - span_secs).is_ok() {
             Outlook::Waits
         } else {
@@ -656,6 +812,26 @@ impl TimeAwareEstimator {
         self.settle(&model, &ids);
     }
 
+    /// The estimates (not priors) that depend on observation `oid`, in id order: listed once
+    /// per structure.
+    fn dependents_of(&mut self, oid: ObservationId) -> Dependents {
+        let index = oid.0 as usize;
+        if let Some(Some(deps)) = self.dependents.get(index) {
+            return Arc::clone(deps);
+        }
+        let deps: Dependents = self
+            .structure
+            .iter_shared()
+            .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
+            .map(|(id, e)| (id, Arc::clone(e)))
+            .collect();
+        if self.dependents.len() <= index {
+            self.dependents.resize(index + 1, None);
+        }
+        self.dependents[index] = Some(Arc::clone(&deps));
+        deps
+    }
+
     /// Takes a sample into the history and keeps the value at the present time of the
     /// estimates that depend on its observation `oid` (for when their data leave the
     /// window): pending for those whose value reads no held value (the result is a function
@@ -663,60 +839,137 @@ impl TimeAwareEstimator {
     /// (those read the held values as they were before this sample, as when every estimate
     /// was evaluated at every sample).
     fn take(&mut self, model: &Model, oid: ObservationId, stamped: Stamped) {
-        let deps: Vec<EstimateId> = self
-            .structure
-            .iter()
-            .filter(|(_, e)| !e.prior && e.inputs.contains(&oid))
-            .map(|(id, _)| id)
-            .collect();
+        let deps = self.dependents_of(oid);
+        let deps = &deps[..];
         let inserted = self.history.insert(oid, stamped, self.config.window_secs);
         let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-        let outlooks = |this: &Self, now: f64| -> Vec<Outlook> {
-            deps.iter()
-                .map(|id| {
-                    this.structure
-                        .estimate(*id)
-                        .map_or(Outlook::Fails, |e| this.outlook(e, now))
-                })
-                .collect()
+        let outlooks = |this: &Self, now: f64, out: &mut Vec<Outlook>| {
+            out.clear();
+            out.extend(deps.iter().map(|(_, e)| this.outlook(e, now)));
         };
-        let mut outlook = outlooks(self, now);
+        // One buffer for the outlooks of every sample, not one allocation each.
+        let mut outlook = std::mem::take(&mut self.outlooks);
+        outlooks(self, now, &mut outlook);
         // A pending value this sample alters, and that is not superseded by one that waits
         // in its place, or that an estimate evaluated now may read, is computed on the
-        // histories it waits for: take the sample back, compute, take it again.
-        if outlook.iter().any(|o| *o != Outlook::Waits)
-            && deps.iter().any(|id| self.pending.contains_key(id))
+        // histories it waits for: take the sample back, compute, take it again. Only the
+        // evaluations of this sample that read held values read any (a pending dependent
+        // whose outlook is to wait is superseded, as the eager evaluation overwrites it):
+        // when none does, only the pending dependents that do not wait again are computed.
+        let reads_held = outlook.contains(&Outlook::ReadsHeld);
+        let must_settle = |this: &Self, id: &EstimateId, o: &Outlook| {
+            (reads_held || *o != Outlook::Waits) && this.pending.contains_key(id)
+        };
+        if deps
+            .iter()
+            .zip(&outlook)
+            .any(|((id, _), o)| must_settle(self, id, o))
             && let Some(stamped) = self.history.undo(inserted)
         {
-            self.settle(model, &deps);
+            let settled: Vec<EstimateId> = deps
+                .iter()
+                .zip(&outlook)
+                .filter(|((id, _), o)| must_settle(self, id, o))
+                .map(|((id, _), _)| *id)
+                .collect();
+            self.settle(model, &settled);
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
             now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-            outlook = outlooks(self, now);
+            outlooks(self, now, &mut outlook);
         }
         if self.snapshot_stale {
             self.snapshot = Some(Arc::new(model.clone()));
             self.snapshot_stale = false;
         }
         let mut updates = Vec::new();
-        for (&id, o) in deps.iter().zip(&outlook) {
+        for ((id, e), o) in deps.iter().zip(&outlook) {
             if *o == Outlook::Waits {
                 continue;
             }
-            self.pending.remove(&id);
+            self.pending.remove(id);
             // An evaluation that fails changes nothing.
             if *o == Outlook::ReadsHeld
-                && let Some(e) = self.structure.estimate(id)
                 && let Ok(h) = self.evaluate(model, &self.structure, e, now, Rates::Consistent)
             {
-                updates.push((id, h));
+                updates.push((*id, h));
             }
         }
         self.held.extend(updates);
-        for (&id, o) in deps.iter().zip(&outlook) {
+        for ((id, _), o) in deps.iter().zip(&outlook) {
             if *o == Outlook::Waits {
-                self.pending.insert(id, now);
+                self.pending.insert(*id, now);
             }
         }
+        self.outlooks = outlook;
+    }
+
+    /// [`Estimator::on_change`], the memo off.
+    fn change(&mut self, model: &Model, change: &Change) {
+        // The pending values are those of the model and structure of the samples.
+        self.settle_all();
+        if let Some(now) = self.history.newest_secs()
+            && self.current_start.is_none_or(|start| now > start)
+        {
+            if let Some(snapshot) = self.snapshot.clone() {
+                self.past.push_back(Epoch {
+                    start_secs: self.current_start.unwrap_or(f64::NEG_INFINITY),
+                    model: snapshot,
+                    structure: Arc::clone(&self.structure),
+                });
+            }
+            self.current_start = Some(now);
+        }
+        match change {
+            Change::RelationAdded(rid)
+                if model
+                    .relation(*rid)
+                    .is_some_and(|r| matches!(r.kind, crate::RelationKind::Placement { .. })) =>
+            {
+                if let Some(now) = self.history.newest_secs() {
+                    self.placed.push((*rid, now));
+                }
+            }
+            Change::RelationRemoved(rid, _) => self.placed.retain(|(r, _)| r != rid),
+            _ => {}
+        }
+        if let Change::ObservationRemoved(oid, _) = change {
+            match self.history.newest_secs() {
+                Some(now) => self.removed.push((*oid, now)),
+                None => self.history.clear(*oid),
+            }
+        }
+        Arc::make_mut(&mut self.structure).on_change(model, change);
+        self.dependents.clear();
+        self.snapshot_stale = true;
+        self.prune();
+        if self.past.is_empty() {
+            self.forget_dead_held();
+        }
+    }
+
+    /// [`Estimator::on_sample`], the memo off.
+    fn sample(&mut self, model: &Model, oid: ObservationId, sample: &Sample) -> Result<()> {
+        let fresh = self.history.check(
+            oid,
+            sample,
+            self.config.window_secs,
+            self.config.max_future_secs,
+        )?;
+        if !fresh {
+            return Ok(());
+        }
+        let pose = history_pose(model, oid, &sample.value)?;
+        self.take(
+            model,
+            oid,
+            Stamped {
+                stamp_secs: sample.stamp_secs,
+                value: sample.value.clone(),
+                pose,
+            },
+        );
+        self.prune();
+        Ok(())
     }
 
     fn check_query_time(&self, t: f64) -> Result<()> {
@@ -759,70 +1012,23 @@ fn history_pose(model: &Model, oid: ObservationId, value: &Measurement) -> Resul
 
 impl Estimator for TimeAwareEstimator {
     fn on_change(&mut self, model: &Model, change: &Change) {
-        // The pending values are those of the model and structure of the samples.
-        self.settle_all();
-        if let Some(now) = self.history.newest_secs()
-            && self.current_start.is_none_or(|start| now > start)
-        {
-            if let Some(snapshot) = self.snapshot.clone() {
-                self.past.push_back(Epoch {
-                    start_secs: self.current_start.unwrap_or(f64::NEG_INFINITY),
-                    model: snapshot,
-                    structure: Arc::clone(&self.structure),
-                });
-            }
-            self.current_start = Some(now);
-        }
-        match change {
-            Change::RelationAdded(rid)
-                if model
-                    .relation(*rid)
-                    .is_some_and(|r| matches!(r.kind, crate::RelationKind::Placement { .. })) =>
-            {
-                if let Some(now) = self.history.newest_secs() {
-                    self.placed.push((*rid, now));
-                }
-            }
-            Change::RelationRemoved(rid, _) => self.placed.retain(|(r, _)| r != rid),
-            _ => {}
-        }
-        if let Change::ObservationRemoved(oid, _) = change {
-            match self.history.newest_secs() {
-                Some(now) => self.removed.push((*oid, now)),
-                None => self.history.clear(*oid),
-            }
-        }
-        Arc::make_mut(&mut self.structure).on_change(model, change);
-        self.snapshot_stale = true;
-        self.prune();
-        if self.past.is_empty() {
-            self.forget_dead_held();
-        }
+        self.memo.clear();
+        self.memo_on = false;
+        self.change(model, change);
+        self.memo_on = true;
     }
 
     fn on_sample(&mut self, model: &Model, sample: &Sample) -> Result<()> {
         let oid = model.observation_of(&sample.sensor)?;
-        let fresh = self.history.check(
-            oid,
-            sample,
-            self.config.window_secs,
-            self.config.max_future_secs,
-        )?;
-        if !fresh {
-            return Ok(());
-        }
-        let pose = history_pose(model, oid, &sample.value)?;
-        self.take(
-            model,
-            oid,
-            Stamped {
-                stamp_secs: sample.stamp_secs,
-                value: sample.value.clone(),
-                pose,
-            },
-        );
-        self.prune();
-        Ok(())
+        self.on_sample_of(model, oid, sample)
+    }
+
+    fn on_sample_of(&mut self, model: &Model, oid: ObservationId, sample: &Sample) -> Result<()> {
+        self.memo.clear();
+        self.memo_on = false;
+        let taken = self.sample(model, oid, sample);
+        self.memo_on = true;
+        taken
     }
 
     fn pose_and_twist(&self, model: &Model, from: FrameId, to: FrameId) -> Result<(Pose, Twist)> {
@@ -1000,6 +1206,8 @@ mod tests {
                 value: s.value.clone(),
                 pose,
             };
+            // The state changes behind the estimator's methods: its memo goes.
+            v.memo.clear();
             let _ = v.history.insert(oid, stamped, v.config.window_secs);
             if v.snapshot_stale {
                 v.snapshot = Some(Arc::new(m.clone()));
