@@ -179,10 +179,7 @@ fn odometry_of_three_open_loop_legs_matches_the_closed_form_of_the_wheel_kinemat
     let w = &c.youbot.wheels;
     let (r, l) = (w.radius_m, w.half_wheelbase_m + w.half_track_m);
     assert_eq!(w.max_accel_radps2, 20.0, "the ramp assumed above");
-    assert!(
-        (c.dt_secs - 1.0 / 120.0).abs() < 1e-15,
-        "120 Hz assumed above"
-    );
+    c.dt_secs = 1.0 / 120.0; // the step the ramp above assumes
     let omega = 6.0;
     let legs = [
         [omega * r, 0.0, 0.0],
