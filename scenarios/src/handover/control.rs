@@ -995,11 +995,11 @@ pub fn tick(
                         sim.set_gripper(robots[g].sim_index, app.gripper_closed_m)?;
                         m.enter(Phase::Close, t);
                     } else {
-                        let seen = median(&robots[g].sightings).unwrap_or(grasp);
+                        let above = Vector3::new(0.0, 0.0, app.grasp_height_m);
+                        let seen = median(&robots[g].sightings).map_or(grasp, |b| b + above);
                         robots[g].sightings.clear();
                         robots[g].reach_from = None;
-                        robots[g].grasp_in_base =
-                            Some(seen + Vector3::new(0.0, 0.0, app.grasp_height_m));
+                        robots[g].grasp_in_base = Some(seen);
                         m.enter(Phase::Insert, t);
                     }
                 }
