@@ -59,6 +59,7 @@ fn load(options: &HandoverOptions) -> anyhow::Result<Scenario> {
     let model = worldmodel::parse_model(&text, &file)?;
     let mut sim_config = sim::SimConfig::from_toml_str(&text, &file)?;
     let app = HandoverConfig::from_toml_str(&text, &file)?;
+    crate::runner::check_deliveries(&model, &sim_config, &file)?;
     if let Some(seed) = options.seed {
         sim_config.seed = seed;
     }

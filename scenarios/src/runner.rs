@@ -61,3 +61,64 @@ mod tests {
         assert!(run_seeds(&[], "none", |seed| seed).is_empty());
     }
 }
+
+/// Checks that the simulation of a scenario file delivers every sensor of its `[model]` to
+/// every system the model lists for it: a system the model names but `[sim]` never sends to
+/// would just have no data, silently.
+///
+/// # Errors
+/// The first observation whose sensor does not reach a system it names, with the file.
+pub(crate) fn check_deliveries(
+    model: &worldmodel::Model,
+    sim: &sim::SimConfig,
+    file: &str,
+) -> anyhow::Result<()> {
+    let deliveries = sim.deliveries();
+    for (_, o) in model.observations() {
+        for system in &o.systems {
+            if !deliveries
+                .iter()
+                .any(|(sensor, to)| sensor == &o.sensor && to == system)
+            {
+                let to: Vec<&str> = deliveries
+                    .iter()
+                    .filter(|(sensor, _)| sensor == &o.sensor)
+                    .map(|(_, to)| to.as_str())
+                    .collect();
+                anyhow::bail!(
+                    "{file}: [model] sensor `{}` goes to system `{system}`, but [sim] delivers it to {}",
+                    o.sensor,
+                    if to.is_empty() {
+                        "no system".to_string()
+                    } else {
+                        format!("{to:?} only")
+                    }
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod delivery_tests {
+    /// The shipped handover shares each arm's joint states; without `shared_with` the other
+    /// view would name sensors that never reach it, and that is refused, naming the sensor.
+    #[test]
+    #[allow(clippy::unwrap_used)] // test
+    fn a_model_sensor_the_simulation_does_not_deliver_is_refused() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/handover.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let model = worldmodel::parse_model(&text, "handover.toml").unwrap();
+        let sim = sim::SimConfig::from_toml_str(&text, "handover.toml").unwrap();
+        assert!(super::check_deliveries(&model, &sim, "handover.toml").is_ok());
+        let unshared = text.replace("shared_with = [\"youbot_b\"]", "");
+        assert_ne!(unshared, text);
+        let sim = sim::SimConfig::from_toml_str(&unshared, "handover.toml").unwrap();
+        let err = super::check_deliveries(&model, &sim, "handover.toml").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "handover.toml: [model] sensor `arm_a_j1` goes to system `youbot_b`, but [sim] delivers it to [\"youbot_a\"] only"
+        );
+    }
+}

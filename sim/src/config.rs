@@ -183,4 +183,52 @@ impl SimConfig {
     pub fn gripper_opening_m(&self) -> f64 {
         2.0 * self.youbot.gripper.stroke_m
     }
+
+    /// Every `(sensor, system)` pair the simulation delivers data for: each robot's own
+    /// sensors to its system (a laser's scans, which the application turns into pole
+    /// detections, included), shared arm encoders to the systems they are shared with, each
+    /// Vicon marker to every receiver, each ranging sender to its system.
+    pub fn deliveries(&self) -> Vec<(String, String)> {
+        let mut out = Vec::new();
+        for r in &self.robots {
+            let own = |out: &mut Vec<(String, String)>, sensor: &str| {
+                out.push((sensor.to_string(), r.system.clone()));
+            };
+            if let Some(o) = &r.odometry {
+                own(&mut out, &o.sensor);
+            }
+            if let Some(l) = &r.laser {
+                own(&mut out, &l.sensor);
+            }
+            if let Some(c) = &r.compass {
+                own(&mut out, &c.sensor);
+            }
+            if let Some(g) = &r.gripper_encoder {
+                for s in &g.sensors {
+                    own(&mut out, s);
+                }
+            }
+            if let Some(a) = &r.arm_encoders {
+                for s in &a.sensors {
+                    own(&mut out, s);
+                    for other in &a.shared_with {
+                        out.push((s.clone(), other.clone()));
+                    }
+                }
+            }
+        }
+        if let Some(v) = &self.vicon {
+            for m in &v.markers {
+                for receiver in &v.receivers {
+                    out.push((m.sensor.clone(), receiver.clone()));
+                }
+            }
+        }
+        for r in &self.ranging {
+            for s in &r.senders {
+                out.push((s.sensor.clone(), r.system.clone()));
+            }
+        }
+        out
+    }
 }
