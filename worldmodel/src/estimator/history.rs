@@ -316,6 +316,23 @@ impl History {
         self.samples(id)?.front().map(|s| s.stamp_secs)
     }
 
+    /// The newest stamp held.
+    pub(crate) fn newest_stamp(&self, id: ObservationId) -> Option<f64> {
+        self.samples(id)?.back().map(|s| s.stamp_secs)
+    }
+
+    /// The newest stamp held and the one before it (if any).
+    pub(crate) fn newest_two_stamps(&self, id: ObservationId) -> Option<(f64, Option<f64>)> {
+        let h = self.samples(id)?;
+        let n = h.len();
+        let newest = h.get(n.checked_sub(1)?)?.stamp_secs;
+        let before = n
+            .checked_sub(2)
+            .and_then(|i| h.get(i))
+            .map(|s| s.stamp_secs);
+        Some((newest, before))
+    }
+
     /// Whether the sensor's data cover `t` (two samples at most `consistency_secs` apart
     /// bracket it, or one lies on it), or else the newest stamp before it.
     pub(crate) fn coverage(&self, id: ObservationId, t: f64, consistency_secs: f64) -> Coverage {

@@ -58,6 +58,27 @@
 //!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
 //!   keyed by a multiplicative hash; histories are searched from their newest samples, where
 //!   nearly every search ends, with the same result as a binary search.
+//! - **Outlooks from the last one**: the outlook of a dependent (can it wait, see
+//!   `TimeAwareEstimator::outlook`) needs its consistent time `t_c` at the present time,
+//!   the segments its inputs' twists span there, and whether its inputs have a consistent
+//!   time at `t_c − span`. Each input's data cover a set of times (its stamps and the gaps
+//!   of at most [`TimeAwareConfig::consistency_secs`] between neighbours), none after its
+//!   newest stamp; `t_c` is the newest time `≤ t` in all the sets, and the search finds
+//!   exactly that (it steps only over times that some set lacks). Only a sample of one of
+//!   an estimate's inputs changes those sets, and every such sample finds the estimate's
+//!   outlook, so each outlook starts from what the last one found. A sample of input `k`
+//!   adds to `k`'s set (a new stamp splits a gap into two no longer ones: float
+//!   subtraction is monotone) and takes from it only times before `k`'s oldest sample
+//!   kept. So when the last `t_c` is not before that oldest sample and equals the newest
+//!   stamp of another input, it is still in every set and nothing later is (that input
+//!   has no data after it): `t_c` stands; the other inputs' segments at it stand, `k`'s is
+//!   looked up again. Likewise a time found in every set at the earlier check (a witness)
+//!   stays one while it is not before `k`'s oldest sample, and one not after `t_c − span`
+//!   answers that check. Otherwise the searches are made anew. An estimate of one input
+//!   has it in closed form: `t_c` is the input's newest stamp, its span the segment ending
+//!   there, and it has data at `t_c − span` when its oldest sample is not later. What the
+//!   outlooks found is forgotten whenever a history changes otherwise (a change of the
+//!   model, a removed observation's samples leaving the window).
 //! - **Queries between samples**: an estimate's value at a time is remembered until the
 //!   estimator's state next changes (a sample, a change of the model): the queries of one
 //!   control tick share their estimates, computed once, bit for bit as if computed again
@@ -158,6 +179,19 @@ enum Outlook {
     ReadsHeld,
 }
 
+/// What the last outlook of an estimate found of its inputs' consistent times (see
+/// `TimeAwareEstimator::outlook`): kept from one sample of its inputs to the next.
+#[derive(Clone, Debug)]
+struct Consistent {
+    /// The consistent time `t_c` at the present time then.
+    t_c_secs: f64,
+    /// Per input (in the estimate's order): the segment its twist spans at `t_c`.
+    segments: Vec<f64>,
+    /// A time at which every input has data, found by the check at `t_c − span` (none:
+    /// not known).
+    witness_secs: Option<f64>,
+}
+
 /// A topology valid from `start_secs` until the next epoch's start.
 #[derive(Clone, Debug)]
 struct Epoch {
@@ -214,6 +248,10 @@ pub struct TimeAwareEstimator {
     dependents: Vec<Option<Dependents>>,
     /// A buffer for [`TimeAwareEstimator::take`] (the outlooks of a sample's dependents).
     outlooks: Vec<Outlook>,
+    /// Per estimate of more than one input: what its last outlook found (see
+    /// `TimeAwareEstimator::outlook`); emptied whenever a history changes other than by
+    /// [`TimeAwareEstimator::take`] and at every change of the model.
+    consistent: FrameMap<EstimateId, Consistent>,
     /// The estimates' values queried since the state last changed.
     memo: Memo,
     /// Whether [`TimeAwareEstimator::estimate_at`] may use the memo: off while a sample or
@@ -318,6 +356,7 @@ impl TimeAwareEstimator {
             placed: Vec::new(),
             dependents: Vec::new(),
             outlooks: Vec::new(),
+            consistent: FrameMap::default(),
             memo: Memo::default(),
             memo_on: true,
         }
@@ -356,11 +395,12 @@ impl TimeAwareEstimator {
                 break;
             }
         }
-        let history = &mut self.history;
+        let (history, consistent) = (&mut self.history, &mut self.consistent);
         self.removed.retain(|(oid, at)| {
             let keep = *at >= horizon;
             if !keep {
                 history.clear(*oid);
+                consistent.clear();
             }
             keep
         });
@@ -441,23 +481,24 @@ impl TimeAwareEstimator {
         }
     }
 
-    /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and the longest segment any input's
-    /// twist spans at `t_c` (the fold of [`History::segment_secs`] over the inputs, in
-    /// order), found in the same searches: the last pass of the search is at `t_c`.
-    fn try_consistent_time_and_span(
+    /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and in `segments` the segment each
+    /// input's twist spans at `t_c` ([`History::segment_secs`], in the inputs' order), found
+    /// in the same searches: the last pass of the search is at `t_c`.
+    fn try_consistent_time_and_segments(
         &self,
         inputs: &[ObservationId],
         t: f64,
-    ) -> std::result::Result<(f64, f64), ObservationId> {
+        segments: &mut Vec<f64>,
+    ) -> std::result::Result<f64, ObservationId> {
         let mut tau = t;
         loop {
             let mut next = tau;
-            let mut span_secs = 0.0;
+            segments.clear();
             for &oid in inputs {
                 let (coverage, segment_secs) =
                     self.history
                         .coverage_and_segment(oid, tau, self.config.consistency_secs);
-                span_secs = f64::max(span_secs, segment_secs);
+                segments.push(segment_secs);
                 match coverage {
                     Coverage::At => {}
                     Coverage::Before(s) => next = next.min(s),
@@ -465,7 +506,7 @@ impl TimeAwareEstimator {
                 }
             }
             if next == tau {
-                return Ok((tau, span_secs));
+                return Ok(tau);
             }
             tau = next;
         }
@@ -772,14 +813,102 @@ impl TimeAwareEstimator {
     /// makes (of the estimates it is composed of, at `t_c` and at their earlier snapshots,
     /// none before `t_c − span`) is over a subset of its inputs at a time `≥ t_c − span`,
     /// where the consistent time, monotone in the time and in the set of inputs, exists.
-    fn outlook(&self, e: &Estimate, t: f64) -> Outlook {
-        let Ok((t_c, span_secs)) = self.try_consistent_time_and_span(&e.inputs, t) else {
+    ///
+    /// `t` is the present time just after a sample of input `oid` was taken, and `consistent`
+    /// holds what the outlooks after the earlier samples of its inputs found (see the module
+    /// documentation: *Outlooks from the last one*); the result is the one found from
+    /// scratch.
+    fn outlook(
+        &self,
+        consistent: &mut FrameMap<EstimateId, Consistent>,
+        id: EstimateId,
+        e: &Estimate,
+        oid: ObservationId,
+        t: f64,
+    ) -> Outlook {
+        if let [only] = e.inputs[..] {
+            return self.outlook_of_one(e, only);
+        }
+        let oldest = self.history.oldest_stamp(oid).unwrap_or(f64::INFINITY);
+        let mut entry = consistent.remove(&id);
+        if let Some(c) = entry.as_mut() {
+            if c.witness_secs.is_some_and(|w| w < oldest) {
+                c.witness_secs = None;
+            }
+            // The last consistent time is this one when no sample of `oid` dropped it and the
+            // newest sample of another input lies on it.
+            let newest_of_others = e
+                .inputs
+                .iter()
+                .filter(|&&i| i != oid)
+                .map(|&i| self.history.newest_stamp(i).unwrap_or(f64::NEG_INFINITY))
+                .fold(f64::INFINITY, f64::min);
+            if c.t_c_secs >= oldest && c.t_c_secs == newest_of_others {
+                for (segment, &i) in c.segments.iter_mut().zip(&e.inputs) {
+                    if i == oid {
+                        *segment = self.history.segment_secs(i, c.t_c_secs);
+                    }
+                }
+            } else {
+                let mut segments = std::mem::take(&mut c.segments);
+                match self.try_consistent_time_and_segments(&e.inputs, t, &mut segments) {
+                    Ok(t_c) => {
+                        c.t_c_secs = t_c;
+                        c.segments = segments;
+                    }
+                    Err(_) => return Outlook::Fails,
+                }
+            }
+        } else {
+            let mut segments = Vec::with_capacity(e.inputs.len());
+            let Ok(t_c) = self.try_consistent_time_and_segments(&e.inputs, t, &mut segments) else {
+                return Outlook::Fails;
+            };
+            entry = Some(Consistent {
+                t_c_secs: t_c,
+                segments,
+                witness_secs: None,
+            });
+        }
+        let Some(mut c) = entry else {
+            return Outlook::Fails;
+        };
+        let t_c = c.t_c_secs;
+        let span_secs = c.segments.iter().fold(0.0, |a: f64, &b| f64::max(a, b));
+        let outlook = if t_c < self.since_secs(e) {
+            Outlook::Fails
+        } else if span_secs <= 0.0 {
+            Outlook::Waits
+        } else {
+            let before = t_c - span_secs;
+            if c.witness_secs.is_some_and(|w| w <= before) {
+                Outlook::Waits
+            } else if let Ok(w) = self.try_consistent_time(&e.inputs, before) {
+                c.witness_secs = Some(w);
+                Outlook::Waits
+            } else {
+                c.witness_secs = None;
+                Outlook::ReadsHeld
+            }
+        };
+        consistent.insert(id, c);
+        outlook
+    }
+
+    /// [`TimeAwareEstimator::outlook`] of an estimate of one input, in closed form: its
+    /// consistent time is the input's newest stamp (the search from any later time stops
+    /// there), its span the segment ending there, and it has data at a time `≤ t_c − span`
+    /// when its oldest sample is not later.
+    fn outlook_of_one(&self, e: &Estimate, oid: ObservationId) -> Outlook {
+        let Some((t_c, before)) = self.history.newest_two_stamps(oid) else {
             return Outlook::Fails;
         };
         if t_c < self.since_secs(e) {
             return Outlook::Fails;
         }
-        if span_secs <= 0.0 || self.try_consistent_time(&e.inputs, t_c - span_secs).is_ok() {
+        let span_secs = before.map_or(0.0, |b| t_c - b);
+        let oldest = self.history.oldest_stamp(oid).unwrap_or(f64::INFINITY);
+        if span_secs <= 0.0 || oldest <= t_c - span_secs {
             Outlook::Waits
         } else {
             Outlook::ReadsHeld
@@ -842,14 +971,16 @@ impl TimeAwareEstimator {
         let deps = self.dependents_of(oid);
         let deps = &deps[..];
         let inserted = self.history.insert(oid, stamped, self.config.window_secs);
-        let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-        let outlooks = |this: &Self, now: f64, out: &mut Vec<Outlook>| {
-            out.clear();
-            out.extend(deps.iter().map(|(_, e)| this.outlook(e, now)));
-        };
+        let now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
         // One buffer for the outlooks of every sample, not one allocation each.
         let mut outlook = std::mem::take(&mut self.outlooks);
-        outlooks(self, now, &mut outlook);
+        let mut consistent = std::mem::take(&mut self.consistent);
+        outlook.clear();
+        outlook.extend(
+            deps.iter()
+                .map(|(id, e)| self.outlook(&mut consistent, *id, e, oid, now)),
+        );
+        self.consistent = consistent;
         // A pending value this sample alters, and that is not superseded by one that waits
         // in its place, or that an estimate evaluated now may read, is computed on the
         // histories it waits for: take the sample back, compute, take it again. Only the
@@ -873,9 +1004,9 @@ impl TimeAwareEstimator {
                 .map(|((id, _), _)| *id)
                 .collect();
             self.settle(model, &settled);
+            // The histories and the present time are again those the outlooks were found
+            // on, and settling changes neither them nor the Placements: the outlooks stand.
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
-            now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-            outlooks(self, now, &mut outlook);
         }
         if self.snapshot_stale {
             self.snapshot = Some(Arc::new(model.clone()));
@@ -940,6 +1071,7 @@ impl TimeAwareEstimator {
         }
         Arc::make_mut(&mut self.structure).on_change(model, change);
         self.dependents.clear();
+        self.consistent.clear();
         self.snapshot_stale = true;
         self.prune();
         if self.past.is_empty() {
