@@ -76,7 +76,9 @@
 //!   stays one while it is not before `k`'s oldest sample, and one not after `t_c − span`
 //!   answers that check. Otherwise the searches are made anew. An estimate of one input
 //!   has it in closed form: `t_c` is the input's newest stamp, its span the segment ending
-//!   there, and it has data at `t_c − span` when its oldest sample is not later. What the
+//!   there, and it has data at `t_c − span` when its oldest sample is not later. A search
+//!   from a time not before any input's newest stamp (the present time) starts at the
+//!   earliest of those stamps, where its first pass would take it. What the
 //!   outlooks found is forgotten whenever a history changes otherwise (a change of the
 //!   model, a removed observation's samples leaving the window).
 //! - **Queries between samples**: an estimate's value at a time is remembered until the
@@ -461,7 +463,7 @@ impl TimeAwareEstimator {
         inputs: &[ObservationId],
         t: f64,
     ) -> std::result::Result<f64, ObservationId> {
-        let mut tau = t;
+        let mut tau = self.search_start(inputs, t)?;
         loop {
             let mut next = tau;
             for &oid in inputs {
@@ -481,6 +483,39 @@ impl TimeAwareEstimator {
         }
     }
 
+    /// Where the search for the consistent time `≤ t` of `inputs` may start: its first pass
+    /// at `t` when `t` is not before any input's newest stamp (the present time) is known
+    /// without a search, each input's data ending at its newest stamp: the earliest newest
+    /// stamp (`t` itself when that is `t`), or else the first input without samples. For
+    /// an earlier `t`, `t`.
+    fn search_start(
+        &self,
+        inputs: &[ObservationId],
+        t: f64,
+    ) -> std::result::Result<f64, ObservationId> {
+        let (mut earliest, mut latest) = (t, f64::NEG_INFINITY);
+        let mut empty = None;
+        for &oid in inputs {
+            match self.history.newest_stamp(oid) {
+                Some(newest) => {
+                    earliest = earliest.min(newest);
+                    latest = latest.max(newest);
+                }
+                None => {
+                    empty = empty.or(Some(oid));
+                }
+            }
+        }
+        if t >= latest {
+            match empty {
+                Some(oid) => Err(oid),
+                None => Ok(earliest),
+            }
+        } else {
+            Ok(t)
+        }
+    }
+
     /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and in `segments` the segment each
     /// input's twist spans at `t_c` ([`History::segment_secs`], in the inputs' order), found
     /// in the same searches: the last pass of the search is at `t_c`.
@@ -490,7 +525,7 @@ impl TimeAwareEstimator {
         t: f64,
         segments: &mut Vec<f64>,
     ) -> std::result::Result<f64, ObservationId> {
-        let mut tau = t;
+        let mut tau = self.search_start(inputs, t)?;
         loop {
             let mut next = tau;
             segments.clear();
