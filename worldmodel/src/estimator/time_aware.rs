@@ -865,52 +865,39 @@ impl TimeAwareEstimator {
             return self.outlook_of_one(e, only);
         }
         let oldest = self.history.oldest_stamp(oid).unwrap_or(f64::INFINITY);
-        let mut entry = consistent.remove(&id);
-        if let Some(c) = entry.as_mut() {
-            if c.witness_secs.is_some_and(|w| w < oldest) {
-                c.witness_secs = None;
-            }
-            // The last consistent time is this one when no sample of `oid` dropped it and the
-            // newest sample of another input lies on it.
-            let newest_of_others = e
-                .inputs
-                .iter()
-                .filter(|&&i| i != oid)
-                .map(|&i| self.history.newest_stamp(i).unwrap_or(f64::NEG_INFINITY))
-                .fold(f64::INFINITY, f64::min);
-            if c.t_c_secs >= oldest && c.t_c_secs == newest_of_others {
-                for (segment, &i) in c.segments.iter_mut().zip(&e.inputs) {
-                    if i == oid {
-                        *segment = self.history.segment_secs(i, c.t_c_secs);
-                    }
-                }
-            } else {
-                let mut segments = std::mem::take(&mut c.segments);
-                match self.try_consistent_time_and_segments(&e.inputs, t, &mut segments) {
-                    Ok(t_c) => {
-                        c.t_c_secs = t_c;
-                        c.segments = segments;
-                    }
-                    Err(_) => return Outlook::Fails,
-                }
-            }
-        } else {
-            let mut segments = Vec::with_capacity(e.inputs.len());
-            let Ok(t_c) = self.try_consistent_time_and_segments(&e.inputs, t, &mut segments) else {
-                return Outlook::Fails;
-            };
-            entry = Some(Consistent {
-                t_c_secs: t_c,
-                segments,
-                witness_secs: None,
-            });
+        // A first outlook has no consistent time (NaN): it searches.
+        let c = consistent.entry(id).or_insert_with(|| Consistent {
+            t_c_secs: f64::NAN,
+            segments: Vec::with_capacity(e.inputs.len()),
+            witness_secs: None,
+        });
+        if c.witness_secs.is_some_and(|w| w < oldest) {
+            c.witness_secs = None;
         }
-        let Some(mut c) = entry else {
+        // The last consistent time is this one when no sample of `oid` dropped it and the
+        // newest sample of another input lies on it.
+        let newest_of_others = e
+            .inputs
+            .iter()
+            .filter(|&&i| i != oid)
+            .map(|&i| self.history.newest_stamp(i).unwrap_or(f64::NEG_INFINITY))
+            .fold(f64::INFINITY, f64::min);
+        if c.t_c_secs >= oldest && c.t_c_secs == newest_of_others {
+            for (segment, &i) in c.segments.iter_mut().zip(&e.inputs) {
+                if i == oid {
+                    *segment = self.history.segment_secs(i, c.t_c_secs);
+                }
+            }
+        } else if let Ok(t_c) = self.try_consistent_time_and_segments(&e.inputs, t, &mut c.segments)
+        {
+            c.t_c_secs = t_c;
+        } else {
+            consistent.remove(&id);
             return Outlook::Fails;
-        };
+        }
         let t_c = c.t_c_secs;
         let span_secs = c.segments.iter().fold(0.0, |a: f64, &b| f64::max(a, b));
-        let outlook = if t_c < self.since_secs(e) {
+        if t_c < self.since_secs(e) {
             Outlook::Fails
         } else if span_secs <= 0.0 {
             Outlook::Waits
@@ -925,9 +912,7 @@ impl TimeAwareEstimator {
                 c.witness_secs = None;
                 Outlook::ReadsHeld
             }
-        };
-        consistent.insert(id, c);
-        outlook
+        }
     }
 
     /// [`TimeAwareEstimator::outlook`] of an estimate of one input, in closed form: its
