@@ -209,6 +209,17 @@ pub trait Estimator: std::fmt::Debug + Send {
         let _ = id;
         self.on_sample(model, sample)
     }
+    /// [`Estimator::on_sample_of`] of a sample the view hands over: an estimator that keeps
+    /// samples may keep its value without a copy. The default lends it to
+    /// [`Estimator::on_sample_of`].
+    fn on_sample_owned(
+        &mut self,
+        model: &Model,
+        id: crate::ObservationId,
+        sample: Sample,
+    ) -> Result<()> {
+        self.on_sample_of(model, id, &sample)
+    }
     /// The pose `from_from_to` and the twist of `to` relative to `from` (in `from`) at the
     /// view's present time: the cycle estimator answers at its latest data, the time-aware
     /// one at the newest time stamp it has seen.

@@ -302,7 +302,7 @@ impl World {
         let id = self.check_sample(system, &sample)?;
         self.views[index]
             .estimator
-            .on_sample_of(&self.model, id, &sample)
+            .on_sample_owned(&self.model, id, sample)
     }
 
     /// The pose `from_from_to` in `system`'s view, frames by name.

@@ -1101,22 +1101,35 @@ impl TimeAwareEstimator {
 
     /// [`Estimator::on_sample`], the memo off.
     fn sample(&mut self, model: &Model, oid: ObservationId, sample: &Sample) -> Result<()> {
+        self.sample_with(model, oid, sample, |s| s.value.clone())
+    }
+
+    /// [`TimeAwareEstimator::sample`], the value kept being `value(sample)` (a copy, or the
+    /// sample's own when it is handed over).
+    fn sample_with<S: std::borrow::Borrow<Sample>>(
+        &mut self,
+        model: &Model,
+        oid: ObservationId,
+        sample: S,
+        value: impl FnOnce(S) -> Measurement,
+    ) -> Result<()> {
+        let stamp_secs = sample.borrow().stamp_secs;
         let fresh = self.history.check(
             oid,
-            sample,
+            sample.borrow(),
             self.config.window_secs,
             self.config.max_future_secs,
         )?;
         if !fresh {
             return Ok(());
         }
-        let pose = history_pose(model, oid, &sample.value)?;
+        let pose = history_pose(model, oid, &sample.borrow().value)?;
         self.take(
             model,
             oid,
             Stamped {
-                stamp_secs: sample.stamp_secs,
-                value: sample.value.clone(),
+                stamp_secs,
+                value: value(sample),
                 pose,
             },
         );
@@ -1179,6 +1192,14 @@ impl Estimator for TimeAwareEstimator {
         self.memo.clear();
         self.memo_on = false;
         let taken = self.sample(model, oid, sample);
+        self.memo_on = true;
+        taken
+    }
+
+    fn on_sample_owned(&mut self, model: &Model, oid: ObservationId, sample: Sample) -> Result<()> {
+        self.memo.clear();
+        self.memo_on = false;
+        let taken = self.sample_with(model, oid, sample, |s| s.value);
         self.memo_on = true;
         taken
     }
