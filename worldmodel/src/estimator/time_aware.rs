@@ -892,7 +892,10 @@ impl TimeAwareEstimator {
         {
             c.t_c_secs = t_c;
         } else {
-            consistent.remove(&id);
+            // No consistent time: the next outlook searches (the record is kept, not its
+            // buffer reallocated).
+            c.t_c_secs = f64::NAN;
+            c.witness_secs = None;
             return Outlook::Fails;
         }
         let t_c = c.t_c_secs;
