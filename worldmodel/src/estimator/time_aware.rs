@@ -1285,6 +1285,136 @@ mod tests {
         assert!((twist.angular.z - 2.0).abs() < 1e-9, "{}", twist.angular.z);
     }
 
+    /// The outlooks a sample finds for its dependents, from the last ones, are those found
+    /// from scratch by the search as first written (from the sample's present time, every
+    /// input's coverage at each step, the span folded over every input, the check at
+    /// `t_c − span`), through Vicon samples arriving out of order, a dropout, a late laser,
+    /// sensors that stop, and a Placement added while samples flow.
+    #[test]
+    #[allow(clippy::unwrap_used)] // test set-up
+    fn outlooks_from_the_last_ones_are_those_from_scratch() {
+        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind, planar_pose};
+        let mut m = Model::new();
+        for f in [
+            "Origin", "Tracking", "Start", "Base", "Marker", "Sensor", "Baton",
+        ] {
+            m.add_frame(f).unwrap();
+        }
+        m.add_system("robot").unwrap();
+        let placement = || RelationKind::Placement {
+            dof: PlacementDof::Planar,
+            prior: None,
+        };
+        let fixed = |x: f64, z: f64| RelationKind::Static {
+            transform: Pose::translation(x, 0.0, z),
+        };
+        m.add_relation("Origin", "Tracking", fixed(-1.0, 0.0))
+            .unwrap();
+        m.add_relation("Origin", "Start", placement()).unwrap();
+        let motion = MotionModel::OmniBase;
+        m.add_relation("Start", "Base", RelationKind::Dynamic { motion })
+            .unwrap();
+        m.add_relation("Base", "Marker", fixed(0.0, 0.3)).unwrap();
+        m.add_relation("Base", "Sensor", fixed(0.2, 0.1)).unwrap();
+        m.add_relation("Origin", "Baton", placement()).unwrap();
+        let owner = ["robot"];
+        let pose = ObservationKind::Pose;
+        m.observe("odometry", pose, "Start", "Base", vec![0.01; 6], &owner)
+            .unwrap();
+        m.observe("vicon", pose, "Tracking", "Marker", vec![0.001; 6], &owner)
+            .unwrap();
+        let position = ObservationKind::Position;
+        m.observe("laser", position, "Sensor", "Baton", vec![0.01; 3], &owner)
+            .unwrap();
+        let mut view = TimeAwareEstimator::new(&m, "robot");
+        // Odometry at 50 Hz; Vicon at 100 Hz, delayed 0 to 40 ms (out of order), out from
+        // 0.6 to 0.75 s and stopping at 1.6 s; the laser at 10 Hz, 30 ms late, stopping at
+        // 1.2 s.
+        let mut samples = Vec::new();
+        for k in 0..=250 {
+            let t = f64::from(k) * 0.01;
+            let base = planar_pose(0.3 * t, 0.1 * t * t, 0.2 * t);
+            if k % 2 == 0 {
+                samples.push((t, Sample::new(t, "odometry", Measurement::Pose(base))));
+            }
+            if t <= 1.6 && !(0.6..0.75).contains(&t) {
+                let marker = planar_pose(1.0 + 0.3 * t, 0.1 * t * t, 0.2 * t);
+                let delay = 0.01 * f64::from((k * 7) % 5);
+                samples.push((
+                    t + delay,
+                    Sample::new(t, "vicon", Measurement::Pose(marker)),
+                ));
+            }
+            if k % 10 == 0 && t <= 1.2 {
+                let at = nalgebra::Vector3::new(1.0 - 0.3 * t, 0.5 - 0.05 * t, -0.1);
+                samples.push((t + 0.03, Sample::new(t, "laser", Measurement::Position(at))));
+            }
+        }
+        samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // The search as first written: from `t`, every input's coverage at each step.
+        let search = |v: &TimeAwareEstimator, inputs: &[ObservationId], t: f64| {
+            let mut tau = t;
+            loop {
+                let mut next = tau;
+                for &oid in inputs {
+                    match v.history.coverage(oid, tau, v.config.consistency_secs) {
+                        Coverage::At => {}
+                        Coverage::Before(s) => next = next.min(s),
+                        Coverage::Nothing => return None,
+                    }
+                }
+                if next == tau {
+                    return Some(tau);
+                }
+                tau = next;
+            }
+        };
+        let scratch = |v: &TimeAwareEstimator, e: &Estimate, t: f64| {
+            let Some(t_c) = search(v, &e.inputs, t) else {
+                return Outlook::Fails;
+            };
+            if t_c < v.since_secs(e) {
+                return Outlook::Fails;
+            }
+            let span = e
+                .inputs
+                .iter()
+                .map(|&oid| v.history.segment_secs(oid, t_c))
+                .fold(0.0, f64::max);
+            if span <= 0.0 || search(v, &e.inputs, t_c - span).is_some() {
+                Outlook::Waits
+            } else {
+                Outlook::ReadsHeld
+            }
+        };
+        let mut kinds = [0usize; 3];
+        let mut placed = false;
+        for (arrival, s) in &samples {
+            // At 1.0 s the baton is put on the sensor's frame: a Placement added while
+            // samples flow (its estimate uses no data from before it).
+            if !placed && *arrival >= 1.0 {
+                placed = true;
+                let removed = m.remove_relation("Origin", "Baton").unwrap();
+                view.on_change(&m, &removed);
+                let (_, added) = m.add_relation("Sensor", "Baton", placement()).unwrap();
+                view.on_change(&m, &added);
+            }
+            view.on_sample(&m, s).unwrap();
+            let oid = m.observation_of(&s.sensor).unwrap();
+            let now = view.present_secs().unwrap();
+            let deps = view.dependents_of(oid);
+            assert_eq!(deps.len(), view.outlooks.len());
+            for ((id, e), found) in deps.iter().zip(&view.outlooks) {
+                let reference = scratch(&view, e, now);
+                assert_eq!(*found, reference, "estimate #{} after {s:?}", id.0);
+                kinds[reference as usize] += 1;
+            }
+        }
+        // Every kind of outlook was compared, many times.
+        assert!(kinds.iter().all(|n| *n > 5), "{kinds:?}");
+        assert!(kinds.iter().sum::<usize>() > 500, "{kinds:?}");
+    }
+
     /// The held values (what a query falls back on once an estimate's data left the window)
     /// are bit for bit those of evaluating every dependent estimate at every sample (the
     /// eager reference, computed here beside the estimator), through out-of-order samples,
