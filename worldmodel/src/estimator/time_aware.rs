@@ -57,7 +57,8 @@
 //! - **Bookkeeping cost**: the dependents of each observation are listed once per structure
 //!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
 //!   keyed by a multiplicative hash; histories are searched from their newest samples, where
-//!   nearly every search ends, with the same result as a binary search.
+//!   nearly every search ends, with the same result as a binary search; a sample the view
+//!   hands over ([`Estimator::on_sample_owned`]) is kept without a copy of its value.
 //! - **Outlooks from the last one**: the outlook of a dependent (can it wait, see
 //!   `TimeAwareEstimator::outlook`) needs its consistent time `t_c` at the present time,
 //!   the segments its inputs' twists span there, and whether its inputs have a consistent
