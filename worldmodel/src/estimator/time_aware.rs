@@ -57,7 +57,31 @@
 //! - **Bookkeeping cost**: the dependents of each observation are listed once per structure
 //!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
 //!   keyed by a multiplicative hash; histories are searched from their newest samples, where
-//!   nearly every search ends, with the same result as a binary search.
+//!   nearly every search ends, with the same result as a binary search; a sample the view
+//!   hands over ([`Estimator::on_sample_owned`]) is kept without a copy of its value.
+//! - **Outlooks from the last one**: the outlook of a dependent (can it wait, see
+//!   `TimeAwareEstimator::outlook`) needs its consistent time `t_c` at the present time,
+//!   the segments its inputs' twists span there, and whether its inputs have a consistent
+//!   time at `t_c − span`. Each input's data cover a set of times (its stamps and the gaps
+//!   of at most [`TimeAwareConfig::consistency_secs`] between neighbours), none after its
+//!   newest stamp; `t_c` is the newest time `≤ t` in all the sets, and the search finds
+//!   exactly that (it steps only over times that some set lacks). Only a sample of one of
+//!   an estimate's inputs changes those sets, and every such sample finds the estimate's
+//!   outlook, so each outlook starts from what the last one found. A sample of input `k`
+//!   adds to `k`'s set (a new stamp splits a gap into two no longer ones: float
+//!   subtraction is monotone) and takes from it only times before `k`'s oldest sample
+//!   kept. So when the last `t_c` is not before that oldest sample and equals the newest
+//!   stamp of another input, it is still in every set and nothing later is (that input
+//!   has no data after it): `t_c` stands; the other inputs' segments at it stand, `k`'s is
+//!   looked up again. Likewise a time found in every set at the earlier check (a witness)
+//!   stays one while it is not before `k`'s oldest sample, and one not after `t_c − span`
+//!   answers that check. Otherwise the searches are made anew. An estimate of one input
+//!   has it in closed form: `t_c` is the input's newest stamp, its span the segment ending
+//!   there, and it has data at `t_c − span` when its oldest sample is not later. A search
+//!   from a time not before any input's newest stamp (the present time) starts at the
+//!   earliest of those stamps, where its first pass would take it. What the
+//!   outlooks found is forgotten whenever a history changes otherwise (a change of the
+//!   model, a removed observation's samples leaving the window).
 //! - **Queries between samples**: an estimate's value at a time is remembered until the
 //!   estimator's state next changes (a sample, a change of the model): the queries of one
 //!   control tick share their estimates, computed once, bit for bit as if computed again
@@ -158,6 +182,19 @@ enum Outlook {
     ReadsHeld,
 }
 
+/// What the last outlook of an estimate found of its inputs' consistent times (see
+/// `TimeAwareEstimator::outlook`): kept from one sample of its inputs to the next.
+#[derive(Clone, Debug)]
+struct Consistent {
+    /// The consistent time `t_c` at the present time then.
+    t_c_secs: f64,
+    /// Per input (in the estimate's order): the segment its twist spans at `t_c`.
+    segments: Vec<f64>,
+    /// A time at which every input has data, found by the check at `t_c − span` (none:
+    /// not known).
+    witness_secs: Option<f64>,
+}
+
 /// A topology valid from `start_secs` until the next epoch's start.
 #[derive(Clone, Debug)]
 struct Epoch {
@@ -214,6 +251,10 @@ pub struct TimeAwareEstimator {
     dependents: Vec<Option<Dependents>>,
     /// A buffer for [`TimeAwareEstimator::take`] (the outlooks of a sample's dependents).
     outlooks: Vec<Outlook>,
+    /// Per estimate of more than one input: what its last outlook found (see
+    /// `TimeAwareEstimator::outlook`); emptied whenever a history changes other than by
+    /// [`TimeAwareEstimator::take`] and at every change of the model.
+    consistent: FrameMap<EstimateId, Consistent>,
     /// The estimates' values queried since the state last changed.
     memo: Memo,
     /// Whether [`TimeAwareEstimator::estimate_at`] may use the memo: off while a sample or
@@ -318,6 +359,7 @@ impl TimeAwareEstimator {
             placed: Vec::new(),
             dependents: Vec::new(),
             outlooks: Vec::new(),
+            consistent: FrameMap::default(),
             memo: Memo::default(),
             memo_on: true,
         }
@@ -356,11 +398,12 @@ impl TimeAwareEstimator {
                 break;
             }
         }
-        let history = &mut self.history;
+        let (history, consistent) = (&mut self.history, &mut self.consistent);
         self.removed.retain(|(oid, at)| {
             let keep = *at >= horizon;
             if !keep {
                 history.clear(*oid);
+                consistent.clear();
             }
             keep
         });
@@ -421,7 +464,7 @@ impl TimeAwareEstimator {
         inputs: &[ObservationId],
         t: f64,
     ) -> std::result::Result<f64, ObservationId> {
-        let mut tau = t;
+        let mut tau = self.search_start(inputs, t)?;
         loop {
             let mut next = tau;
             for &oid in inputs {
@@ -441,23 +484,57 @@ impl TimeAwareEstimator {
         }
     }
 
-    /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and the longest segment any input's
-    /// twist spans at `t_c` (the fold of [`History::segment_secs`] over the inputs, in
-    /// order), found in the same searches: the last pass of the search is at `t_c`.
-    fn try_consistent_time_and_span(
+    /// Where the search for the consistent time `≤ t` of `inputs` may start: its first pass
+    /// at `t` when `t` is not before any input's newest stamp (the present time) is known
+    /// without a search, each input's data ending at its newest stamp: the earliest newest
+    /// stamp (`t` itself when that is `t`), or else the first input without samples. For
+    /// an earlier `t`, `t`.
+    fn search_start(
         &self,
         inputs: &[ObservationId],
         t: f64,
-    ) -> std::result::Result<(f64, f64), ObservationId> {
-        let mut tau = t;
+    ) -> std::result::Result<f64, ObservationId> {
+        let (mut earliest, mut latest) = (t, f64::NEG_INFINITY);
+        let mut empty = None;
+        for &oid in inputs {
+            match self.history.newest_stamp(oid) {
+                Some(newest) => {
+                    earliest = earliest.min(newest);
+                    latest = latest.max(newest);
+                }
+                None => {
+                    empty = empty.or(Some(oid));
+                }
+            }
+        }
+        if t >= latest {
+            match empty {
+                Some(oid) => Err(oid),
+                None => Ok(earliest),
+            }
+        } else {
+            Ok(t)
+        }
+    }
+
+    /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and in `segments` the segment each
+    /// input's twist spans at `t_c` ([`History::segment_secs`], in the inputs' order), found
+    /// in the same searches: the last pass of the search is at `t_c`.
+    fn try_consistent_time_and_segments(
+        &self,
+        inputs: &[ObservationId],
+        t: f64,
+        segments: &mut Vec<f64>,
+    ) -> std::result::Result<f64, ObservationId> {
+        let mut tau = self.search_start(inputs, t)?;
         loop {
             let mut next = tau;
-            let mut span_secs = 0.0;
+            segments.clear();
             for &oid in inputs {
                 let (coverage, segment_secs) =
                     self.history
                         .coverage_and_segment(oid, tau, self.config.consistency_secs);
-                span_secs = f64::max(span_secs, segment_secs);
+                segments.push(segment_secs);
                 match coverage {
                     Coverage::At => {}
                     Coverage::Before(s) => next = next.min(s),
@@ -465,7 +542,7 @@ impl TimeAwareEstimator {
                 }
             }
             if next == tau {
-                return Ok((tau, span_secs));
+                return Ok(tau);
             }
             tau = next;
         }
@@ -772,14 +849,90 @@ impl TimeAwareEstimator {
     /// makes (of the estimates it is composed of, at `t_c` and at their earlier snapshots,
     /// none before `t_c − span`) is over a subset of its inputs at a time `≥ t_c − span`,
     /// where the consistent time, monotone in the time and in the set of inputs, exists.
-    fn outlook(&self, e: &Estimate, t: f64) -> Outlook {
-        let Ok((t_c, span_secs)) = self.try_consistent_time_and_span(&e.inputs, t) else {
+    ///
+    /// `t` is the present time just after a sample of input `oid` was taken, and `consistent`
+    /// holds what the outlooks after the earlier samples of its inputs found (see the module
+    /// documentation: *Outlooks from the last one*); the result is the one found from
+    /// scratch.
+    fn outlook(
+        &self,
+        consistent: &mut FrameMap<EstimateId, Consistent>,
+        id: EstimateId,
+        e: &Estimate,
+        oid: ObservationId,
+        t: f64,
+    ) -> Outlook {
+        if let [only] = e.inputs[..] {
+            return self.outlook_of_one(e, only);
+        }
+        let oldest = self.history.oldest_stamp(oid).unwrap_or(f64::INFINITY);
+        // A first outlook has no consistent time (NaN): it searches.
+        let c = consistent.entry(id).or_insert_with(|| Consistent {
+            t_c_secs: f64::NAN,
+            segments: Vec::with_capacity(e.inputs.len()),
+            witness_secs: None,
+        });
+        if c.witness_secs.is_some_and(|w| w < oldest) {
+            c.witness_secs = None;
+        }
+        // The last consistent time is this one when no sample of `oid` dropped it and the
+        // newest sample of another input lies on it.
+        let newest_of_others = e
+            .inputs
+            .iter()
+            .filter(|&&i| i != oid)
+            .map(|&i| self.history.newest_stamp(i).unwrap_or(f64::NEG_INFINITY))
+            .fold(f64::INFINITY, f64::min);
+        if c.t_c_secs >= oldest && c.t_c_secs == newest_of_others {
+            for (segment, &i) in c.segments.iter_mut().zip(&e.inputs) {
+                if i == oid {
+                    *segment = self.history.segment_secs(i, c.t_c_secs);
+                }
+            }
+        } else if let Ok(t_c) = self.try_consistent_time_and_segments(&e.inputs, t, &mut c.segments)
+        {
+            c.t_c_secs = t_c;
+        } else {
+            // No consistent time: the next outlook searches (the record is kept, not its
+            // buffer reallocated).
+            c.t_c_secs = f64::NAN;
+            c.witness_secs = None;
+            return Outlook::Fails;
+        }
+        let t_c = c.t_c_secs;
+        let span_secs = c.segments.iter().fold(0.0, |a: f64, &b| f64::max(a, b));
+        if t_c < self.since_secs(e) {
+            Outlook::Fails
+        } else if span_secs <= 0.0 {
+            Outlook::Waits
+        } else {
+            let before = t_c - span_secs;
+            if c.witness_secs.is_some_and(|w| w <= before) {
+                Outlook::Waits
+            } else if let Ok(w) = self.try_consistent_time(&e.inputs, before) {
+                c.witness_secs = Some(w);
+                Outlook::Waits
+            } else {
+                c.witness_secs = None;
+                Outlook::ReadsHeld
+            }
+        }
+    }
+
+    /// [`TimeAwareEstimator::outlook`] of an estimate of one input, in closed form: its
+    /// consistent time is the input's newest stamp (the search from any later time stops
+    /// there), its span the segment ending there, and it has data at a time `≤ t_c − span`
+    /// when its oldest sample is not later.
+    fn outlook_of_one(&self, e: &Estimate, oid: ObservationId) -> Outlook {
+        let Some((t_c, before)) = self.history.newest_two_stamps(oid) else {
             return Outlook::Fails;
         };
         if t_c < self.since_secs(e) {
             return Outlook::Fails;
         }
-        if span_secs <= 0.0 || self.try_consistent_time(&e.inputs, t_c - span_secs).is_ok() {
+        let span_secs = before.map_or(0.0, |b| t_c - b);
+        let oldest = self.history.oldest_stamp(oid).unwrap_or(f64::INFINITY);
+        if span_secs <= 0.0 || oldest <= t_c - span_secs {
             Outlook::Waits
         } else {
             Outlook::ReadsHeld
@@ -842,14 +995,16 @@ impl TimeAwareEstimator {
         let deps = self.dependents_of(oid);
         let deps = &deps[..];
         let inserted = self.history.insert(oid, stamped, self.config.window_secs);
-        let mut now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-        let outlooks = |this: &Self, now: f64, out: &mut Vec<Outlook>| {
-            out.clear();
-            out.extend(deps.iter().map(|(_, e)| this.outlook(e, now)));
-        };
+        let now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
         // One buffer for the outlooks of every sample, not one allocation each.
         let mut outlook = std::mem::take(&mut self.outlooks);
-        outlooks(self, now, &mut outlook);
+        let mut consistent = std::mem::take(&mut self.consistent);
+        outlook.clear();
+        outlook.extend(
+            deps.iter()
+                .map(|(id, e)| self.outlook(&mut consistent, *id, e, oid, now)),
+        );
+        self.consistent = consistent;
         // A pending value this sample alters, and that is not superseded by one that waits
         // in its place, or that an estimate evaluated now may read, is computed on the
         // histories it waits for: take the sample back, compute, take it again. Only the
@@ -873,9 +1028,9 @@ impl TimeAwareEstimator {
                 .map(|((id, _), _)| *id)
                 .collect();
             self.settle(model, &settled);
+            // The histories and the present time are again those the outlooks were found
+            // on, and settling changes neither them nor the Placements: the outlooks stand.
             let _ = self.history.insert(oid, stamped, self.config.window_secs);
-            now = self.history.newest_secs().unwrap_or(f64::NEG_INFINITY);
-            outlooks(self, now, &mut outlook);
         }
         if self.snapshot_stale {
             self.snapshot = Some(Arc::new(model.clone()));
@@ -940,6 +1095,7 @@ impl TimeAwareEstimator {
         }
         Arc::make_mut(&mut self.structure).on_change(model, change);
         self.dependents.clear();
+        self.consistent.clear();
         self.snapshot_stale = true;
         self.prune();
         if self.past.is_empty() {
@@ -949,22 +1105,35 @@ impl TimeAwareEstimator {
 
     /// [`Estimator::on_sample`], the memo off.
     fn sample(&mut self, model: &Model, oid: ObservationId, sample: &Sample) -> Result<()> {
+        self.sample_with(model, oid, sample, |s| s.value.clone())
+    }
+
+    /// [`TimeAwareEstimator::sample`], the value kept being `value(sample)` (a copy, or the
+    /// sample's own when it is handed over).
+    fn sample_with<S: std::borrow::Borrow<Sample>>(
+        &mut self,
+        model: &Model,
+        oid: ObservationId,
+        sample: S,
+        value: impl FnOnce(S) -> Measurement,
+    ) -> Result<()> {
+        let stamp_secs = sample.borrow().stamp_secs;
         let fresh = self.history.check(
             oid,
-            sample,
+            sample.borrow(),
             self.config.window_secs,
             self.config.max_future_secs,
         )?;
         if !fresh {
             return Ok(());
         }
-        let pose = history_pose(model, oid, &sample.value)?;
+        let pose = history_pose(model, oid, &sample.borrow().value)?;
         self.take(
             model,
             oid,
             Stamped {
-                stamp_secs: sample.stamp_secs,
-                value: sample.value.clone(),
+                stamp_secs,
+                value: value(sample),
                 pose,
             },
         );
@@ -1027,6 +1196,14 @@ impl Estimator for TimeAwareEstimator {
         self.memo.clear();
         self.memo_on = false;
         let taken = self.sample(model, oid, sample);
+        self.memo_on = true;
+        taken
+    }
+
+    fn on_sample_owned(&mut self, model: &Model, oid: ObservationId, sample: Sample) -> Result<()> {
+        self.memo.clear();
+        self.memo_on = false;
+        let taken = self.sample_with(model, oid, sample, |s| s.value);
         self.memo_on = true;
         taken
     }
@@ -1107,6 +1284,136 @@ mod tests {
         let b = crate::planar_pose(0.0, 0.0, -std::f64::consts::PI + 0.01);
         let twist = crate::estimator::cycle::finite_difference(&a, &b, 0.01);
         assert!((twist.angular.z - 2.0).abs() < 1e-9, "{}", twist.angular.z);
+    }
+
+    /// The outlooks a sample finds for its dependents, from the last ones, are those found
+    /// from scratch by the search as first written (from the sample's present time, every
+    /// input's coverage at each step, the span folded over every input, the check at
+    /// `t_c − span`), through Vicon samples arriving out of order, a dropout, a late laser,
+    /// sensors that stop, and a Placement added while samples flow.
+    #[test]
+    #[allow(clippy::unwrap_used)] // test set-up
+    fn outlooks_from_the_last_ones_are_those_from_scratch() {
+        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind, planar_pose};
+        let mut m = Model::new();
+        for f in [
+            "Origin", "Tracking", "Start", "Base", "Marker", "Sensor", "Baton",
+        ] {
+            m.add_frame(f).unwrap();
+        }
+        m.add_system("robot").unwrap();
+        let placement = || RelationKind::Placement {
+            dof: PlacementDof::Planar,
+            prior: None,
+        };
+        let fixed = |x: f64, z: f64| RelationKind::Static {
+            transform: Pose::translation(x, 0.0, z),
+        };
+        m.add_relation("Origin", "Tracking", fixed(-1.0, 0.0))
+            .unwrap();
+        m.add_relation("Origin", "Start", placement()).unwrap();
+        let motion = MotionModel::OmniBase;
+        m.add_relation("Start", "Base", RelationKind::Dynamic { motion })
+            .unwrap();
+        m.add_relation("Base", "Marker", fixed(0.0, 0.3)).unwrap();
+        m.add_relation("Base", "Sensor", fixed(0.2, 0.1)).unwrap();
+        m.add_relation("Origin", "Baton", placement()).unwrap();
+        let owner = ["robot"];
+        let pose = ObservationKind::Pose;
+        m.observe("odometry", pose, "Start", "Base", vec![0.01; 6], &owner)
+            .unwrap();
+        m.observe("vicon", pose, "Tracking", "Marker", vec![0.001; 6], &owner)
+            .unwrap();
+        let position = ObservationKind::Position;
+        m.observe("laser", position, "Sensor", "Baton", vec![0.01; 3], &owner)
+            .unwrap();
+        let mut view = TimeAwareEstimator::new(&m, "robot");
+        // Odometry at 50 Hz; Vicon at 100 Hz, delayed 0 to 40 ms (out of order), out from
+        // 0.6 to 0.75 s and stopping at 1.6 s; the laser at 10 Hz, 30 ms late, stopping at
+        // 1.2 s.
+        let mut samples = Vec::new();
+        for k in 0..=250 {
+            let t = f64::from(k) * 0.01;
+            let base = planar_pose(0.3 * t, 0.1 * t * t, 0.2 * t);
+            if k % 2 == 0 {
+                samples.push((t, Sample::new(t, "odometry", Measurement::Pose(base))));
+            }
+            if t <= 1.6 && !(0.6..0.75).contains(&t) {
+                let marker = planar_pose(1.0 + 0.3 * t, 0.1 * t * t, 0.2 * t);
+                let delay = 0.01 * f64::from((k * 7) % 5);
+                samples.push((
+                    t + delay,
+                    Sample::new(t, "vicon", Measurement::Pose(marker)),
+                ));
+            }
+            if k % 10 == 0 && t <= 1.2 {
+                let at = nalgebra::Vector3::new(1.0 - 0.3 * t, 0.5 - 0.05 * t, -0.1);
+                samples.push((t + 0.03, Sample::new(t, "laser", Measurement::Position(at))));
+            }
+        }
+        samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // The search as first written: from `t`, every input's coverage at each step.
+        let search = |v: &TimeAwareEstimator, inputs: &[ObservationId], t: f64| {
+            let mut tau = t;
+            loop {
+                let mut next = tau;
+                for &oid in inputs {
+                    match v.history.coverage(oid, tau, v.config.consistency_secs) {
+                        Coverage::At => {}
+                        Coverage::Before(s) => next = next.min(s),
+                        Coverage::Nothing => return None,
+                    }
+                }
+                if next == tau {
+                    return Some(tau);
+                }
+                tau = next;
+            }
+        };
+        let scratch = |v: &TimeAwareEstimator, e: &Estimate, t: f64| {
+            let Some(t_c) = search(v, &e.inputs, t) else {
+                return Outlook::Fails;
+            };
+            if t_c < v.since_secs(e) {
+                return Outlook::Fails;
+            }
+            let span = e
+                .inputs
+                .iter()
+                .map(|&oid| v.history.segment_secs(oid, t_c))
+                .fold(0.0, f64::max);
+            if span <= 0.0 || search(v, &e.inputs, t_c - span).is_some() {
+                Outlook::Waits
+            } else {
+                Outlook::ReadsHeld
+            }
+        };
+        let mut kinds = [0usize; 3];
+        let mut placed = false;
+        for (arrival, s) in &samples {
+            // At 1.0 s the baton is put on the sensor's frame: a Placement added while
+            // samples flow (its estimate uses no data from before it).
+            if !placed && *arrival >= 1.0 {
+                placed = true;
+                let removed = m.remove_relation("Origin", "Baton").unwrap();
+                view.on_change(&m, &removed);
+                let (_, added) = m.add_relation("Sensor", "Baton", placement()).unwrap();
+                view.on_change(&m, &added);
+            }
+            view.on_sample(&m, s).unwrap();
+            let oid = m.observation_of(&s.sensor).unwrap();
+            let now = view.present_secs().unwrap();
+            let deps = view.dependents_of(oid);
+            assert_eq!(deps.len(), view.outlooks.len());
+            for ((id, e), found) in deps.iter().zip(&view.outlooks) {
+                let reference = scratch(&view, e, now);
+                assert_eq!(*found, reference, "estimate #{} after {s:?}", id.0);
+                kinds[reference as usize] += 1;
+            }
+        }
+        // Every kind of outlook was compared, many times.
+        assert!(kinds.iter().all(|n| *n > 5), "{kinds:?}");
+        assert!(kinds.iter().sum::<usize>() > 500, "{kinds:?}");
     }
 
     /// The held values (what a query falls back on once an estimate's data left the window)
