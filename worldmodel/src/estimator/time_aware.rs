@@ -1286,15 +1286,12 @@ mod tests {
         assert!((twist.angular.z - 2.0).abs() < 1e-9, "{}", twist.angular.z);
     }
 
-    /// The outlooks a sample finds for its dependents, from the last ones, are those found
-    /// from scratch by the search as first written (from the sample's present time, every
-    /// input's coverage at each step, the span folded over every input, the check at
-    /// `t_c − span`), through Vicon samples arriving out of order, a dropout, a late laser,
-    /// sensors that stop, and a Placement added while samples flow.
-    #[test]
+    /// A robot on an omni base in its Start Position (a Placement in Origin), seen by
+    /// odometry and by Vicon through its marker, its sensor seeing a baton on a Placement:
+    /// the model of the lazy and outlook tests.
     #[allow(clippy::unwrap_used)] // test set-up
-    fn outlooks_from_the_last_ones_are_those_from_scratch() {
-        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind, planar_pose};
+    fn robot_model() -> Model {
+        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind};
         let mut m = Model::new();
         for f in [
             "Origin", "Tracking", "Start", "Base", "Marker", "Sensor", "Baton",
@@ -1327,6 +1324,23 @@ mod tests {
         let position = ObservationKind::Position;
         m.observe("laser", position, "Sensor", "Baton", vec![0.01; 3], &owner)
             .unwrap();
+        m
+    }
+
+    /// The outlooks a sample finds for its dependents, from the last ones, are those found
+    /// from scratch by the search as first written (from the sample's present time, every
+    /// input's coverage at each step, the span folded over every input, the check at
+    /// `t_c − span`), through Vicon samples arriving out of order, a dropout, a late laser,
+    /// sensors that stop, and a Placement added while samples flow.
+    #[test]
+    #[allow(clippy::unwrap_used)] // test set-up
+    fn outlooks_from_the_last_ones_are_those_from_scratch() {
+        use crate::{PlacementDof, RelationKind, planar_pose};
+        let mut m = robot_model();
+        let placement = || RelationKind::Placement {
+            dof: PlacementDof::Planar,
+            prior: None,
+        };
         let mut view = TimeAwareEstimator::new(&m, "robot");
         // Odometry at 50 Hz; Vicon at 100 Hz, delayed 0 to 40 ms (out of order), out from
         // 0.6 to 0.75 s and stopping at 1.6 s; the laser at 10 Hz, 30 ms late, stopping at
@@ -1423,14 +1437,8 @@ mod tests {
     #[test]
     #[allow(clippy::unwrap_used)] // test set-up
     fn lazy_held_values_are_the_eager_ones_bit_for_bit() {
-        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind, planar_pose};
-        let mut m = Model::new();
-        for f in [
-            "Origin", "Tracking", "Start", "Base", "Marker", "Sensor", "Baton",
-        ] {
-            m.add_frame(f).unwrap();
-        }
-        m.add_system("robot").unwrap();
+        use crate::{PlacementDof, RelationKind, planar_pose};
+        let mut m = robot_model();
         let placement = || RelationKind::Placement {
             dof: PlacementDof::Planar,
             prior: None,
@@ -1438,43 +1446,6 @@ mod tests {
         let fixed = |x: f64, z: f64| RelationKind::Static {
             transform: Pose::translation(x, 0.0, z),
         };
-        m.add_relation("Origin", "Tracking", fixed(-1.0, 0.0))
-            .unwrap();
-        m.add_relation("Origin", "Start", placement()).unwrap();
-        let motion = MotionModel::OmniBase;
-        m.add_relation("Start", "Base", RelationKind::Dynamic { motion })
-            .unwrap();
-        m.add_relation("Base", "Marker", fixed(0.0, 0.3)).unwrap();
-        m.add_relation("Base", "Sensor", fixed(0.2, 0.1)).unwrap();
-        m.add_relation("Origin", "Baton", placement()).unwrap();
-        let owner = ["robot"];
-        m.observe(
-            "odometry",
-            ObservationKind::Pose,
-            "Start",
-            "Base",
-            vec![0.01; 6],
-            &owner,
-        )
-        .unwrap();
-        m.observe(
-            "vicon",
-            ObservationKind::Pose,
-            "Tracking",
-            "Marker",
-            vec![0.001; 6],
-            &owner,
-        )
-        .unwrap();
-        m.observe(
-            "laser",
-            ObservationKind::Position,
-            "Sensor",
-            "Baton",
-            vec![0.01; 3],
-            &owner,
-        )
-        .unwrap();
         let mut view = TimeAwareEstimator::new(&m, "robot");
         // 2.5 s: odometry at 100 Hz throughout; Vicon at 20 Hz with a 0.15 s dropout, stopping
         // at 1.5 s; the laser at 10 Hz, each sample arriving 0.03 s late, stopping at 1.0 s.
