@@ -349,9 +349,9 @@ impl Robot {
         })
     }
 
-    /// Where this view expects the baton, in `frame`: its estimate; else the prior of a
-    /// placement that holds it, through that placement's parent frame; else the handover
-    /// point. The pole detection searches there (in the Sensor frame).
+    /// Where this view expects the baton, in `frame`: its estimate (a Placement's prior
+    /// until data correct it: the estimators answer it); else the handover point. The pole
+    /// detection searches there (in the Sensor frame).
     pub fn expected_baton_in(
         &self,
         world: &World,
@@ -363,29 +363,8 @@ impl Robot {
         if let Ok(p) = world.pose(system, frame, &app.baton) {
             return Some(p.translation.vector);
         }
-        let model = world.model();
-        let baton = model.frame(&app.baton).ok()?;
-        let from_prior = model.relations_at(baton).iter().find_map(|&id| {
-            let r = model.relation(id)?;
-            let RelationKind::Placement {
-                prior: Some(prior), ..
-            } = &r.kind
-            else {
-                return None;
-            };
-            let parent = model.frame_name(r.other(baton));
-            let frame_from_parent = world.pose(system, frame, parent).ok()?;
-            let parent_from_baton = if r.to == baton {
-                *prior
-            } else {
-                prior.inverse()
-            };
-            Some((frame_from_parent * parent_from_baton).translation.vector)
-        });
-        from_prior.or_else(|| {
-            let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
-            handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
-        })
+        let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
+        handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
     }
 
     /// Where to look for the baton in a scan stamped `stamp_secs`, in the Sensor frame, and
@@ -488,16 +467,6 @@ impl Robot {
             }
             Err(_) => None,
         }
-    }
-
-    /// The baton as this robot's own laser track has it (a track younger than the laser
-    /// observation's `max_age_secs` at `t`), in the base frame as the base is now.
-    fn tracked_in_base(&self, world: &World, t: f64) -> Option<Vector3<f64>> {
-        let tr = self
-            .track
-            .filter(|tr| t - tr.stamp_secs < self.track_max_age_secs)?;
-        let start_from_base = self.base_in_start(world)?;
-        Some((start_from_base.inverse() * nalgebra::Point3::from(tr.in_start)).coords)
     }
 
     /// The base in its Start Position frame now, per this view (odometry).
@@ -895,13 +864,12 @@ pub fn tick(
     }
     let giver_system = robots[g].system.clone();
     let receiver_system = robots[r].system.clone();
-    // The giver's view of the baton in its base frame; while the view cannot tell it now,
-    // its own laser track (brought into the base frame by odometry).
+    // The giver's view of the baton in its base frame (a Placement, held by the view while
+    // the laser does not see it).
     let baton_in_giver_base = world
         .pose(&giver_system, &robots[g].spec.base, &app.baton)
         .ok()
-        .map(|p| p.translation.vector)
-        .or_else(|| robots[g].tracked_in_base(world, t));
+        .map(|p| p.translation.vector);
     let mut found = true;
     match m.phase {
         Phase::Start => {
