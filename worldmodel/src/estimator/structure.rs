@@ -1193,15 +1193,10 @@ impl Structure {
         let (pose, twist) = composed;
         let relation = e.project_onto.and_then(|rid| model.relation(rid));
         if e.prior {
-            return match relation.map(|r| &r.kind) {
-                Some(RelationKind::Placement {
-                    prior: Some(prior), ..
-                }) => Ok((*prior, Twist::zero())),
-                _ => Err(Error::UnknownRelation {
-                    from: model.frame_name(e.from).to_string(),
-                    to: model.frame_name(e.to).to_string(),
-                }),
-            };
+            return Self::prior_of(model, e).ok_or_else(|| Error::UnknownRelation {
+                from: model.frame_name(e.from).to_string(),
+                to: model.frame_name(e.to).to_string(),
+            });
         }
         match relation {
             // Placements are constant until moved: their estimate has no velocity.

@@ -1286,12 +1286,20 @@ mod tests {
         assert!((twist.angular.z - 2.0).abs() < 1e-9, "{}", twist.angular.z);
     }
 
+    /// A planar Placement without a prior.
+    fn planar_placement() -> crate::RelationKind {
+        crate::RelationKind::Placement {
+            dof: crate::PlacementDof::Planar,
+            prior: None,
+        }
+    }
+
     /// A robot on an omni base in its Start Position (a Placement in Origin), seen by
     /// odometry and by Vicon through its marker, its sensor seeing a baton on a Placement:
     /// the model of the lazy and outlook tests.
     #[allow(clippy::unwrap_used)] // test set-up
     fn robot_model() -> Model {
-        use crate::{MotionModel, ObservationKind, PlacementDof, RelationKind};
+        use crate::{MotionModel, ObservationKind, RelationKind};
         let mut m = Model::new();
         for f in [
             "Origin", "Tracking", "Start", "Base", "Marker", "Sensor", "Baton",
@@ -1299,10 +1307,7 @@ mod tests {
             m.add_frame(f).unwrap();
         }
         m.add_system("robot").unwrap();
-        let placement = || RelationKind::Placement {
-            dof: PlacementDof::Planar,
-            prior: None,
-        };
+        let placement = planar_placement;
         let fixed = |x: f64, z: f64| RelationKind::Static {
             transform: Pose::translation(x, 0.0, z),
         };
@@ -1335,12 +1340,9 @@ mod tests {
     #[test]
     #[allow(clippy::unwrap_used)] // test set-up
     fn outlooks_from_the_last_ones_are_those_from_scratch() {
-        use crate::{PlacementDof, RelationKind, planar_pose};
+        use crate::planar_pose;
         let mut m = robot_model();
-        let placement = || RelationKind::Placement {
-            dof: PlacementDof::Planar,
-            prior: None,
-        };
+        let placement = planar_placement;
         let mut view = TimeAwareEstimator::new(&m, "robot");
         // Odometry at 50 Hz; Vicon at 100 Hz, delayed 0 to 40 ms (out of order), out from
         // 0.6 to 0.75 s and stopping at 1.6 s; the laser at 10 Hz, 30 ms late, stopping at
@@ -1437,12 +1439,9 @@ mod tests {
     #[test]
     #[allow(clippy::unwrap_used)] // test set-up
     fn lazy_held_values_are_the_eager_ones_bit_for_bit() {
-        use crate::{PlacementDof, RelationKind, planar_pose};
+        use crate::{RelationKind, planar_pose};
         let mut m = robot_model();
-        let placement = || RelationKind::Placement {
-            dof: PlacementDof::Planar,
-            prior: None,
-        };
+        let placement = planar_placement;
         let fixed = |x: f64, z: f64| RelationKind::Static {
             transform: Pose::translation(x, 0.0, z),
         };
