@@ -30,7 +30,8 @@ use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
 pub const BATON_HELD: &str = "Baton (held)";
 
 /// The key, in [`RunMetrics::baton_held_m`] per view, of the baton's error while the other
-/// robot's gripper holds it (the view knows that arm only through Vicon and its laser).
+/// robot's gripper holds it (the view knows that arm through Vicon and the joint states the
+/// other robot shares, or through its laser alone when they are not shared).
 pub const BATON_HELD_BY_OTHER: &str = "Baton (held by the other)";
 
 /// Frames whose estimates are compared with ground truth, per view.
