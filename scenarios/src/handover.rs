@@ -308,7 +308,11 @@ impl HandoverRun {
         let detection =
             detection.map(|c| r.baton_origin_in_sensor(world, &c, self.phase.baton_bottom_m));
         if let Some(centre) = detection {
-            let sample = Sample::new(scan.stamp_secs, &scan.sensor, Measurement::Position(centre));
+            let sample = Sample::new(
+                scan.stamp_secs,
+                scan.sensor.as_str(),
+                Measurement::Position(centre),
+            );
             self.log.sample(t, &scan.receiver, &sample, false)?;
             match world.push_sample(&scan.receiver, sample) {
                 Ok(()) => r.accept_detection(world, scan.stamp_secs, &centre),

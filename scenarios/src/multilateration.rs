@@ -381,23 +381,23 @@ pub fn run_multilateration_logged(
         }
         let mut batches: BTreeMap<String, Vec<worldmodel::Sample>> = BTreeMap::new();
         for delivery in out.samples {
-            if delivery.receiver == app.system {
+            if *delivery.receiver == *app.system {
                 match &delivery.sample.value {
                     Measurement::Pose(start_from_base)
-                        if delivery.sample.sensor == frames.odometry =>
+                        if *delivery.sample.sensor == *frames.odometry =>
                     {
                         true_odom = truth_history
                             .at(delivery.sample.stamp_secs)
                             .map(|origin_from_base| origin_from_base * start_from_base.inverse());
                     }
                     Measurement::Distance(d) => {
-                        ranges.insert(delivery.sample.sensor.clone(), *d);
+                        ranges.insert(delivery.sample.sensor.to_string(), *d);
                     }
                     _ => {}
                 }
             }
             batches
-                .entry(delivery.receiver)
+                .entry(delivery.receiver.to_string())
                 .or_default()
                 .push(delivery.sample);
         }

@@ -1,13 +1,15 @@
 //! What a step delivers: samples and laser scans that arrive at their receivers.
 
+use std::sync::Arc;
+
 use nalgebra::Vector3;
 use worldmodel::Sample;
 
 /// One sample arriving at one receiving system.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Delivery {
-    /// System id of the receiver, e.g. `youbot_a`.
-    pub receiver: String,
+    /// System id of the receiver, e.g. `youbot_a` (shared by every delivery to it).
+    pub receiver: Arc<str>,
     /// The sample, stamped with its measurement time.
     pub sample: Sample,
 }

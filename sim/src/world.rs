@@ -3,6 +3,8 @@
 mod grasp;
 mod truth;
 
+use std::sync::Arc;
+
 use nalgebra::Vector3;
 use rapier3d::prelude::{
     ColliderBuilder, IntegrationParameters, PhysicsWorld, RigidBodyBuilder, SharedShape,
@@ -342,7 +344,7 @@ impl World {
         let t = self.time_secs();
         self.outbox.arrived(t, |receiver, payload| match payload {
             Payload::Sample(sample) => out.samples.push(Delivery {
-                receiver: receiver.to_string(),
+                receiver: Arc::clone(receiver),
                 sample,
             }),
             Payload::Scan(scan) => out.scans.push(scan),

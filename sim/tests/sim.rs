@@ -602,7 +602,7 @@ fn vicon_samples_arrive_late_with_their_measurement_time_and_not_in_dropouts() {
     while world.time_secs() < 2.0 {
         let now = world.time_secs() + world.dt_secs();
         for d in world.step().samples {
-            if d.sample.sensor != "vicon_b" {
+            if &*d.sample.sensor != "vicon_b" {
                 continue;
             }
             let age = now - d.sample.stamp_secs;
@@ -618,7 +618,7 @@ fn vicon_samples_arrive_late_with_their_measurement_time_and_not_in_dropouts() {
                 panic!()
             };
             assert!((p.translation.vector - marker.translation.vector).norm() < 0.002);
-            count[usize::from(d.receiver == "youbot_b")] += 1;
+            count[usize::from(&*d.receiver == "youbot_b")] += 1;
         }
     }
     // 100 Hz for 2 s minus 0.2 s of dropout and the last ≤ 0.15 s still in flight.
@@ -655,17 +655,17 @@ senders = [
     let mut shared = Vec::new();
     while world.time_secs() < 2.0 {
         for d in world.step().samples {
-            match (d.sample.sensor.as_str(), d.sample.value) {
+            match (&*d.sample.sensor, d.sample.value) {
                 ("compass_b", Measurement::Yaw(y)) => {
-                    assert_eq!(d.receiver, "youbot_b");
+                    assert_eq!(&*d.receiver, "youbot_b");
                     yaws.push(y);
                 }
                 ("ranging_1", Measurement::Distance(r)) => ranges.push(r),
-                ("arm_b_j3", Measurement::State(s)) if d.receiver == "youbot_a" => {
+                ("arm_b_j3", Measurement::State(s)) if &*d.receiver == "youbot_a" => {
                     shared.push((d.sample.stamp_secs.to_bits(), s[0].to_bits()));
                 }
                 ("arm_b_j3", Measurement::State(s)) => {
-                    assert_eq!(d.receiver, "youbot_b");
+                    assert_eq!(&*d.receiver, "youbot_b");
                     joints.push(s[0]);
                 }
                 _ => {}

@@ -590,7 +590,7 @@ fn whitening(
     noise_std: &[f64],
     dim: usize,
 ) -> Result<DMatrix<f64>, CalibrationError> {
-    let err = || CalibrationError::CovarianceNotPositiveDefinite(sample.sensor.clone());
+    let err = || CalibrationError::CovarianceNotPositiveDefinite(sample.sensor.to_string());
     let covariance = match &sample.covariance {
         Some(c) if c.shape() == (dim, dim) => c.clone(),
         _ => {

@@ -1,5 +1,7 @@
 //! Sensor data: timestamped measurements as a sensor delivers them.
 
+use std::sync::Arc;
+
 use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 use crate::Pose;
@@ -47,14 +49,15 @@ impl Measurement {
 /// ```
 /// use worldmodel::{Measurement, Sample};
 /// let s = Sample::new(0.25, "compass", Measurement::Yaw(0.1));
-/// assert_eq!(s.sensor, "compass");
+/// assert_eq!(&*s.sensor, "compass");
 /// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sample {
     /// Measurement time, seconds of simulation (or robot) time.
     pub stamp_secs: f64,
-    /// Id of the sensor that measured it.
-    pub sensor: String,
+    /// Id of the sensor that measured it (shared: a sensor hands the same id to each of its
+    /// samples without allocating).
+    pub sensor: Arc<str>,
     /// The reading.
     pub value: Measurement,
     /// Covariance of this reading if the sensor gives one; otherwise the observation's noise
@@ -64,7 +67,7 @@ pub struct Sample {
 
 impl Sample {
     /// A sample without its own covariance.
-    pub fn new(stamp_secs: f64, sensor: impl Into<String>, value: Measurement) -> Self {
+    pub fn new(stamp_secs: f64, sensor: impl Into<Arc<str>>, value: Measurement) -> Self {
         Self {
             stamp_secs,
             sensor: sensor.into(),

@@ -403,7 +403,7 @@ impl World {
             Ok(id)
         } else {
             Err(Error::SensorNotInView {
-                sensor: sample.sensor.clone(),
+                sensor: sample.sensor.to_string(),
                 system: system.to_string(),
             })
         }

@@ -838,7 +838,7 @@ mod properties {
                         Measurement::Position(Vector3::new(0.3 * a as f64, 0.1, -0.2 * b as f64))
                     };
                     world
-                        .push_sample("youbot", Sample::new(t, &name, value))
+                        .push_sample("youbot", Sample::new(t, name.as_str(), value))
                         .unwrap();
                 }
             }
@@ -993,7 +993,7 @@ mod properties {
                         _ => Measurement::Position(r.translation.vector),
                     };
                     for system in &o.systems {
-                        w.push_sample(system, Sample::new(t, &o.sensor, value.clone()))
+                        w.push_sample(system, Sample::new(t, o.sensor.as_str(), value.clone()))
                             .unwrap();
                     }
                 }
@@ -1101,7 +1101,7 @@ mod properties {
                     Op::AddObservation(x, y, k) => {
                         let name = format!("extra_{x}_{y}_{k}");
                         if world.observe(&name, ObservationKind::Pose, FRAMES[x], FRAMES[y], vec![0.01; 6], &["youbot"]).is_ok() {
-                            world.push_sample("youbot", Sample::new(t, &name, Measurement::Pose(rel(x, y)))).unwrap();
+                            world.push_sample("youbot", Sample::new(t, name.as_str(), Measurement::Pose(rel(x, y)))).unwrap();
                         }
                     }
                     _ => apply(&mut world, op, t),

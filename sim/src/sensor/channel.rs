@@ -1,6 +1,8 @@
 //! When sensors measure and how their data reaches receivers: schedules, links, seeded
 //! noise, and the outbox of data in flight.
 
+use std::sync::Arc;
+
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -142,16 +144,16 @@ pub(crate) struct Outbox {
     /// Payloads in flight with their receiver (index into `receivers`); `None` = free.
     slots: Vec<Option<(usize, Payload)>>,
     free: Vec<usize>,
-    receivers: Vec<String>,
+    receivers: Vec<Arc<str>>,
     next_seq: u64,
 }
 
 impl Outbox {
     pub(crate) fn send(&mut self, arrive_secs: f64, receiver: &str, payload: Payload) {
-        let r = match self.receivers.iter().position(|name| name == receiver) {
+        let r = match self.receivers.iter().position(|name| &**name == receiver) {
             Some(r) => r,
             None => {
-                self.receivers.push(receiver.to_string());
+                self.receivers.push(receiver.into());
                 self.receivers.len() - 1
             }
         };
@@ -177,7 +179,7 @@ impl Outbox {
 
     /// Removes and hands to `deliver` what has arrived by `t_secs`, by arrival time then
     /// send order.
-    pub(crate) fn arrived(&mut self, t_secs: f64, mut deliver: impl FnMut(&str, Payload)) {
+    pub(crate) fn arrived(&mut self, t_secs: f64, mut deliver: impl FnMut(&Arc<str>, Payload)) {
         while self
             .pending
             .peek()
@@ -188,7 +190,9 @@ impl Outbox {
             };
             if let Some((r, payload)) = self.slots.get_mut(p.slot).and_then(Option::take) {
                 self.free.push(p.slot);
-                deliver(self.receivers.get(r).map_or("", String::as_str), payload);
+                if let Some(receiver) = self.receivers.get(r) {
+                    deliver(receiver, payload);
+                }
             }
         }
     }

@@ -1,6 +1,7 @@
 //! Compass: yaw of the base relative to Origin.
 
 use rand::rngs::StdRng;
+use std::sync::Arc;
 use worldmodel::{Measurement, Pose, Sample, yaw_of};
 
 use super::channel::{Link, Schedule, gaussian, sensor_rng};
@@ -10,7 +11,7 @@ use crate::CompassConfig;
 #[derive(Clone, Debug)]
 pub(crate) struct Compass {
     pub(crate) robot: usize,
-    sensor: String,
+    sensor: Arc<str>,
     noise_rad: f64,
     schedule: Schedule,
     link: Link,
@@ -21,7 +22,7 @@ impl Compass {
     pub(crate) fn new(robot: usize, c: &CompassConfig, seed: u64) -> Self {
         Self {
             robot,
-            sensor: c.sensor.clone(),
+            sensor: c.sensor.as_str().into(),
             noise_rad: c.noise_rad,
             schedule: Schedule::new(c.timing.rate_hz),
             link: Link::new(&c.timing),

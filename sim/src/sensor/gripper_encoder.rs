@@ -1,6 +1,7 @@
 //! The gripper encoder: the position of each finger, one sensor id per finger.
 
 use rand::rngs::StdRng;
+use std::sync::Arc;
 use worldmodel::{Measurement, Sample};
 
 use super::channel::{Link, Schedule, gaussian, sensor_rng};
@@ -11,7 +12,7 @@ use crate::GripperEncoderConfig;
 #[derive(Clone, Debug)]
 pub(crate) struct GripperEncoder {
     pub(crate) robot: usize,
-    sensors: Vec<String>,
+    sensors: Vec<Arc<str>>,
     noise_m: f64,
     schedule: Schedule,
     link: Link,
@@ -23,7 +24,7 @@ impl GripperEncoder {
         let first = c.sensors.first().map_or("", String::as_str);
         Self {
             robot,
-            sensors: c.sensors.clone(),
+            sensors: c.sensors.iter().map(|s| s.as_str().into()).collect(),
             noise_m: c.noise_m,
             schedule: Schedule::new(c.timing.rate_hz),
             link: Link::new(&c.timing),

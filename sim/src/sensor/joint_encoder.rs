@@ -1,6 +1,7 @@
 //! Arm joint encoders: one sensor id per joint.
 
 use rand::rngs::StdRng;
+use std::sync::Arc;
 use worldmodel::{Measurement, Sample};
 
 use super::channel::{Link, Schedule, gaussian, sensor_rng};
@@ -11,7 +12,7 @@ use crate::youbot::arm::ARM_JOINT_COUNT;
 #[derive(Clone, Debug)]
 pub(crate) struct JointEncoders {
     pub(crate) robot: usize,
-    sensors: Vec<String>,
+    sensors: Vec<Arc<str>>,
     /// Other systems that get the same readings.
     pub(crate) shared_with: Vec<String>,
     noise_rad: f64,
@@ -25,7 +26,7 @@ impl JointEncoders {
         let first = c.sensors.first().map_or("", String::as_str);
         Self {
             robot,
-            sensors: c.sensors.clone(),
+            sensors: c.sensors.iter().map(|s| s.as_str().into()).collect(),
             shared_with: c.shared_with.clone(),
             noise_rad: c.noise_rad,
             schedule: Schedule::new(c.timing.rate_hz),

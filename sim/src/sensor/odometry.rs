@@ -1,6 +1,7 @@
 //! Wheel encoders → odometry of Start Position → base.
 
 use rand::rngs::StdRng;
+use std::sync::Arc;
 use worldmodel::{Measurement, Sample, planar_pose};
 
 use super::channel::{Link, Schedule, gaussian, sensor_rng};
@@ -11,7 +12,7 @@ use crate::youbot::mecanum::Mecanum;
 #[derive(Clone, Debug)]
 pub(crate) struct Odometry {
     pub(crate) robot: usize,
-    sensor: String,
+    sensor: Arc<str>,
     mecanum: Mecanum,
     angle_noise_rad: f64,
     radius_scale: [f64; 4],
@@ -29,7 +30,7 @@ impl Odometry {
     pub(crate) fn new(robot: usize, c: &OdometryConfig, mecanum: Mecanum, seed: u64) -> Self {
         Self {
             robot,
-            sensor: c.sensor.clone(),
+            sensor: c.sensor.as_str().into(),
             mecanum,
             angle_noise_rad: c.angle_noise_rad,
             radius_scale: c.radius_error.map(|e| 1.0 + e),

@@ -2,6 +2,7 @@
 
 use nalgebra::Vector3;
 use rand::rngs::StdRng;
+use std::sync::Arc;
 use worldmodel::{Measurement, Sample};
 
 use super::channel::{Link, Schedule, gaussian, sensor_rng};
@@ -12,7 +13,7 @@ use crate::RangingConfig;
 pub(crate) struct Ranging {
     pub(crate) system: String,
     pub(crate) frame: String,
-    senders: Vec<(String, Vector3<f64>)>,
+    senders: Vec<(Arc<str>, Vector3<f64>)>,
     noise_m: f64,
     schedule: Schedule,
     link: Link,
@@ -31,7 +32,7 @@ impl Ranging {
             senders: c
                 .senders
                 .iter()
-                .map(|s| (s.sensor.clone(), Vector3::from(s.xyz)))
+                .map(|s| (s.sensor.as_str().into(), Vector3::from(s.xyz)))
                 .collect(),
             noise_m: c.noise_m,
             schedule: Schedule::new(c.timing.rate_hz),

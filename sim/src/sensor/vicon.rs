@@ -2,6 +2,7 @@
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
+use std::sync::Arc;
 use worldmodel::{Measurement, Pose, Sample};
 
 use super::channel::{Link, Schedule, gaussian, sensor_rng};
@@ -13,7 +14,7 @@ use crate::ViconConfig;
 #[derive(Clone, Debug)]
 pub(crate) struct Vicon {
     /// (sensor id, marker frame name).
-    pub(crate) markers: Vec<(String, String)>,
+    pub(crate) markers: Vec<(Arc<str>, String)>,
     pub(crate) receivers: Vec<String>,
     position_noise_m: f64,
     rotation_noise_rad: f64,
@@ -28,7 +29,7 @@ impl Vicon {
             markers: c
                 .markers
                 .iter()
-                .map(|m| (m.sensor.clone(), m.frame.clone()))
+                .map(|m| (m.sensor.as_str().into(), m.frame.clone()))
                 .collect(),
             receivers: c.receivers.clone(),
             position_noise_m: c.position_noise_m,
@@ -51,7 +52,10 @@ impl Vicon {
         marker: usize,
         tracking_from_marker: &Pose,
     ) -> Vec<(&str, f64, Sample)> {
-        let sensor = self.markers.get(marker).map_or("", |m| m.0.as_str());
+        let sensor: Arc<str> = self
+            .markers
+            .get(marker)
+            .map_or_else(|| Arc::from(""), |m| Arc::clone(&m.0));
         let mut noise = |s: f64| {
             Vector3::new(
                 gaussian(&mut self.rng, s),
@@ -65,7 +69,7 @@ impl Vicon {
             Translation3::from(tracking_from_marker.translation.vector + dp),
             UnitQuaternion::from_scaled_axis(dr) * tracking_from_marker.rotation,
         );
-        let sample = Sample::new(t_secs, sensor.to_string(), Measurement::Pose(noisy));
+        let sample = Sample::new(t_secs, sensor, Measurement::Pose(noisy));
         self.receivers
             .iter()
             .map(|r| {

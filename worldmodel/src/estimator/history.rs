@@ -25,7 +25,7 @@ impl Latest {
             && sample.stamp_secs <= latest.stamp_secs
         {
             return Err(Error::StaleSample {
-                sensor: sample.sensor.clone(),
+                sensor: sample.sensor.to_string(),
                 stamp_secs: sample.stamp_secs,
                 latest_secs: latest.stamp_secs,
             });
@@ -64,11 +64,11 @@ impl Latest {
 pub(crate) fn validate(model: &Model, sample: &Sample) -> Result<ObservationId> {
     let id = model.observation_of(&sample.sensor)?;
     let observation = model.observation(id).ok_or_else(|| Error::UnknownSensor {
-        sensor: sample.sensor.clone(),
+        sensor: sample.sensor.to_string(),
     })?;
     if !sample.stamp_secs.is_finite() {
         return Err(Error::NonFiniteStamp {
-            sensor: sample.sensor.clone(),
+            sensor: sample.sensor.to_string(),
         });
     }
     if !sample.value.is_finite() {
@@ -92,7 +92,7 @@ pub(crate) fn validate(model: &Model, sample: &Sample) -> Result<ObservationId> 
     }
     if !observation.kind.accepts(&sample.value) {
         return Err(Error::MeasurementMismatch {
-            sensor: sample.sensor.clone(),
+            sensor: sample.sensor.to_string(),
             expected: observation.kind.name().to_string(),
         });
     }
@@ -100,7 +100,7 @@ pub(crate) fn validate(model: &Model, sample: &Sample) -> Result<ObservationId> 
         && q.len() != observation.noise_std.len()
     {
         return Err(Error::MeasurementMismatch {
-            sensor: sample.sensor.clone(),
+            sensor: sample.sensor.to_string(),
             expected: format!("state of {} variables", observation.noise_std.len()),
         });
     }
@@ -188,14 +188,14 @@ impl History {
         if let Some(newest) = self.newest_secs {
             if stamp < newest - window_secs {
                 return Err(Error::SampleTooOld {
-                    sensor: sample.sensor.clone(),
+                    sensor: sample.sensor.to_string(),
                     stamp_secs: stamp,
                     oldest_secs: newest - window_secs,
                 });
             }
             if stamp > newest + max_future_secs {
                 return Err(Error::SampleInFuture {
-                    sensor: sample.sensor.clone(),
+                    sensor: sample.sensor.to_string(),
                     stamp_secs: stamp,
                     newest_secs: newest,
                     max_future_secs,
@@ -209,7 +209,7 @@ impl History {
                     return Ok(false);
                 }
                 return Err(Error::ConflictingSample {
-                    sensor: sample.sensor.clone(),
+                    sensor: sample.sensor.to_string(),
                     stamp_secs: stamp,
                 });
             }

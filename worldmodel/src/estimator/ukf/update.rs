@@ -313,7 +313,7 @@ impl UkfEstimator {
                 && s.stamp_secs <= latest
             {
                 return Err(Error::StaleSample {
-                    sensor: s.sensor.clone(),
+                    sensor: s.sensor.to_string(),
                     stamp_secs: s.stamp_secs,
                     latest_secs: latest,
                 });
@@ -322,7 +322,7 @@ impl UkfEstimator {
                 let rows = measure::residual_dim(&s.value);
                 if c.nrows() != rows || c.ncols() != rows {
                     return Err(Error::MeasurementMismatch {
-                        sensor: s.sensor.clone(),
+                        sensor: s.sensor.to_string(),
                         expected: format!("{} covariance of {rows}×{rows}", o.kind.name()),
                     });
                 }
