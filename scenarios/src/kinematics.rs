@@ -3,7 +3,7 @@
 //! least-squares inverse kinematics for a side grasp of an upright pole.
 
 use anyhow::{Context, bail};
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector, SVector, Vector3};
 use worldmodel::{FrameId, Model, MotionModel, Pose, RelationKind, World};
 
 /// One link of a chain: a constant transform or a joint, followed from base to tip.
@@ -135,14 +135,55 @@ impl ArmChain {
 
     /// `base_from_tip` for joint values `q` (one per joint, base to tip).
     pub fn forward(&self, q: &[f64]) -> Pose {
-        let mut pose = Pose::identity();
-        let mut i = 0;
-        for link in &self.links {
+        self.forward_from(Pose::identity(), 0, 0, q, None)
+    }
+
+    /// The chain's product continued from `pose` (the product of the links before link
+    /// `first_link`, whose first joint is joint `first_joint`), with joint `first_joint`
+    /// at `first_value` instead of its entry in `q` when given. Continuing from a stored
+    /// prefix does the same multiplications in the same order as [`ArmChain::forward`], so
+    /// the result is the same to the bit.
+    fn forward_from(
+        &self,
+        mut pose: Pose,
+        first_link: usize,
+        first_joint: usize,
+        q: &[f64],
+        first_value: Option<f64>,
+    ) -> Pose {
+        let mut i = first_joint;
+        for link in self.links.iter().skip(first_link) {
             match link {
                 Link::Fixed(t) => pose *= t,
                 Link::Joint {
                     motion, forward, ..
                 } => {
+                    let value = match first_value {
+                        Some(v) if i == first_joint => v,
+                        _ => q.get(i).copied().unwrap_or(0.0),
+                    };
+                    i += 1;
+                    let t = motion.transform(&[value]);
+                    pose *= if *forward { t } else { t.inverse() };
+                }
+            }
+        }
+        pose
+    }
+
+    /// [`ArmChain::forward`], also returning for each joint the product of the links before
+    /// it and that joint's link index (to re-evaluate the chain with one joint changed).
+    fn forward_with_prefixes(&self, q: &[f64], prefixes: &mut Vec<(Pose, usize)>) -> Pose {
+        prefixes.clear();
+        let mut pose = Pose::identity();
+        let mut i = 0;
+        for (index, link) in self.links.iter().enumerate() {
+            match link {
+                Link::Fixed(t) => pose *= t,
+                Link::Joint {
+                    motion, forward, ..
+                } => {
+                    prefixes.push((pose, index));
                     let value = q.get(i).copied().unwrap_or(0.0);
                     i += 1;
                     let t = motion.transform(&[value]);
@@ -164,29 +205,32 @@ impl ArmChain {
         limits_rad: &[(f64, f64)],
     ) -> Vec<f64> {
         let limit = |j: usize, v: f64| limits_rad.get(j).map_or(v, |(lo, hi)| v.clamp(*lo, *hi));
-        let residual = |q: &[f64]| -> DVector<f64> {
-            let tip = self.forward(q);
+        let residual = |tip: &Pose| -> SVector<f64, 5> {
             let p = tip.translation.vector - target_in_base;
             let z = tip.rotation * Vector3::z();
             let y = tip.rotation * Vector3::y();
             // Weight orientation less than position (0.1 rad ~ 1 cm).
-            DVector::from_vec(vec![p.x, p.y, p.z, 0.1 * z.z, 0.1 * y.z])
+            SVector::<f64, 5>::new(p.x, p.y, p.z, 0.1 * z.z, 0.1 * y.z)
         };
         let n = self.joints;
         let mut q: Vec<f64> = (0..n)
             .map(|i| limit(i, q0.get(i).copied().unwrap_or(0.0)))
             .collect();
+        let mut prefixes = Vec::with_capacity(n);
         for _ in 0..30 {
-            let r = residual(&q);
+            let r = residual(&self.forward_with_prefixes(&q, &mut prefixes));
             if r.norm() < 1e-5 {
                 break;
             }
+            // The numerical Jacobian: each column re-evaluates the chain from the product
+            // of the links before its joint.
             let mut jacobian = DMatrix::zeros(r.len(), n);
-            for j in 0..n {
-                let mut dq = q.clone();
-                dq[j] += 1e-6;
-                jacobian.set_column(j, &((residual(&dq) - &r) / 1e-6));
+            for (j, (prefix, link)) in prefixes.iter().enumerate().take(n) {
+                let value = q.get(j).copied().unwrap_or(0.0) + 1e-6;
+                let tip = self.forward_from(*prefix, *link, j, &q, Some(value));
+                jacobian.set_column(j, &((residual(&tip) - r) / 1e-6));
             }
+            let r = DVector::from_column_slice(r.as_slice());
             let damping = 1e-4;
             let jt = jacobian.transpose();
             let lhs = &jt * &jacobian + DMatrix::identity(n, n) * damping;
