@@ -206,12 +206,19 @@ impl ErrorAccumulator {
     /// `frame`. A NaN error makes that frame's mean and max NaN (`null` in JSON), so a broken
     /// estimate shows instead of being skipped.
     pub fn add(&mut self, view: &str, frame: &str, error_m: f64) {
-        let sum = self
-            .sums
-            .entry(view.to_owned())
-            .or_default()
-            .entry(frame.to_owned())
-            .or_default();
+        // Keys are allocated only the first time a view or frame is seen.
+        if !self.sums.contains_key(view) {
+            self.sums.insert(view.to_owned(), BTreeMap::new());
+        }
+        let Some(frames) = self.sums.get_mut(view) else {
+            return;
+        };
+        if !frames.contains_key(frame) {
+            frames.insert(frame.to_owned(), Sum::default());
+        }
+        let Some(sum) = frames.get_mut(frame) else {
+            return;
+        };
         sum.total_m += error_m;
         sum.max_m = if error_m.is_nan() || sum.max_m.is_nan() {
             f64::NAN
