@@ -235,7 +235,12 @@ impl History {
         self.newest_secs = Some(newest);
         let h = &mut self.per[index];
         let i = Self::count_where(h, |s| s < stamp);
-        h.insert(i, stamped);
+        // Nearly every sample is the newest of its sensor: appended, nothing shifted.
+        if i == h.len() {
+            h.push_back(stamped);
+        } else {
+            h.insert(i, stamped);
+        }
         self.dropped.clear();
         while h.len() > 2
             && h.front()
@@ -350,6 +355,24 @@ impl History {
             Some(next) if next.stamp_secs - s <= consistency_secs => Coverage::At,
             _ => Coverage::Before(s),
         }
+    }
+
+    /// The stamp of the sample after the one at `t`, when a sample lies on `t` and the next
+    /// one is more than `consistency_secs` later (the sensor has no data between them).
+    pub(crate) fn gap_after(
+        &self,
+        id: ObservationId,
+        t: f64,
+        consistency_secs: f64,
+    ) -> Option<f64> {
+        let h = self.samples(id)?;
+        let j = Self::last_at_or_before(h, t)?;
+        if h[j].stamp_secs != t {
+            return None;
+        }
+        h.get(j + 1)
+            .map(|next| next.stamp_secs)
+            .filter(|next| next - t > consistency_secs)
     }
 
     /// [`History::coverage`] and [`History::segment_secs`] at the same time, with one

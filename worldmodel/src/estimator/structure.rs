@@ -91,18 +91,19 @@ pub(crate) struct Structure {
     visible: Vec<bool>,
 }
 
-/// The fewest-hop query paths `from → to` found since the structure last changed: a query
-/// repeated at every control tick walks its path without searching it again. Cleared by
-/// every change of the structure ([`Structure::on_change`], [`Structure::derive_all`]);
-/// bounded (cleared when full); a clone starts empty.
+/// The fewest-hop query paths `from → to` found since the structure last changed, and the
+/// pairs that no path joins (`None`): a query repeated at every control tick walks its path
+/// without searching it again, and a query that has no path is refused without searching
+/// the graph again. Cleared by every change of the structure ([`Structure::on_change`],
+/// [`Structure::derive_all`]); bounded (cleared when full); a clone starts empty.
 #[derive(Default)]
 struct PathCache(std::sync::Mutex<PathMap>);
 
-type PathMap = HashMap<
-    (FrameId, FrameId),
-    std::sync::Arc<[(Step, bool)]>,
-    std::hash::BuildHasherDefault<PairHasher>,
->;
+type PathMap =
+    HashMap<(FrameId, FrameId), Option<QueryPath>, std::hash::BuildHasherDefault<PairHasher>>;
+
+/// A query path, shared by the queries that walk it.
+type QueryPath = std::sync::Arc<[(Step, bool)]>;
 
 /// A multiplicative hash of a frame pair (two `u32`s): the path cache sits on the query
 /// path, where SipHash's resistance to chosen keys buys nothing (the keys are frame ids).
@@ -132,11 +133,12 @@ impl std::hash::Hasher for PairHasher {
 impl PathCache {
     const CAPACITY: usize = 4096;
 
-    fn get(&self, key: (FrameId, FrameId)) -> Option<std::sync::Arc<[(Step, bool)]>> {
+    /// The path found for `key` (`Some(None)`: none joins the pair), if it was searched.
+    fn get(&self, key: (FrameId, FrameId)) -> Option<Option<QueryPath>> {
         self.0.lock().ok()?.get(&key).cloned()
     }
 
-    fn put(&self, key: (FrameId, FrameId), path: std::sync::Arc<[(Step, bool)]>) {
+    fn put(&self, key: (FrameId, FrameId), path: Option<QueryPath>) {
         if let Ok(mut map) = self.0.lock() {
             if map.len() >= Self::CAPACITY {
                 map.clear();
@@ -1114,13 +1116,16 @@ impl Structure {
     ) -> Result<(Pose, Twist)> {
         let cached = self.paths.get((from, to));
         let first: std::sync::Arc<[(Step, bool)]> = match cached {
-            Some(path) => path,
+            Some(Some(path)) => path,
+            Some(None) => return Err(self.no_path_error(model, from, to)),
             None => {
                 let Some(path) = self.query_path(model, from, to, &[]) else {
+                    self.paths.put((from, to), None);
                     return Err(self.no_path_error(model, from, to));
                 };
                 let path: std::sync::Arc<[(Step, bool)]> = path.into();
-                self.paths.put((from, to), std::sync::Arc::clone(&path));
+                self.paths
+                    .put((from, to), Some(std::sync::Arc::clone(&path)));
                 path
             }
         };

@@ -70,10 +70,14 @@
 //!   outlook, so each outlook starts from what the last one found. A sample of input `k`
 //!   adds to `k`'s set (a new stamp splits a gap into two no longer ones: float
 //!   subtraction is monotone) and takes from it only times before `k`'s oldest sample
-//!   kept. So when the last `t_c` is not before that oldest sample and equals the newest
-//!   stamp of another input, it is still in every set and nothing later is (that input
-//!   has no data after it): `t_c` stands; the other inputs' segments at it stand, `k`'s is
-//!   looked up again. Likewise a time found in every set at the earlier check (a witness)
+//!   kept. So when the last `t_c` is not before that oldest sample it is still in every
+//!   set, and no later time is when it equals the earliest newest stamp of the inputs
+//!   (every set ends at its input's newest stamp; after a late sample of `k`, that may be
+//!   `k`'s own), or when one input has a sample on it and its next one more than
+//!   [`TimeAwareConfig::consistency_secs`] later and after that earliest newest stamp (a
+//!   gap past the end of another set: the input on whose sample before a gap the last
+//!   search stopped, a 10 Hz laser's, is the one looked at): `t_c` stands; the other
+//!   inputs' segments at it stand, `k`'s is looked up again. Likewise a time found in every set at the earlier check (a witness)
 //!   stays one while it is not before `k`'s oldest sample, and one not after `t_c − span`
 //!   answers that check. Otherwise the searches are made anew. An estimate of one input
 //!   has it in closed form: `t_c` is the input's newest stamp, its span the segment ending
@@ -193,6 +197,9 @@ struct Consistent {
     /// A time at which every input has data, found by the check at `t_c − span` (none:
     /// not known).
     witness_secs: Option<f64>,
+    /// The input (its index in the estimate's order) on whose sample before a gap the last
+    /// search stopped (none: it stopped at the earliest newest stamp).
+    limit: Option<usize>,
 }
 
 /// A topology valid from `start_secs` until the next epoch's start.
@@ -398,6 +405,9 @@ impl TimeAwareEstimator {
                 break;
             }
         }
+        if self.removed.is_empty() {
+            return;
+        }
         let (history, consistent) = (&mut self.history, &mut self.consistent);
         self.removed.retain(|(oid, at)| {
             let keep = *at >= horizon;
@@ -520,31 +530,42 @@ impl TimeAwareEstimator {
     /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and in `segments` the segment each
     /// input's twist spans at `t_c` ([`History::segment_secs`], in the inputs' order), found
     /// in the same searches: the last pass of the search is at `t_c`.
+    ///
+    /// With `t_c`, the input whose sample before a gap the search last stepped back to (the
+    /// first one of those at the earliest such sample), if it stepped back at all.
     fn try_consistent_time_and_segments(
         &self,
         inputs: &[ObservationId],
         t: f64,
         segments: &mut Vec<f64>,
-    ) -> std::result::Result<f64, ObservationId> {
+    ) -> std::result::Result<(f64, Option<usize>), ObservationId> {
         let mut tau = self.search_start(inputs, t)?;
+        let mut limit = None;
         loop {
             let mut next = tau;
+            let mut next_limit = limit;
             segments.clear();
-            for &oid in inputs {
+            for (k, &oid) in inputs.iter().enumerate() {
                 let (coverage, segment_secs) =
                     self.history
                         .coverage_and_segment(oid, tau, self.config.consistency_secs);
                 segments.push(segment_secs);
                 match coverage {
                     Coverage::At => {}
-                    Coverage::Before(s) => next = next.min(s),
+                    Coverage::Before(s) => {
+                        if s < next {
+                            next = s;
+                            next_limit = Some(k);
+                        }
+                    }
                     Coverage::Nothing => return Err(oid),
                 }
             }
             if next == tau {
-                return Ok(tau);
+                return Ok((tau, limit));
             }
             tau = next;
+            limit = next_limit;
         }
     }
 
@@ -871,32 +892,45 @@ impl TimeAwareEstimator {
             t_c_secs: f64::NAN,
             segments: Vec::with_capacity(e.inputs.len()),
             witness_secs: None,
+            limit: None,
         });
         if c.witness_secs.is_some_and(|w| w < oldest) {
             c.witness_secs = None;
         }
-        // The last consistent time is this one when no sample of `oid` dropped it and the
-        // newest sample of another input lies on it.
-        let newest_of_others = e
+        // The last consistent time is this one when no sample of `oid` dropped it and no
+        // later time is in every input's data: those end at the earliest newest stamp, so
+        // none is when it lies on that stamp (the newest sample of an input, `oid`'s own
+        // after a late sample) or when an input has a gap from it to past that stamp (the
+        // sample before a gap the last search stopped on: a 10 Hz laser's).
+        let newest_of_all = e
             .inputs
             .iter()
-            .filter(|&&i| i != oid)
             .map(|&i| self.history.newest_stamp(i).unwrap_or(f64::NEG_INFINITY))
             .fold(f64::INFINITY, f64::min);
-        if c.t_c_secs >= oldest && c.t_c_secs == newest_of_others {
+        let nothing_later = c.t_c_secs == newest_of_all
+            || (c.t_c_secs <= newest_of_all
+                && c.limit.and_then(|k| e.inputs.get(k)).is_some_and(|&i| {
+                    self.history
+                        .gap_after(i, c.t_c_secs, self.config.consistency_secs)
+                        .is_some_and(|next| next > newest_of_all)
+                }));
+        if c.t_c_secs >= oldest && nothing_later {
             for (segment, &i) in c.segments.iter_mut().zip(&e.inputs) {
                 if i == oid {
                     *segment = self.history.segment_secs(i, c.t_c_secs);
                 }
             }
-        } else if let Ok(t_c) = self.try_consistent_time_and_segments(&e.inputs, t, &mut c.segments)
+        } else if let Ok((t_c, limit)) =
+            self.try_consistent_time_and_segments(&e.inputs, t, &mut c.segments)
         {
             c.t_c_secs = t_c;
+            c.limit = limit;
         } else {
             // No consistent time: the next outlook searches (the record is kept, not its
             // buffer reallocated).
             c.t_c_secs = f64::NAN;
             c.witness_secs = None;
+            c.limit = None;
             return Outlook::Fails;
         }
         let t_c = c.t_c_secs;
@@ -1049,7 +1083,9 @@ impl TimeAwareEstimator {
                 updates.push((*id, h));
             }
         }
-        self.held.extend(updates);
+        if !updates.is_empty() {
+            self.held.extend(updates);
+        }
         for ((id, _), o) in deps.iter().zip(&outlook) {
             if *o == Outlook::Waits {
                 self.pending.insert(*id, now);
