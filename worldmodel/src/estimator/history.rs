@@ -1,8 +1,6 @@
 //! Samples of each observation in a view: the latest two (cycle estimator) or a bounded,
 //! time-ordered history (time-aware estimator).
 
-use std::collections::VecDeque;
-
 use crate::{Error, Measurement, Model, ObservationId, Pose, Result, Sample, Twist};
 
 /// The newest two samples per observation (two give a finite-difference velocity).
@@ -140,8 +138,8 @@ pub(crate) struct Inserted {
     id: ObservationId,
     /// Where the sample is after the drops.
     position: usize,
-    /// How many samples were dropped from the front (held in [`History::dropped`] until
-    /// the next insertion).
+    /// How many samples were dropped from the front (kept behind the sensor's live samples
+    /// until its next insertion, see [`Samples`]).
     dropped: usize,
     newest_before: Option<f64>,
 }
@@ -153,11 +151,26 @@ pub(crate) struct Inserted {
 /// extrapolated from them): a sensor holds at most `window × rate + 2` samples.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct History {
-    per: Vec<VecDeque<Stamped>>,
+    per: Vec<Samples>,
     newest_secs: Option<f64>,
-    /// The samples the last insertion dropped, oldest first (for [`History::undo`]; one
-    /// buffer reused, not one allocation per sample).
-    dropped: Vec<Stamped>,
+}
+
+/// One sensor's samples in one contiguous buffer, oldest first: those from `head` on are
+/// held; those before it left the window at an insertion and stay until the sensor's next
+/// insertion (so that [`History::undo`] puts them back by moving `head`), which drops them
+/// once they are as many as the held ones (each sample is moved about once, the buffer
+/// is not reallocated, and every search is over one slice).
+#[derive(Clone, Debug, Default)]
+struct Samples {
+    buf: Vec<Stamped>,
+    head: usize,
+}
+
+impl Samples {
+    /// The samples held, oldest first.
+    fn held(&self) -> &[Stamped] {
+        self.buf.get(self.head..).unwrap_or(&[])
+    }
 }
 
 impl History {
@@ -166,13 +179,16 @@ impl History {
         self.newest_secs
     }
 
-    fn samples(&self, id: ObservationId) -> Option<&VecDeque<Stamped>> {
-        self.per.get(id.0 as usize).filter(|h| !h.is_empty())
+    fn samples(&self, id: ObservationId) -> Option<&[Stamped]> {
+        self.per
+            .get(id.0 as usize)
+            .map(Samples::held)
+            .filter(|h| !h.is_empty())
     }
 
     /// Number of samples held for an observation.
     pub(crate) fn len(&self, id: ObservationId) -> usize {
-        self.per.get(id.0 as usize).map_or(0, VecDeque::len)
+        self.per.get(id.0 as usize).map_or(0, |s| s.held().len())
     }
 
     /// Checks a sample against the window and the held ones; `Ok(true)` when it is new,
@@ -227,33 +243,41 @@ impl History {
     ) -> Inserted {
         let index = id.0 as usize;
         if self.per.len() <= index {
-            self.per.resize_with(index + 1, VecDeque::new);
+            self.per.resize_with(index + 1, Samples::default);
         }
         let newest_before = self.newest_secs;
         let stamp = stamped.stamp_secs;
         let newest = self.newest_secs.map_or(stamp, |n| n.max(stamp));
         self.newest_secs = Some(newest);
-        let h = &mut self.per[index];
-        let i = Self::count_where(h, |s| s < stamp);
-        // Nearly every sample is the newest of its sensor: appended, nothing shifted.
-        if i == h.len() {
-            h.push_back(stamped);
-        } else {
-            h.insert(i, stamped);
+        let s = &mut self.per[index];
+        // The samples an earlier insertion dropped, once they are as many as those held
+        // (no insertion before this one can be undone any more).
+        if s.head > 0 && 2 * s.head >= s.buf.len() {
+            s.buf.drain(..s.head);
+            s.head = 0;
         }
-        self.dropped.clear();
-        while h.len() > 2
-            && h.front()
-                .is_some_and(|s| s.stamp_secs < newest - window_secs)
+        let i = Self::count_where(s.held(), |t| t < stamp);
+        // Nearly every sample is the newest of its sensor: appended, nothing shifted.
+        if s.head + i >= s.buf.len() {
+            s.buf.push(stamped);
+        } else {
+            s.buf.insert(s.head + i, stamped);
+        }
+        let mut dropped = 0;
+        while s.buf.len() - s.head > 2
+            && s.buf
+                .get(s.head)
+                .is_some_and(|x| x.stamp_secs < newest - window_secs)
         {
-            self.dropped.extend(h.pop_front());
+            s.head += 1;
+            dropped += 1;
         }
         Inserted {
             id,
             // The sample itself is never dropped: its stamp is within the window of the
             // newest (checked), so the drops stop before it.
-            position: i - self.dropped.len(),
-            dropped: self.dropped.len(),
+            position: i - dropped,
+            dropped,
             newest_before,
         }
     }
@@ -261,25 +285,27 @@ impl History {
     /// Reverts the insertion `inserted` (the last change made): the history is as before
     /// it, and the sample is returned.
     pub(crate) fn undo(&mut self, inserted: Inserted) -> Option<Stamped> {
-        let h = self.per.get_mut(inserted.id.0 as usize)?;
-        let stamped = h.remove(inserted.position);
-        debug_assert_eq!(inserted.dropped, self.dropped.len());
-        for s in self.dropped.drain(..).rev() {
-            h.push_front(s);
+        let s = self.per.get_mut(inserted.id.0 as usize)?;
+        let at = s.head + inserted.position;
+        if at >= s.buf.len() || inserted.dropped > s.head {
+            return None;
         }
+        let stamped = s.buf.remove(at);
+        s.head -= inserted.dropped;
         self.newest_secs = inserted.newest_before;
-        stamped
+        Some(stamped)
     }
 
     /// Forgets an observation's samples.
     pub(crate) fn clear(&mut self, id: ObservationId) {
-        if let Some(h) = self.per.get_mut(id.0 as usize) {
-            h.clear();
+        if let Some(s) = self.per.get_mut(id.0 as usize) {
+            s.buf.clear();
+            s.head = 0;
         }
     }
 
     #[inline]
-    fn last_at_or_before(h: &VecDeque<Stamped>, t: f64) -> Option<usize> {
+    fn last_at_or_before(h: &[Stamped], t: f64) -> Option<usize> {
         Self::count_where(h, |s| s <= t).checked_sub(1)
     }
 
@@ -290,40 +316,27 @@ impl History {
     /// the snapshot before it), so the last few samples are looked at first and the binary
     /// search is left for older times.
     #[inline]
-    fn count_where(h: &VecDeque<Stamped>, before: impl Fn(f64) -> bool) -> usize {
+    fn count_where(h: &[Stamped], before: impl Fn(f64) -> bool) -> usize {
         const FROM_THE_BACK: usize = 4;
         let n = h.len();
-        // The newest samples are at the end of the second slice (the first when the deque
-        // does not wrap around its buffer).
-        let (front, back) = h.as_slices();
-        let (newest, older) = if back.is_empty() {
-            (front, &[][..])
-        } else {
-            (back, front)
-        };
-        let looked = FROM_THE_BACK.min(newest.len());
-        for (k, s) in newest.iter().rev().take(looked).enumerate() {
+        let looked = FROM_THE_BACK.min(n);
+        for (k, s) in h.iter().rev().take(looked).enumerate() {
             if before(s.stamp_secs) {
                 return n - k;
             }
         }
         // The last `looked` samples are not before: the point is among the others.
-        // When the newest slice's first sample is before, so is every older one.
-        let rest = newest.len() - looked;
-        match newest[..rest].partition_point(|s| before(s.stamp_secs)) {
-            0 => older.partition_point(|s| before(s.stamp_secs)),
-            in_newest => older.len() + in_newest,
-        }
+        h[..n - looked].partition_point(|s| before(s.stamp_secs))
     }
 
     /// The oldest stamp held.
     pub(crate) fn oldest_stamp(&self, id: ObservationId) -> Option<f64> {
-        self.samples(id)?.front().map(|s| s.stamp_secs)
+        self.samples(id)?.first().map(|s| s.stamp_secs)
     }
 
     /// The newest stamp held.
     pub(crate) fn newest_stamp(&self, id: ObservationId) -> Option<f64> {
-        self.samples(id)?.back().map(|s| s.stamp_secs)
+        self.samples(id)?.last().map(|s| s.stamp_secs)
     }
 
     /// The newest stamp held and the one before it (if any).
@@ -464,12 +477,7 @@ impl History {
     }
 
     /// The value at `t` of history `h`, `j` being its last sample at or before `t`.
-    fn value_of(
-        h: &VecDeque<Stamped>,
-        j: usize,
-        t: f64,
-        with_twist: bool,
-    ) -> Option<(Pose, Twist)> {
+    fn value_of(h: &[Stamped], j: usize, t: f64, with_twist: bool) -> Option<(Pose, Twist)> {
         let a = h.get(j)?;
         let segment = |x: &Stamped, y: &Stamped| {
             if with_twist {
@@ -559,43 +567,79 @@ mod tests {
 
     #[test]
     fn search_from_the_back_finds_what_partition_point_finds() {
-        // Deques of every length up to 12, laid out both contiguous and wrapped around
-        // their buffer, searched for every stamp, between stamps and outside them.
+        // Histories of every length up to 12, searched for every stamp, between stamps and
+        // outside them.
         for n in 0..=12usize {
-            for wrap in [false, true] {
-                let mut h: VecDeque<Stamped> = VecDeque::with_capacity(16);
-                if wrap {
-                    for _ in 0..10 {
-                        h.push_back(stamped(-1.0));
-                    }
-                    for _ in 0..10 {
-                        h.pop_front();
-                    }
-                }
-                for i in 0..n {
-                    h.push_back(stamped(0.1 * i as f64));
-                }
-                if wrap && n > 6 {
-                    assert!(!h.as_slices().1.is_empty(), "n {n}: meant to wrap");
-                }
-                for k in -2..=(2 * n as i32 + 2) {
-                    let t = 0.05 * f64::from(k);
-                    for strict in [false, true] {
-                        let ours = if strict {
-                            History::count_where(&h, |s| s < t)
-                        } else {
-                            History::count_where(&h, |s| s <= t)
-                        };
-                        let theirs = if strict {
-                            h.partition_point(|s| s.stamp_secs < t)
-                        } else {
-                            h.partition_point(|s| s.stamp_secs <= t)
-                        };
-                        assert_eq!(ours, theirs, "n {n}, wrap {wrap}, t {t}, strict {strict}");
-                    }
+            let h: Vec<Stamped> = (0..n).map(|i| stamped(0.1 * i as f64)).collect();
+            for k in -2..=(2 * n as i32 + 2) {
+                let t = 0.05 * f64::from(k);
+                for strict in [false, true] {
+                    let ours = if strict {
+                        History::count_where(&h, |s| s < t)
+                    } else {
+                        History::count_where(&h, |s| s <= t)
+                    };
+                    let theirs = if strict {
+                        h.partition_point(|s| s.stamp_secs < t)
+                    } else {
+                        h.partition_point(|s| s.stamp_secs <= t)
+                    };
+                    assert_eq!(ours, theirs, "n {n}, t {t}, strict {strict}");
                 }
             }
         }
+    }
+
+    #[test]
+    fn undo_puts_back_what_an_insertion_changed() {
+        // A 0.1 s window over 100 Hz samples (every insertion drops one, the dropped ones
+        // are compacted away now and then), with late samples put between held ones; every
+        // insertion is undone and made again, the history compared with the one before.
+        let mut h = History::default();
+        let id = ObservationId(2);
+        let stamps = |h: &History| -> Vec<u64> {
+            h.samples(id).map_or(Vec::new(), |s| {
+                s.iter().map(|x| x.stamp_secs.to_bits()).collect()
+            })
+        };
+        let mut late = Vec::new();
+        for i in 0..60 {
+            let t = 0.01 * f64::from(i);
+            if i % 7 == 3 {
+                late.push(t);
+                continue;
+            }
+            let mut batch = vec![t];
+            if i % 7 == 5 {
+                batch.append(&mut late);
+            }
+            for t in batch {
+                let before = (stamps(&h), h.newest_secs().map(f64::to_bits));
+                let inserted = h.insert(id, stamped(t), 0.1);
+                let after = stamps(&h);
+                let back = h.undo(inserted).map(|s| s.stamp_secs.to_bits());
+                assert_eq!(back, Some(t.to_bits()), "t {t}");
+                assert_eq!(
+                    (stamps(&h), h.newest_secs().map(f64::to_bits)),
+                    before,
+                    "t {t}"
+                );
+                let _ = h.insert(id, stamped(t), 0.1);
+                assert_eq!(stamps(&h), after, "t {t}");
+            }
+        }
+        // Hand check: the newest stamp is 0.58 s (0.59 s is late and never given), the
+        // window reaches back 0.1 s: 0.49 s to 0.58 s are held (0.52 s came late), and
+        // nothing before 0.48 s.
+        let held: Vec<f64> = h
+            .samples(id)
+            .map_or(Vec::new(), |s| s.iter().map(|x| x.stamp_secs).collect());
+        assert_eq!(
+            held.last().map(|t| t.to_bits()),
+            Some((0.01_f64 * 58.0).to_bits())
+        );
+        assert!(held.len() >= 10 && held[0] > 0.475, "{held:?}");
+        assert!(held.windows(2).all(|w| w[0] < w[1]), "{held:?}");
     }
 
     #[test]
