@@ -55,10 +55,11 @@
 //!   Pending values of estimates that do not depend on the sample wait on: their inputs'
 //!   histories are untouched.
 //! - **Bookkeeping cost**: the dependents of each observation are listed once per structure
-//!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
-//!   keyed by a multiplicative hash; histories are searched from their newest samples, where
-//!   nearly every search ends, with the same result as a binary search; a sample the view
-//!   hands over ([`Estimator::on_sample_owned`]) is kept without a copy of its value.
+//!   (the structure changes only in [`Estimator::on_change`]); held values are keyed by a
+//!   multiplicative hash, pending ones have a slot per estimate id; each sensor's history is
+//!   one contiguous buffer, searched from its newest samples, where nearly every search
+//!   ends, with the same result as a binary search; a sample the view hands over
+//!   ([`Estimator::on_sample_owned`]) is kept without a copy of its value.
 //! - **Outlooks from the last one**: the outlook of a dependent (can it wait, see
 //!   `TimeAwareEstimator::outlook`) needs its consistent time `t_c` at the present time,
 //!   the segments its inputs' twists span there, and whether its inputs have a consistent
@@ -248,7 +249,7 @@ pub struct TimeAwareEstimator {
     /// Estimates whose held value is that at this present time, not computed yet (see the
     /// module documentation: the value reads no held value; it is computed on the current
     /// epoch's structure and model snapshot).
-    pending: FrameMap<EstimateId, f64>,
+    pending: Pending,
     /// Placements added while the view had samples, with the present time then: an
     /// estimate of one uses no data from before it (the situation it states began then).
     placed: Vec<(crate::RelationId, f64)>,
@@ -267,6 +268,70 @@ pub struct TimeAwareEstimator {
     /// Whether [`TimeAwareEstimator::estimate_at`] may use the memo: off while a sample or
     /// a change is taken (the histories and held values change between its evaluations).
     memo_on: bool,
+}
+
+/// The pending estimates (see [`TimeAwareEstimator`]'s field `pending`), with the present
+/// time each value is wanted at: one slot per estimate id (ids are small, given in order and
+/// never reused), so that the sample that makes a dependent pending again, every sample of
+/// its inputs, does not hash its id.
+#[derive(Clone, Debug, Default)]
+struct Pending {
+    at_secs: Vec<Option<f64>>,
+    len: usize,
+}
+
+impl Pending {
+    fn get(&self, id: &EstimateId) -> Option<&f64> {
+        self.at_secs.get(id.0 as usize)?.as_ref()
+    }
+
+    fn contains_key(&self, id: &EstimateId) -> bool {
+        self.get(id).is_some()
+    }
+
+    fn insert(&mut self, id: EstimateId, at_secs: f64) {
+        let index = id.0 as usize;
+        if self.at_secs.len() <= index {
+            self.at_secs.resize(index + 1, None);
+        }
+        if let Some(slot) = self.at_secs.get_mut(index)
+            && slot.replace(at_secs).is_none()
+        {
+            self.len += 1;
+        }
+    }
+
+    fn remove(&mut self, id: &EstimateId) -> Option<f64> {
+        let taken = self.at_secs.get_mut(id.0 as usize)?.take();
+        if taken.is_some() {
+            self.len -= 1;
+        }
+        taken
+    }
+
+    fn clear(&mut self) {
+        self.at_secs.clear();
+        self.len = 0;
+    }
+
+    /// The pending estimates, in id order.
+    fn ids(&self) -> impl Iterator<Item = EstimateId> + '_ {
+        self.at_secs
+            .iter()
+            .enumerate()
+            .filter(|(_, at)| at.is_some())
+            .filter_map(|(i, _)| u32::try_from(i).ok().map(EstimateId))
+    }
+
+    #[cfg(test)]
+    fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.len
+    }
 }
 
 /// The estimates (not priors) that depend on one observation, with their ids, in id order.
@@ -362,7 +427,7 @@ impl TimeAwareEstimator {
             history: History::default(),
             removed: Vec::new(),
             held: FrameMap::default(),
-            pending: FrameMap::default(),
+            pending: Pending::default(),
             placed: Vec::new(),
             dependents: Vec::new(),
             outlooks: Vec::new(),
@@ -994,8 +1059,7 @@ impl TimeAwareEstimator {
             self.pending.clear();
             return;
         };
-        let mut ids: Vec<EstimateId> = self.pending.keys().copied().collect();
-        ids.sort_by_key(|id| id.0);
+        let ids: Vec<EstimateId> = self.pending.ids().collect();
         self.settle(&model, &ids);
     }
 
