@@ -249,7 +249,7 @@ pub struct TimeAwareEstimator {
     /// Estimates whose held value is that at this present time, not computed yet (see the
     /// module documentation: the value reads no held value; it is computed on the current
     /// epoch's structure and model snapshot).
-    pending: Pending,
+    pending: IdSlots<f64>,
     /// Placements added while the view had samples, with the present time then: an
     /// estimate of one uses no data from before it (the situation it states began then).
     placed: Vec<(crate::RelationId, f64)>,
@@ -262,7 +262,7 @@ pub struct TimeAwareEstimator {
     /// Per estimate of more than one input: what its last outlook found (see
     /// `TimeAwareEstimator::outlook`); emptied whenever a history changes other than by
     /// [`TimeAwareEstimator::take`] and at every change of the model.
-    consistent: FrameMap<EstimateId, Consistent>,
+    consistent: IdSlots<Consistent>,
     /// The estimates' values queried since the state last changed.
     memo: Memo,
     /// Whether [`TimeAwareEstimator::estimate_at`] may use the memo: off while a sample or
@@ -270,39 +270,58 @@ pub struct TimeAwareEstimator {
     memo_on: bool,
 }
 
-/// The pending estimates (see [`TimeAwareEstimator`]'s field `pending`), with the present
-/// time each value is wanted at: one slot per estimate id (ids are small, given in order and
-/// never reused), so that the sample that makes a dependent pending again, every sample of
-/// its inputs, does not hash its id.
-#[derive(Clone, Debug, Default)]
-struct Pending {
-    at_secs: Vec<Option<f64>>,
+/// Values per estimate id, one slot per id (ids are small, given in order and never
+/// reused): the pending values and the outlooks' records, which every sample of an input
+/// looks up for each of its dependents, without hashing the id.
+#[derive(Clone, Debug)]
+struct IdSlots<T> {
+    slots: Vec<Option<T>>,
     len: usize,
 }
 
-impl Pending {
-    fn get(&self, id: &EstimateId) -> Option<&f64> {
-        self.at_secs.get(id.0 as usize)?.as_ref()
+impl<T> Default for IdSlots<T> {
+    fn default() -> Self {
+        Self {
+            slots: Vec::new(),
+            len: 0,
+        }
+    }
+}
+
+impl<T> IdSlots<T> {
+    fn get(&self, id: &EstimateId) -> Option<&T> {
+        self.slots.get(id.0 as usize)?.as_ref()
     }
 
     fn contains_key(&self, id: &EstimateId) -> bool {
         self.get(id).is_some()
     }
 
-    fn insert(&mut self, id: EstimateId, at_secs: f64) {
+    /// The value of `id`, `make` put in first when it has none.
+    fn get_or_insert_with(&mut self, id: EstimateId, make: impl FnOnce() -> T) -> &mut T {
         let index = id.0 as usize;
-        if self.at_secs.len() <= index {
-            self.at_secs.resize(index + 1, None);
+        if self.slots.len() <= index {
+            self.slots.resize_with(index + 1, || None);
         }
-        if let Some(slot) = self.at_secs.get_mut(index)
-            && slot.replace(at_secs).is_none()
-        {
+        let slot = &mut self.slots[index];
+        if slot.is_none() {
+            self.len += 1;
+        }
+        slot.get_or_insert_with(make)
+    }
+
+    fn insert(&mut self, id: EstimateId, value: T) {
+        let index = id.0 as usize;
+        if self.slots.len() <= index {
+            self.slots.resize_with(index + 1, || None);
+        }
+        if self.slots[index].replace(value).is_none() {
             self.len += 1;
         }
     }
 
-    fn remove(&mut self, id: &EstimateId) -> Option<f64> {
-        let taken = self.at_secs.get_mut(id.0 as usize)?.take();
+    fn remove(&mut self, id: &EstimateId) -> Option<T> {
+        let taken = self.slots.get_mut(id.0 as usize)?.take();
         if taken.is_some() {
             self.len -= 1;
         }
@@ -310,16 +329,16 @@ impl Pending {
     }
 
     fn clear(&mut self) {
-        self.at_secs.clear();
+        self.slots.clear();
         self.len = 0;
     }
 
-    /// The pending estimates, in id order.
+    /// The ids with a value, in id order.
     fn ids(&self) -> impl Iterator<Item = EstimateId> + '_ {
-        self.at_secs
+        self.slots
             .iter()
             .enumerate()
-            .filter(|(_, at)| at.is_some())
+            .filter(|(_, v)| v.is_some())
             .filter_map(|(i, _)| u32::try_from(i).ok().map(EstimateId))
     }
 
@@ -427,11 +446,11 @@ impl TimeAwareEstimator {
             history: History::default(),
             removed: Vec::new(),
             held: FrameMap::default(),
-            pending: Pending::default(),
+            pending: IdSlots::default(),
             placed: Vec::new(),
             dependents: Vec::new(),
             outlooks: Vec::new(),
-            consistent: FrameMap::default(),
+            consistent: IdSlots::default(),
             memo: Memo::default(),
             memo_on: true,
         }
@@ -942,7 +961,7 @@ impl TimeAwareEstimator {
     /// scratch.
     fn outlook(
         &self,
-        consistent: &mut FrameMap<EstimateId, Consistent>,
+        consistent: &mut IdSlots<Consistent>,
         id: EstimateId,
         e: &Estimate,
         oid: ObservationId,
@@ -953,7 +972,7 @@ impl TimeAwareEstimator {
         }
         let oldest = self.history.oldest_stamp(oid).unwrap_or(f64::INFINITY);
         // A first outlook has no consistent time (NaN): it searches.
-        let c = consistent.entry(id).or_insert_with(|| Consistent {
+        let c = consistent.get_or_insert_with(id, || Consistent {
             t_c_secs: f64::NAN,
             segments: Vec::with_capacity(e.inputs.len()),
             witness_secs: None,
