@@ -55,10 +55,11 @@
 //!   Pending values of estimates that do not depend on the sample wait on: their inputs'
 //!   histories are untouched.
 //! - **Bookkeeping cost**: the dependents of each observation are listed once per structure
-//!   (the structure changes only in [`Estimator::on_change`]); held and pending values are
-//!   keyed by a multiplicative hash; histories are searched from their newest samples, where
-//!   nearly every search ends, with the same result as a binary search; a sample the view
-//!   hands over ([`Estimator::on_sample_owned`]) is kept without a copy of its value.
+//!   (the structure changes only in [`Estimator::on_change`]); held values are keyed by a
+//!   multiplicative hash, pending ones have a slot per estimate id; each sensor's history is
+//!   one contiguous buffer, searched from its newest samples, where nearly every search
+//!   ends, with the same result as a binary search; a sample the view hands over
+//!   ([`Estimator::on_sample_owned`]) is kept without a copy of its value.
 //! - **Outlooks from the last one**: the outlook of a dependent (can it wait, see
 //!   `TimeAwareEstimator::outlook`) needs its consistent time `t_c` at the present time,
 //!   the segments its inputs' twists span there, and whether its inputs have a consistent
@@ -70,10 +71,14 @@
 //!   outlook, so each outlook starts from what the last one found. A sample of input `k`
 //!   adds to `k`'s set (a new stamp splits a gap into two no longer ones: float
 //!   subtraction is monotone) and takes from it only times before `k`'s oldest sample
-//!   kept. So when the last `t_c` is not before that oldest sample and equals the newest
-//!   stamp of another input, it is still in every set and nothing later is (that input
-//!   has no data after it): `t_c` stands; the other inputs' segments at it stand, `k`'s is
-//!   looked up again. Likewise a time found in every set at the earlier check (a witness)
+//!   kept. So when the last `t_c` is not before that oldest sample it is still in every
+//!   set, and no later time is when it equals the earliest newest stamp of the inputs
+//!   (every set ends at its input's newest stamp; after a late sample of `k`, that may be
+//!   `k`'s own), or when one input has a sample on it and its next one more than
+//!   [`TimeAwareConfig::consistency_secs`] later and after that earliest newest stamp (a
+//!   gap past the end of another set: the input on whose sample before a gap the last
+//!   search stopped, a 10 Hz laser's, is the one looked at): `t_c` stands; the other
+//!   inputs' segments at it stand, `k`'s is looked up again. Likewise a time found in every set at the earlier check (a witness)
 //!   stays one while it is not before `k`'s oldest sample, and one not after `t_c − span`
 //!   answers that check. Otherwise the searches are made anew. An estimate of one input
 //!   has it in closed form: `t_c` is the input's newest stamp, its span the segment ending
@@ -193,6 +198,9 @@ struct Consistent {
     /// A time at which every input has data, found by the check at `t_c − span` (none:
     /// not known).
     witness_secs: Option<f64>,
+    /// The input (its index in the estimate's order) on whose sample before a gap the last
+    /// search stopped (none: it stopped at the earliest newest stamp).
+    limit: Option<usize>,
 }
 
 /// A topology valid from `start_secs` until the next epoch's start.
@@ -241,7 +249,7 @@ pub struct TimeAwareEstimator {
     /// Estimates whose held value is that at this present time, not computed yet (see the
     /// module documentation: the value reads no held value; it is computed on the current
     /// epoch's structure and model snapshot).
-    pending: FrameMap<EstimateId, f64>,
+    pending: IdSlots<f64>,
     /// Placements added while the view had samples, with the present time then: an
     /// estimate of one uses no data from before it (the situation it states began then).
     placed: Vec<(crate::RelationId, f64)>,
@@ -254,12 +262,95 @@ pub struct TimeAwareEstimator {
     /// Per estimate of more than one input: what its last outlook found (see
     /// `TimeAwareEstimator::outlook`); emptied whenever a history changes other than by
     /// [`TimeAwareEstimator::take`] and at every change of the model.
-    consistent: FrameMap<EstimateId, Consistent>,
+    consistent: IdSlots<Consistent>,
     /// The estimates' values queried since the state last changed.
     memo: Memo,
     /// Whether [`TimeAwareEstimator::estimate_at`] may use the memo: off while a sample or
     /// a change is taken (the histories and held values change between its evaluations).
     memo_on: bool,
+}
+
+/// Values per estimate id, one slot per id (ids are small, given in order and never
+/// reused): the pending values and the outlooks' records, which every sample of an input
+/// looks up for each of its dependents, without hashing the id.
+#[derive(Clone, Debug)]
+struct IdSlots<T> {
+    slots: Vec<Option<T>>,
+    len: usize,
+}
+
+impl<T> Default for IdSlots<T> {
+    fn default() -> Self {
+        Self {
+            slots: Vec::new(),
+            len: 0,
+        }
+    }
+}
+
+impl<T> IdSlots<T> {
+    fn get(&self, id: &EstimateId) -> Option<&T> {
+        self.slots.get(id.0 as usize)?.as_ref()
+    }
+
+    fn contains_key(&self, id: &EstimateId) -> bool {
+        self.get(id).is_some()
+    }
+
+    /// The value of `id`, `make` put in first when it has none.
+    fn get_or_insert_with(&mut self, id: EstimateId, make: impl FnOnce() -> T) -> &mut T {
+        let index = id.0 as usize;
+        if self.slots.len() <= index {
+            self.slots.resize_with(index + 1, || None);
+        }
+        let slot = &mut self.slots[index];
+        if slot.is_none() {
+            self.len += 1;
+        }
+        slot.get_or_insert_with(make)
+    }
+
+    fn insert(&mut self, id: EstimateId, value: T) {
+        let index = id.0 as usize;
+        if self.slots.len() <= index {
+            self.slots.resize_with(index + 1, || None);
+        }
+        if self.slots[index].replace(value).is_none() {
+            self.len += 1;
+        }
+    }
+
+    fn remove(&mut self, id: &EstimateId) -> Option<T> {
+        let taken = self.slots.get_mut(id.0 as usize)?.take();
+        if taken.is_some() {
+            self.len -= 1;
+        }
+        taken
+    }
+
+    fn clear(&mut self) {
+        self.slots.clear();
+        self.len = 0;
+    }
+
+    /// The ids with a value, in id order.
+    fn ids(&self) -> impl Iterator<Item = EstimateId> + '_ {
+        self.slots
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_some())
+            .filter_map(|(i, _)| u32::try_from(i).ok().map(EstimateId))
+    }
+
+    #[cfg(test)]
+    fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.len
+    }
 }
 
 /// The estimates (not priors) that depend on one observation, with their ids, in id order.
@@ -355,11 +446,11 @@ impl TimeAwareEstimator {
             history: History::default(),
             removed: Vec::new(),
             held: FrameMap::default(),
-            pending: FrameMap::default(),
+            pending: IdSlots::default(),
             placed: Vec::new(),
             dependents: Vec::new(),
             outlooks: Vec::new(),
-            consistent: FrameMap::default(),
+            consistent: IdSlots::default(),
             memo: Memo::default(),
             memo_on: true,
         }
@@ -397,6 +488,9 @@ impl TimeAwareEstimator {
             } else {
                 break;
             }
+        }
+        if self.removed.is_empty() {
+            return;
         }
         let (history, consistent) = (&mut self.history, &mut self.consistent);
         self.removed.retain(|(oid, at)| {
@@ -520,31 +614,42 @@ impl TimeAwareEstimator {
     /// [`TimeAwareEstimator::try_consistent_time`] `t_c`, and in `segments` the segment each
     /// input's twist spans at `t_c` ([`History::segment_secs`], in the inputs' order), found
     /// in the same searches: the last pass of the search is at `t_c`.
+    ///
+    /// With `t_c`, the input whose sample before a gap the search last stepped back to (the
+    /// first one of those at the earliest such sample), if it stepped back at all.
     fn try_consistent_time_and_segments(
         &self,
         inputs: &[ObservationId],
         t: f64,
         segments: &mut Vec<f64>,
-    ) -> std::result::Result<f64, ObservationId> {
+    ) -> std::result::Result<(f64, Option<usize>), ObservationId> {
         let mut tau = self.search_start(inputs, t)?;
+        let mut limit = None;
         loop {
             let mut next = tau;
+            let mut next_limit = limit;
             segments.clear();
-            for &oid in inputs {
+            for (k, &oid) in inputs.iter().enumerate() {
                 let (coverage, segment_secs) =
                     self.history
                         .coverage_and_segment(oid, tau, self.config.consistency_secs);
                 segments.push(segment_secs);
                 match coverage {
                     Coverage::At => {}
-                    Coverage::Before(s) => next = next.min(s),
+                    Coverage::Before(s) => {
+                        if s < next {
+                            next = s;
+                            next_limit = Some(k);
+                        }
+                    }
                     Coverage::Nothing => return Err(oid),
                 }
             }
             if next == tau {
-                return Ok(tau);
+                return Ok((tau, limit));
             }
             tau = next;
+            limit = next_limit;
         }
     }
 
@@ -856,7 +961,7 @@ impl TimeAwareEstimator {
     /// scratch.
     fn outlook(
         &self,
-        consistent: &mut FrameMap<EstimateId, Consistent>,
+        consistent: &mut IdSlots<Consistent>,
         id: EstimateId,
         e: &Estimate,
         oid: ObservationId,
@@ -867,36 +972,49 @@ impl TimeAwareEstimator {
         }
         let oldest = self.history.oldest_stamp(oid).unwrap_or(f64::INFINITY);
         // A first outlook has no consistent time (NaN): it searches.
-        let c = consistent.entry(id).or_insert_with(|| Consistent {
+        let c = consistent.get_or_insert_with(id, || Consistent {
             t_c_secs: f64::NAN,
             segments: Vec::with_capacity(e.inputs.len()),
             witness_secs: None,
+            limit: None,
         });
         if c.witness_secs.is_some_and(|w| w < oldest) {
             c.witness_secs = None;
         }
-        // The last consistent time is this one when no sample of `oid` dropped it and the
-        // newest sample of another input lies on it.
-        let newest_of_others = e
+        // The last consistent time is this one when no sample of `oid` dropped it and no
+        // later time is in every input's data: those end at the earliest newest stamp, so
+        // none is when it lies on that stamp (the newest sample of an input, `oid`'s own
+        // after a late sample) or when an input has a gap from it to past that stamp (the
+        // sample before a gap the last search stopped on: a 10 Hz laser's).
+        let newest_of_all = e
             .inputs
             .iter()
-            .filter(|&&i| i != oid)
             .map(|&i| self.history.newest_stamp(i).unwrap_or(f64::NEG_INFINITY))
             .fold(f64::INFINITY, f64::min);
-        if c.t_c_secs >= oldest && c.t_c_secs == newest_of_others {
+        let nothing_later = c.t_c_secs == newest_of_all
+            || (c.t_c_secs <= newest_of_all
+                && c.limit.and_then(|k| e.inputs.get(k)).is_some_and(|&i| {
+                    self.history
+                        .gap_after(i, c.t_c_secs, self.config.consistency_secs)
+                        .is_some_and(|next| next > newest_of_all)
+                }));
+        if c.t_c_secs >= oldest && nothing_later {
             for (segment, &i) in c.segments.iter_mut().zip(&e.inputs) {
                 if i == oid {
                     *segment = self.history.segment_secs(i, c.t_c_secs);
                 }
             }
-        } else if let Ok(t_c) = self.try_consistent_time_and_segments(&e.inputs, t, &mut c.segments)
+        } else if let Ok((t_c, limit)) =
+            self.try_consistent_time_and_segments(&e.inputs, t, &mut c.segments)
         {
             c.t_c_secs = t_c;
+            c.limit = limit;
         } else {
             // No consistent time: the next outlook searches (the record is kept, not its
             // buffer reallocated).
             c.t_c_secs = f64::NAN;
             c.witness_secs = None;
+            c.limit = None;
             return Outlook::Fails;
         }
         let t_c = c.t_c_secs;
@@ -960,8 +1078,7 @@ impl TimeAwareEstimator {
             self.pending.clear();
             return;
         };
-        let mut ids: Vec<EstimateId> = self.pending.keys().copied().collect();
-        ids.sort_by_key(|id| id.0);
+        let ids: Vec<EstimateId> = self.pending.ids().collect();
         self.settle(&model, &ids);
     }
 
@@ -1049,7 +1166,9 @@ impl TimeAwareEstimator {
                 updates.push((*id, h));
             }
         }
-        self.held.extend(updates);
+        if !updates.is_empty() {
+            self.held.extend(updates);
+        }
         for ((id, _), o) in deps.iter().zip(&outlook) {
             if *o == Outlook::Waits {
                 self.pending.insert(*id, now);
