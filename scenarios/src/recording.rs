@@ -40,6 +40,13 @@
 //! wall-clock `log_time` timeline is never written, so two recordings of the same run hold
 //! the same content ([`read_rrd`] decodes a file; compare [`RrdContents::recording`]). The
 //! bytes differ (row and chunk ids, batching), and so does the blueprint's random id.
+//!
+//! # Cost
+//!
+//! Poses, scalars, boxes and points logged over time wait in memory and go out as one chunk
+//! per entity (a chunk holds one entity): for a file per 600 s of simulation time (a whole
+//! handover run, at its end), for a viewer per 10 s. The SDK's file sink costs mostly per
+//! chunk (an Arrow schema each, a row of the footer's manifest), not per row.
 
 #[cfg(feature = "rerun")]
 mod inspect;

@@ -80,6 +80,108 @@ pub struct Drawing {
     baton_length_m: f64,
     /// Paths of the link capsules logged so far (each once, when both its ends are known).
     links_logged: BTreeSet<String>,
+    /// The entity paths under `world/truth` (first) and under each view's `world/<view>`,
+    /// built once: a recorded frame logs some sixty entities.
+    layers: Vec<Layer>,
+    /// Per robot: the truth's `…/wheels/spokes` and `drift/<start>`.
+    spokes: Vec<String>,
+    drift: Vec<String>,
+    /// The tracked frames that `errors` was built for, and per view their `errors/<view>/<frame>`.
+    errors_of: Vec<String>,
+    errors: Vec<Vec<String>>,
+}
+
+/// The entity paths of the truth or of one view.
+#[derive(Debug)]
+struct Layer {
+    /// `world/truth` or `world/<view>`.
+    prefix: String,
+    robots: Vec<RobotPaths>,
+    /// `<prefix>/<baton>`.
+    baton: String,
+}
+
+/// The entity paths of one robot under a layer's prefix.
+#[derive(Debug)]
+struct RobotPaths {
+    base: String,
+    /// `<base>/<marker>`, `<base>/<sensor>`.
+    fixed: [String; 2],
+    /// `<prefix>/<start>`.
+    start: String,
+    /// The chain's paths for each set of known chain frames met so far (it rarely changes).
+    chains: Vec<ChainPaths>,
+}
+
+/// The paths of a robot's chain when the frames marked in `known` are known: each frame
+/// nested under the last known one.
+#[derive(Debug)]
+struct ChainPaths {
+    known: Vec<bool>,
+    /// Per chain frame: its path (empty when unknown).
+    frames: Vec<String>,
+    /// Per chain frame: the path of the link that ends there (`<frame>/mount` for the first
+    /// joint, which stands on the base; else the parent's `link`), and whether it has been
+    /// looked up in [`Drawing::links_logged`] yet.
+    links: Vec<(String, bool)>,
+    /// `<gripper>/fingers`, when the gripper is known.
+    fingers: Option<String>,
+}
+
+impl ChainPaths {
+    fn new(robot: &RobotFrames, base_path: &str, known: &[bool]) -> Self {
+        let mut parent = base_path.to_string();
+        let mut frames = Vec::with_capacity(known.len());
+        let mut links = Vec::with_capacity(known.len());
+        let mut fingers = None;
+        for (k, (name, known)) in robot.chain.iter().zip(known).enumerate() {
+            if !known {
+                frames.push(String::new());
+                links.push((String::new(), true));
+                continue;
+            }
+            let path = format!("{parent}/{}", entity(name));
+            let link = if k == 0 {
+                format!("{path}/mount")
+            } else {
+                format!("{parent}/link")
+            };
+            links.push((link, false));
+            if *name == robot.gripper {
+                fingers = Some(format!("{path}/fingers"));
+            }
+            parent.clone_from(&path);
+            frames.push(path);
+        }
+        Self {
+            known: known.to_vec(),
+            frames,
+            links,
+            fingers,
+        }
+    }
+}
+
+impl Layer {
+    fn new(prefix: String, robots: &[RobotFrames], baton: &str) -> Self {
+        let robots = robots
+            .iter()
+            .map(|r| {
+                let base = format!("{prefix}/{}", entity(&r.base));
+                RobotPaths {
+                    fixed: [&r.marker, &r.sensor].map(|f| format!("{base}/{}", entity(f))),
+                    start: format!("{prefix}/{}", entity(&r.start)),
+                    base,
+                    chains: Vec::new(),
+                }
+            })
+            .collect();
+        Self {
+            baton: format!("{prefix}/{}", entity(baton)),
+            prefix,
+            robots,
+        }
+    }
 }
 
 impl Drawing {
@@ -103,6 +205,27 @@ impl Drawing {
                     sim_index: sim.robot_index(r.robot_name())?,
                 })
             })
+            .collect::<Vec<RobotFrames>>();
+        let views: Vec<String> = {
+            let mut views: Vec<String> = Vec::new();
+            for r in &sim_config.robots {
+                if !views.contains(&r.system) {
+                    views.push(r.system.clone());
+                }
+            }
+            views
+        };
+        let layers = std::iter::once("world/truth".to_string())
+            .chain(views.iter().map(|v| format!("world/{}", entity(v))))
+            .map(|prefix| Layer::new(prefix, &robots, &app.baton))
+            .collect();
+        let spokes = robots
+            .iter()
+            .map(|r| format!("world/truth/{}/wheels/spokes", entity(&r.base)))
+            .collect();
+        let drift = robots
+            .iter()
+            .map(|r| format!("drift/{}", entity(&r.start)))
             .collect();
         let y = &sim_config.youbot;
         let b = &y.base;
@@ -137,15 +260,7 @@ impl Drawing {
             robots,
             baton: app.baton.clone(),
             origin: app.origin.clone(),
-            views: {
-                let mut views: Vec<String> = Vec::new();
-                for r in &sim_config.robots {
-                    if !views.contains(&r.system) {
-                        views.push(r.system.clone());
-                    }
-                }
-                views
-            },
+            views,
             half_base_m: [b.length_m / 2.0, b.width_m / 2.0, b.height_m / 2.0],
             base_lift_m: b.clearance_m + b.height_m / 2.0,
             wheels,
@@ -155,7 +270,31 @@ impl Drawing {
             baton_radius_m: sim_config.baton.diameter_m / 2.0,
             baton_length_m: sim_config.baton.length_m,
             links_logged: BTreeSet::new(),
+            layers,
+            spokes,
+            drift,
+            errors_of: Vec::new(),
+            errors: Vec::new(),
         }
+    }
+
+    /// The `errors/<view>/<frame>` paths of `tracked`, per view (built again only when
+    /// `tracked` changes).
+    fn errors_of(&mut self, tracked: &[String]) -> &[Vec<String>] {
+        if self.errors_of != tracked {
+            self.errors_of = tracked.to_vec();
+            self.errors = self
+                .views
+                .iter()
+                .map(|view| {
+                    tracked
+                        .iter()
+                        .map(|frame| crate::entity_path(&["errors", view, frame]))
+                        .collect()
+                })
+                .collect();
+        }
+        &self.errors
     }
 
     /// The layout: the 3D world, the graph and log, one error plot per view, the drift plot.
@@ -175,13 +314,12 @@ pub fn static_scene(recorder: &mut Recorder, drawing: &Drawing) {
     }
     recorder.send_layout(&drawing.layout());
     recorder.set_static(true);
-    let prefixes = std::iter::once(("world/truth".to_string(), None)).chain(
-        drawing
-            .views
-            .iter()
-            .enumerate()
-            .map(|(i, v)| (format!("world/{}", entity(v)), Some(view_colour(i)))),
-    );
+    // The truth's layer first, then one per view.
+    let prefixes = drawing
+        .layers
+        .iter()
+        .enumerate()
+        .map(|(i, layer)| (&layer.prefix, i.checked_sub(1).map(view_colour)));
     let body_box = (
         Pose::translation(0.0, 0.0, drawing.base_lift_m),
         drawing.half_base_m,
@@ -324,93 +462,102 @@ pub fn odometry_drift_m(sim: &sim::World, app: &HandoverConfig, start: &str) -> 
     Some((odometry_frame.translation.vector - true_start.translation.vector).norm())
 }
 
-/// Logs the frames of `robot` under `prefix` as `pose_of` (a pose in Origin, or `None`)
-/// places them, nested along the chain; capsules for links whose ends are known, fingers
-/// when `gripper_from_fingers` gives their poses in the gripper frame.
+/// Logs the frames of `robot` under layer `layer` (0 the truth, then the views) as `pose_of`
+/// (a pose in Origin, or `None`) places them, nested along the chain; capsules for links
+/// whose ends are known, fingers when `gripper_from_fingers` gives their poses in the gripper
+/// frame. Returns the base pose it placed them from.
 fn robot_frames(
     recorder: &mut Recorder,
     drawing: &mut Drawing,
-    robot: usize,
-    prefix: &str,
+    (layer, robot): (usize, usize),
     pose_of: &dyn Fn(&str) -> Option<Pose>,
     colour: [u8; 4],
     gripper_from_fingers: Option<[Pose; 2]>,
-) {
-    let Some(r) = drawing.robots.get(robot) else {
-        return;
-    };
-    let Some(origin_from_base) = pose_of(&r.base) else {
-        return;
-    };
-    let base_path = format!("{prefix}/{}", entity(&r.base));
-    recorder.log_pose(&base_path, &origin_from_base);
-    for fixed in [&r.marker, &r.sensor] {
+) -> Option<Pose> {
+    let Drawing {
+        robots,
+        layers,
+        links_logged,
+        base_lift_m,
+        half_base_m,
+        finger_half_m,
+        ..
+    } = drawing;
+    let r = robots.get(robot)?;
+    let paths = layers.get_mut(layer)?.robots.get_mut(robot)?;
+    let origin_from_base = pose_of(&r.base)?;
+    recorder.log_pose(&paths.base, &origin_from_base);
+    for (fixed, path) in [&r.marker, &r.sensor].into_iter().zip(&paths.fixed) {
         if let Some(p) = pose_of(fixed) {
-            recorder.log_pose(
-                &format!("{base_path}/{}", entity(fixed)),
-                &(origin_from_base.inverse() * p),
-            );
+            recorder.log_pose(path, &(origin_from_base.inverse() * p));
         }
     }
     // The chain: each frame relative to the last one the view knows.
-    let mut parent_path = base_path;
+    let poses: Vec<Option<Pose>> = r.chain.iter().map(|name| pose_of(name)).collect();
+    let index = match paths.chains.iter().position(|c| {
+        c.known
+            .iter()
+            .copied()
+            .eq(poses.iter().map(Option::is_some))
+    }) {
+        Some(index) => index,
+        None => {
+            let known: Vec<bool> = poses.iter().map(Option::is_some).collect();
+            paths.chains.push(ChainPaths::new(r, &paths.base, &known));
+            paths.chains.len() - 1
+        }
+    };
+    let chain = &mut paths.chains[index];
     let mut parent_pose = origin_from_base;
-    let mut new_links: Vec<(String, [f64; 3])> = Vec::new();
-    let mut gripper: Option<(String, Pose)> = None;
-    for (k, name) in r.chain.iter().enumerate() {
-        let Some(pose) = pose_of(name) else {
+    let mut new_links: Vec<(usize, [f64; 3])> = Vec::new();
+    for (k, pose) in poses.iter().enumerate() {
+        let Some(pose) = *pose else {
             continue;
         };
         let parent_from_frame = parent_pose.inverse() * pose;
-        let path = format!("{parent_path}/{}", entity(name));
-        recorder.log_pose(&path, &parent_from_frame);
+        recorder.log_pose(&chain.frames[k], &parent_from_frame);
         // The link of the parent joint runs from its origin to this frame's origin; the
         // first joint stands on the base's top.
-        if k == 0 {
-            let link = format!("{path}/mount");
-            if !drawing.links_logged.contains(&link) {
+        let (link, checked) = &mut chain.links[k];
+        if !*checked {
+            *checked = true;
+            if !links_logged.contains(link.as_str()) {
                 let v = parent_from_frame.translation.vector;
-                let top = drawing.base_lift_m + drawing.half_base_m[2];
-                // In the joint's own frame: down to the base top, joint origin at 0.
-                let down = pose.inverse().rotation
-                    * (origin_from_base.rotation * Vector3::new(0.0, 0.0, top - v.z));
-                new_links.push((link, [down.x, down.y, down.z]));
-            }
-        } else {
-            let link = format!("{parent_path}/link");
-            if !drawing.links_logged.contains(&link) {
-                let v = parent_from_frame.translation.vector;
-                new_links.push((link, [v.x, v.y, v.z]));
+                let end = if k == 0 {
+                    let top = *base_lift_m + half_base_m[2];
+                    // In the joint's own frame: down to the base top, joint origin at 0.
+                    let down = pose.inverse().rotation
+                        * (origin_from_base.rotation * Vector3::new(0.0, 0.0, top - v.z));
+                    [down.x, down.y, down.z]
+                } else {
+                    [v.x, v.y, v.z]
+                };
+                new_links.push((k, end));
             }
         }
-        if *name == r.gripper {
-            gripper = Some((path.clone(), pose));
-        }
-        parent_path = path;
         parent_pose = pose;
     }
     if !new_links.is_empty() {
         recorder.set_static(true);
-        for (link, end) in new_links {
-            recorder.log_capsules(&link, &[([0.0; 3], end)], LINK_RADIUS_M, colour);
-            drawing.links_logged.insert(link);
+        for (k, end) in new_links {
+            let link = &chain.links[k].0;
+            recorder.log_capsules(link, &[([0.0; 3], end)], LINK_RADIUS_M, colour);
+            links_logged.insert(link.clone());
         }
         recorder.set_static(false);
     }
-    if let (Some((path, _)), Some(fingers)) = (gripper, gripper_from_fingers) {
-        let boxes: Vec<(Pose, [f64; 3])> = fingers
-            .iter()
-            .map(|f| (*f, drawing.finger_half_m))
-            .collect();
+    if let (Some(path), Some(fingers)) = (&chain.fingers, gripper_from_fingers) {
+        let boxes = fingers.map(|f| (f, *finger_half_m));
         let finger_colour = if colour == ARM { FINGER } else { colour };
-        recorder.log_boxes(&format!("{path}/fingers"), &boxes, finger_colour);
+        recorder.log_boxes(path, &boxes, finger_colour);
     }
+    Some(origin_from_base)
 }
 
 /// Two crossed spokes across each wheel of `robot`'s true base, turned by the simulated
 /// wheel joint angles about the axle (the base's y axis), so the wheels visibly roll.
 fn wheel_spokes(recorder: &mut Recorder, drawing: &Drawing, robot: usize, sim: &sim::World) {
-    let Some(r) = drawing.robots.get(robot) else {
+    let (Some(r), Some(path)) = (drawing.robots.get(robot), drawing.spokes.get(robot)) else {
         return;
     };
     let Ok(angles) = sim.wheel_angles_rad(r.sim_index) else {
@@ -431,11 +578,7 @@ fn wheel_spokes(recorder: &mut Recorder, drawing: &Drawing, robot: usize, sim: &
             [(pose, [long, across, thin]), (pose, [thin, across, long])]
         })
         .collect();
-    recorder.log_boxes(
-        &format!("world/truth/{}/wheels/spokes", entity(&r.base)),
-        &spokes,
-        SPOKE,
-    );
+    recorder.log_boxes(path, &spokes, SPOKE);
 }
 
 /// One recorded frame at time `t`: ground truth and every view's estimates of the robots,
@@ -466,54 +609,75 @@ pub fn frame(
         })
         .collect();
     for robot in 0..drawing.robots.len() {
-        robot_frames(
-            recorder,
-            drawing,
-            robot,
-            "world/truth",
-            &truth,
-            ARM,
-            gripper_from_fingers.get(robot).copied().flatten(),
-        );
+        let fingers = gripper_from_fingers.get(robot).copied().flatten();
+        robot_frames(recorder, drawing, (0, robot), &truth, ARM, fingers);
         wheel_spokes(recorder, drawing, robot, sim);
-        let start = drawing.robots[robot].start.clone();
-        if let Some(p) = sim.truth_pose(&start) {
-            recorder.log_axes(&format!("world/truth/{}", entity(&start)), &p, AXES_M);
+        let start = &drawing.robots[robot].start;
+        if let Some(p) = sim.truth_pose(start) {
+            recorder.log_axes(&drawing.layers[0].robots[robot].start, &p, AXES_M);
         }
-        if let Some(drift) = odometry_drift_m(sim, app, &start) {
-            recorder.log_scalar(&format!("drift/{}", entity(&start)), drift);
+        if let Some(drift) = odometry_drift_m(sim, app, start) {
+            recorder.log_scalar(&drawing.drift[robot], drift);
         }
     }
     if let Some(p) = sim.truth_pose(&drawing.baton) {
-        recorder.log_pose(&format!("world/truth/{}", entity(&drawing.baton)), &p);
+        recorder.log_pose(&drawing.layers[0].baton, &p);
     }
-    let views = drawing.views.clone();
-    for (i, view) in views.iter().enumerate() {
-        let origin = drawing.origin.clone();
-        let estimate = |name: &str| world.pose(view, &origin, name).ok();
-        let prefix = format!("world/{}", entity(view));
+    let origin = drawing.origin.clone();
+    for i in 0..drawing.views.len() {
+        let view = drawing.views[i].clone();
+        let estimate = |name: &str| world.pose(&view, &origin, name).ok();
+        let layer = i + 1;
+        // What this frame estimated already (bases, Start Positions, the baton), for the
+        // errors of the tracked frames.
+        let mut estimated: Vec<[Option<Pose>; 2]> = Vec::with_capacity(drawing.robots.len());
         for robot in 0..drawing.robots.len() {
-            robot_frames(
+            let fingers = gripper_from_fingers.get(robot).copied().flatten();
+            let colour = view_colour(i);
+            let base = robot_frames(
                 recorder,
                 drawing,
-                robot,
-                &prefix,
+                (layer, robot),
                 &estimate,
-                view_colour(i),
-                gripper_from_fingers.get(robot).copied().flatten(),
+                colour,
+                fingers,
             );
-            let start = drawing.robots[robot].start.clone();
-            if let Some(p) = estimate(&start) {
-                recorder.log_axes(&format!("{prefix}/{}", entity(&start)), &p, AXES_M);
+            let start = estimate(&drawing.robots[robot].start);
+            if let Some(p) = &start {
+                recorder.log_axes(&drawing.layers[layer].robots[robot].start, p, AXES_M);
             }
+            estimated.push([base, start]);
         }
-        if let Some(p) = estimate(&drawing.baton) {
-            recorder.log_pose(&format!("{prefix}/{}", entity(&drawing.baton)), &p);
+        let baton = estimate(&drawing.baton);
+        if let Some(p) = &baton {
+            recorder.log_pose(&drawing.layers[layer].baton, p);
         }
-        for frame in tracked {
-            if let (Some(e), Some(truth)) = (estimate(frame), truth_of_estimate(sim, app, frame)) {
-                let error = (e.translation.vector - truth.translation.vector).norm();
-                recorder.log_scalar(&crate::entity_path(&["errors", view, frame]), error);
+        let estimate_of = |frame: &str| -> Option<Pose> {
+            if frame == drawing.baton {
+                return baton;
+            }
+            for (r, [base, start]) in drawing.robots.iter().zip(&estimated) {
+                if r.base == frame {
+                    return *base;
+                }
+                if r.start == frame {
+                    return *start;
+                }
+            }
+            estimate(frame)
+        };
+        let errors: Vec<Option<f64>> = tracked
+            .iter()
+            .map(|frame| {
+                let e = estimate_of(frame)?;
+                let truth = truth_of_estimate(sim, app, frame)?;
+                Some((e.translation.vector - truth.translation.vector).norm())
+            })
+            .collect();
+        let paths = &drawing.errors_of(tracked)[i];
+        for (path, error) in paths.iter().zip(errors) {
+            if let Some(error) = error {
+                recorder.log_scalar(path, error);
             }
         }
     }

@@ -20,8 +20,13 @@ use super::{APPLICATION_ID, Layout, SIM_TIMELINE};
 const FLUSH_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// How much simulation time of poses, scalars, boxes and points waits in [`Columns`] before it is
-/// sent as one chunk per entity, ns.
-const COLUMN_SPAN_NANOS: i64 = 10_000_000_000;
+/// sent as one chunk per entity to a viewer, ns (it shows them that late).
+const VIEWER_COLUMN_SPAN_NANOS: i64 = 10_000_000_000;
+
+/// The same for a file, ns: a whole handover run (33.6 s) goes out as one chunk per entity at
+/// the flush. The file sink's cost is mostly per chunk (an Arrow schema each, and a row of the
+/// footer's manifest): ten-second chunks cost ≈ 0.1 G instructions more per handover run.
+const FILE_COLUMN_SPAN_NANOS: i64 = 600_000_000_000;
 
 /// An open Rerun recording.
 pub(super) struct Stream {
@@ -30,6 +35,11 @@ pub(super) struct Stream {
     is_static: bool,
     /// The current time on [`SIM_TIMELINE`], ns.
     now_nanos: i64,
+    /// The time last given to the SDK (which stamps the rows of `log`), ns; set only when a
+    /// row is logged, since columns carry their own times.
+    sdk_nanos: Option<i64>,
+    /// How much simulation time the columns span before they are sent, ns.
+    span_nanos: i64,
     columns: Columns,
     /// Paths whose axes (a static length) have been logged.
     axes_logged: BTreeSet<String>,
@@ -91,17 +101,17 @@ impl Stream {
         let recording = builder(recording_id)
             .save(path)
             .with_context(|| format!("cannot create the recording {}", path.display()))?;
-        Ok(Self::new(recording, recording_id))
+        Ok(Self::new(recording, recording_id, FILE_COLUMN_SPAN_NANOS))
     }
 
     pub(super) fn spawn(recording_id: &str) -> anyhow::Result<Self> {
         let recording = builder(recording_id).spawn().context(
             "cannot spawn the Rerun viewer (is `rerun` on PATH? pip install 'rerun-sdk==0.36.3')",
         )?;
-        Ok(Self::new(recording, recording_id))
+        Ok(Self::new(recording, recording_id, VIEWER_COLUMN_SPAN_NANOS))
     }
 
-    fn new(recording: RecordingStream, recording_id: &str) -> Self {
+    fn new(recording: RecordingStream, recording_id: &str, span_nanos: i64) -> Self {
         // Simulation time only: no wall-clock `log_time`, no `log_tick` counter.
         recording.set_log_time_enabled(false);
         recording.set_log_tick_enabled(false);
@@ -109,6 +119,8 @@ impl Stream {
             recording,
             is_static: false,
             now_nanos: 0,
+            sdk_nanos: None,
+            span_nanos,
             columns: Columns::default(),
             axes_logged: BTreeSet::new(),
             first_error: None,
@@ -134,6 +146,13 @@ impl Stream {
         let result = if self.is_static {
             self.recording.log_static(path, archetype)
         } else {
+            if self.sdk_nanos != Some(self.now_nanos) {
+                self.sdk_nanos = Some(self.now_nanos);
+                self.recording.set_time(
+                    SIM_TIMELINE,
+                    rerun::TimeCell::from_duration_nanos(self.now_nanos),
+                );
+            }
             self.recording.log(path, archetype)
         };
         if let Err(err) = result {
@@ -160,12 +179,10 @@ impl Stream {
         // Clamped: i64::MIN is not a valid time.
         let nanos = nanos.clamp(-9.2e18, 9.2e18) as i64;
         self.now_nanos = nanos;
-        self.recording
-            .set_time(SIM_TIMELINE, rerun::TimeCell::from_duration_nanos(nanos));
         if self
             .columns
             .since_nanos
-            .is_some_and(|since| nanos.saturating_sub(since) >= COLUMN_SPAN_NANOS)
+            .is_some_and(|since| nanos.saturating_sub(since) >= self.span_nanos)
         {
             self.send_columns();
         }
