@@ -86,8 +86,8 @@ pub struct Drawing {
     /// Per robot: the truth's `…/wheels/spokes` and `drift/<start>`.
     spokes: Vec<String>,
     drift: Vec<String>,
-    /// The tracked frames that `errors` was built for, and per view their `errors/<view>/<frame>`.
-    errors_of: Vec<String>,
+    /// The tracked frames that `errors` was built for; per view, their `errors/<view>/<frame>`.
+    errors_for: Vec<String>,
     errors: Vec<Vec<String>>,
 }
 
@@ -273,7 +273,7 @@ impl Drawing {
             layers,
             spokes,
             drift,
-            errors_of: Vec::new(),
+            errors_for: Vec::new(),
             errors: Vec::new(),
         }
     }
@@ -281,8 +281,8 @@ impl Drawing {
     /// The `errors/<view>/<frame>` paths of `tracked`, per view (built again only when
     /// `tracked` changes).
     fn errors_of(&mut self, tracked: &[String]) -> &[Vec<String>] {
-        if self.errors_of != tracked {
-            self.errors_of = tracked.to_vec();
+        if self.errors_for != tracked {
+            self.errors_for = tracked.to_vec();
             self.errors = self
                 .views
                 .iter()
