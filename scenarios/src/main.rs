@@ -17,11 +17,6 @@
 //! error at `goal_secs`, 2 s, was over `goal_start_error_m`, 5 cm), 2 on an error such as a malformed
 //! scenario file (the error chain is printed, naming file, line and column) or bad arguments.
 
-/// The allocator: the run allocates and frees small blocks at every sample; mimalloc does it in
-/// fewer instructions than the system allocator (measured with callgrind, see the README).
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 use std::path::Path;
 use std::process::ExitCode;
 
