@@ -1115,7 +1115,7 @@ impl Structure {
         mut value: impl FnMut(Step) -> Result<(Pose, Twist)>,
     ) -> Result<(Pose, Twist)> {
         let cached = self.paths.get((from, to));
-        let first: std::sync::Arc<[(Step, bool)]> = match cached {
+        let first: QueryPath = match cached {
             Some(Some(path)) => path,
             Some(None) => return Err(self.no_path_error(model, from, to)),
             None => {
@@ -1123,7 +1123,7 @@ impl Structure {
                     self.paths.put((from, to), None);
                     return Err(self.no_path_error(model, from, to));
                 };
-                let path: std::sync::Arc<[(Step, bool)]> = path.into();
+                let path: QueryPath = path.into();
                 self.paths
                     .put((from, to), Some(std::sync::Arc::clone(&path)));
                 path

@@ -78,9 +78,9 @@
 //!   [`TimeAwareConfig::consistency_secs`] later and after that earliest newest stamp (a
 //!   gap past the end of another set: the input on whose sample before a gap the last
 //!   search stopped, a 10 Hz laser's, is the one looked at): `t_c` stands; the other
-//!   inputs' segments at it stand, `k`'s is looked up again. Likewise a time found in every set at the earlier check (a witness)
-//!   stays one while it is not before `k`'s oldest sample, and one not after `t_c − span`
-//!   answers that check. Otherwise the searches are made anew. An estimate of one input
+//!   inputs' segments at it stand, `k`'s is looked up again. Likewise a time found in
+//!   every set at the earlier check (a witness) stays one while it is not before `k`'s
+//!   oldest sample, and one not after `t_c − span` answers that check. Otherwise the searches are made anew. An estimate of one input
 //!   has it in closed form: `t_c` is the input's newest stamp, its span the segment ending
 //!   there, and it has data at `t_c − span` when its oldest sample is not later. A search
 //!   from a time not before any input's newest stamp (the present time) starts at the
@@ -276,15 +276,11 @@ pub struct TimeAwareEstimator {
 #[derive(Clone, Debug)]
 struct IdSlots<T> {
     slots: Vec<Option<T>>,
-    len: usize,
 }
 
 impl<T> Default for IdSlots<T> {
     fn default() -> Self {
-        Self {
-            slots: Vec::new(),
-            len: 0,
-        }
+        Self { slots: Vec::new() }
     }
 }
 
@@ -303,11 +299,7 @@ impl<T> IdSlots<T> {
         if self.slots.len() <= index {
             self.slots.resize_with(index + 1, || None);
         }
-        let slot = &mut self.slots[index];
-        if slot.is_none() {
-            self.len += 1;
-        }
-        slot.get_or_insert_with(make)
+        self.slots[index].get_or_insert_with(make)
     }
 
     fn insert(&mut self, id: EstimateId, value: T) {
@@ -315,22 +307,15 @@ impl<T> IdSlots<T> {
         if self.slots.len() <= index {
             self.slots.resize_with(index + 1, || None);
         }
-        if self.slots[index].replace(value).is_none() {
-            self.len += 1;
-        }
+        self.slots[index] = Some(value);
     }
 
     fn remove(&mut self, id: &EstimateId) -> Option<T> {
-        let taken = self.slots.get_mut(id.0 as usize)?.take();
-        if taken.is_some() {
-            self.len -= 1;
-        }
-        taken
+        self.slots.get_mut(id.0 as usize)?.take()
     }
 
     fn clear(&mut self) {
         self.slots.clear();
-        self.len = 0;
     }
 
     /// The ids with a value, in id order.
@@ -344,12 +329,12 @@ impl<T> IdSlots<T> {
 
     #[cfg(test)]
     fn is_empty(&self) -> bool {
-        self.len == 0
+        self.len() == 0
     }
 
     #[cfg(test)]
     fn len(&self) -> usize {
-        self.len
+        self.slots.iter().filter(|v| v.is_some()).count()
     }
 }
 
