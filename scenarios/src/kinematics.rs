@@ -135,14 +135,15 @@ impl ArmChain {
 
     /// `base_from_tip` for joint values `q` (one per joint, base to tip).
     pub fn forward(&self, q: &[f64]) -> Pose {
-        self.forward_from(Pose::identity(), 0, 0, q, None)
+        self.forward_from(Pose::identity(), 0, 0, q, None, None)
     }
 
     /// The chain's product continued from `pose` (the product of the links before link
     /// `first_link`, whose first joint is joint `first_joint`), with joint `first_joint`
     /// at `first_value` instead of its entry in `q` when given. Continuing from a stored
     /// prefix does the same multiplications in the same order as [`ArmChain::forward`], so
-    /// the result is the same to the bit.
+    /// the result is the same to the bit. When `prefixes` is given, it receives for each
+    /// joint met the product before it and its link index (to continue from there).
     fn forward_from(
         &self,
         mut pose: Pose,
@@ -150,41 +151,22 @@ impl ArmChain {
         first_joint: usize,
         q: &[f64],
         first_value: Option<f64>,
+        mut prefixes: Option<&mut Vec<(Pose, usize)>>,
     ) -> Pose {
         let mut i = first_joint;
-        for link in self.links.iter().skip(first_link) {
+        for (index, link) in self.links.iter().enumerate().skip(first_link) {
             match link {
                 Link::Fixed(t) => pose *= t,
                 Link::Joint {
                     motion, forward, ..
                 } => {
+                    if let Some(prefixes) = prefixes.as_deref_mut() {
+                        prefixes.push((pose, index));
+                    }
                     let value = match first_value {
                         Some(v) if i == first_joint => v,
                         _ => q.get(i).copied().unwrap_or(0.0),
                     };
-                    i += 1;
-                    let t = motion.transform(&[value]);
-                    pose *= if *forward { t } else { t.inverse() };
-                }
-            }
-        }
-        pose
-    }
-
-    /// [`ArmChain::forward`], also returning for each joint the product of the links before
-    /// it and that joint's link index (to re-evaluate the chain with one joint changed).
-    fn forward_with_prefixes(&self, q: &[f64], prefixes: &mut Vec<(Pose, usize)>) -> Pose {
-        prefixes.clear();
-        let mut pose = Pose::identity();
-        let mut i = 0;
-        for (index, link) in self.links.iter().enumerate() {
-            match link {
-                Link::Fixed(t) => pose *= t,
-                Link::Joint {
-                    motion, forward, ..
-                } => {
-                    prefixes.push((pose, index));
-                    let value = q.get(i).copied().unwrap_or(0.0);
                     i += 1;
                     let t = motion.transform(&[value]);
                     pose *= if *forward { t } else { t.inverse() };
@@ -218,7 +200,9 @@ impl ArmChain {
             .collect();
         let mut prefixes = Vec::with_capacity(n);
         for _ in 0..30 {
-            let r = residual(&self.forward_with_prefixes(&q, &mut prefixes));
+            prefixes.clear();
+            let tip = self.forward_from(Pose::identity(), 0, 0, &q, None, Some(&mut prefixes));
+            let r = residual(&tip);
             if r.norm() < 1e-5 {
                 break;
             }
@@ -227,7 +211,7 @@ impl ArmChain {
             let mut jacobian = DMatrix::zeros(r.len(), n);
             for (j, (prefix, link)) in prefixes.iter().enumerate().take(n) {
                 let value = q.get(j).copied().unwrap_or(0.0) + 1e-6;
-                let tip = self.forward_from(*prefix, *link, j, &q, Some(value));
+                let tip = self.forward_from(*prefix, *link, j, &q, Some(value), None);
                 jacobian.set_column(j, &((residual(&tip) - r) / 1e-6));
             }
             let r = DVector::from_column_slice(r.as_slice());
