@@ -9,6 +9,7 @@ mod multilateration;
 mod offline;
 mod recording;
 mod runner;
+pub mod transport;
 pub mod vicon_study;
 
 pub use cli::{
