@@ -10,17 +10,25 @@
 //! the arms stop once the robots are apart. Every command of a robot comes from its own
 //! view; ground truth is used only for the metrics and the recording.
 
+mod command;
 mod config;
 mod control;
+mod machine;
+mod protocol;
 mod record;
+mod roles;
+mod system;
 
 use std::time::Instant;
 
 use anyhow::Context;
-use worldmodel::{Error as ModelError, Measurement, Sample, World};
+use worldmodel::{Pose, World};
 
+pub use command::{Actuation, Command, Commands};
 pub use config::{HandoverConfig, RobotSpec};
-use control::{Machine, Robot};
+pub use machine::{Decision, Machine, Phase};
+pub use protocol::{Event, ModelChange, Report, Task};
+pub use system::{ScanResult, SystemNode};
 
 use crate::offline::{LogWriter, snapshot};
 use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
@@ -111,7 +119,10 @@ pub struct HandoverRun {
     duration_secs: f64,
     sim: sim::World,
     world: World,
-    robots: Vec<Robot>,
+    /// One per system of the model, in the model's order.
+    nodes: Vec<SystemNode>,
+    /// Per robot of the application: its system and its index in the simulation.
+    robot_systems: Vec<(String, usize)>,
     roles: (usize, usize),
     frames: Vec<String>,
     errors: ErrorAccumulator,
@@ -159,19 +170,20 @@ impl HandoverRun {
                 world.set_estimator(&system, kind)?;
             }
         }
-        let robots = app
-            .robots
+        let nodes = world
+            .model()
+            .systems()
             .iter()
-            .map(|spec| Robot::new(spec.clone(), world.model(), &sim, &sim_config.youbot.arm))
+            .map(|system| SystemNode::new(system, &app, world.model(), &sim_config))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let giver = robots
-            .iter()
-            .position(|r| r.spec.name == app.giver)
-            .context("giver")?;
-        let receiver = robots
-            .iter()
-            .position(|r| r.spec.name == app.receiver)
-            .context("receiver")?;
+        let first = nodes.first().context("the model has no system")?;
+        let robot_systems = (0..app.robots.len())
+            .filter_map(|i| first.robot(i))
+            .map(|r| (r.system.clone(), r.sim_index))
+            .collect();
+        let position = |name: &str| app.robots.iter().position(|r| r.name == name);
+        let giver = position(&app.giver).context("giver")?;
+        let receiver = position(&app.receiver).context("receiver")?;
         let control_every = (1.0 / (app.control_rate_hz * sim.dt_secs()))
             .round()
             .max(1.0) as u64;
@@ -186,7 +198,8 @@ impl HandoverRun {
             duration_secs,
             sim,
             world,
-            robots,
+            nodes,
+            robot_systems,
             roles: (giver, receiver),
             errors: ErrorAccumulator::new(),
             drift: ErrorAccumulator::new(),
@@ -227,13 +240,12 @@ impl HandoverRun {
         for delivery in out.samples.drain(..) {
             self.log
                 .sample(t, &delivery.receiver, &delivery.sample, false)?;
-            match self.world.push_sample(&delivery.receiver, delivery.sample) {
-                Ok(()) => {}
-                // Vicon over WiFi arrives out of order at times: the cycle estimator keeps
-                // only the newest sample of a sensor.
-                Err(ModelError::StaleSample { .. }) => {}
-                Err(e) => return Err(e).context("a simulated sample was refused"),
-            }
+            let node = self
+                .nodes
+                .iter()
+                .find(|n| *n.system() == *delivery.receiver)
+                .with_context(|| format!("a sample for the unknown system `{}`", delivery.receiver))?;
+            node.ingest(&mut self.world, delivery.sample)?;
         }
         for scan in &out.scans {
             self.scan(recorder, t, scan)?;
@@ -271,56 +283,26 @@ impl HandoverRun {
         t: f64,
         scan: &sim::LaserScan,
     ) -> anyhow::Result<()> {
-        let (app, world) = (&self.app, &mut self.world);
-        let system = scan.receiver.clone();
-        let mid = control::handover_point(world, app, &self.robots, &system);
-        let Some(r) = self
-            .robots
-            .iter_mut()
-            .find(|r| r.system == system && r.spec.laser == scan.sensor)
+        let Some(node) = self.nodes.iter_mut().find(|n| n.system() == scan.receiver) else {
+            return Ok(());
+        };
+        let Some(result) = node.scan(&mut self.world, &self.app, &self.pole_detection, scan)?
         else {
             return Ok(());
         };
-        let search = r.baton_search(
-            world,
-            app,
-            mid,
-            scan.stamp_secs,
-            self.pole_detection.search_radius_m,
-            // The giver has no use for the baton once it gave it: it only keeps a track.
-            !(self.phase.handed_over && r.spec.name == app.giver),
-        );
-        // Where the baton should be out of the scanner's field of view, a pole-like cluster
-        // is something else (an arm link beside it).
-        let in_view = |p: &nalgebra::Vector3<f64>| {
-            let bearing = p.y.atan2(p.x);
-            let last = scan.ranges_m.len().saturating_sub(1);
-            (scan.angle_min_rad..=scan.angle_rad(last)).contains(&bearing)
-        };
-        let search = search.filter(|(expected, _)| in_view(expected));
-        let detection = search.and_then(|(expected, radius_m)| {
-            let params = sim::PoleDetectionConfig {
-                search_radius_m: radius_m,
-                ..self.pole_detection.clone()
-            };
-            sim::detect_pole(scan, &expected, app.baton_diameter_m, &params)
-        });
-        let detection =
-            detection.map(|c| r.baton_origin_in_sensor(world, &c, self.phase.baton_bottom_m));
-        if let Some(centre) = detection {
-            let sample = Sample::new(
-                scan.stamp_secs,
-                scan.sensor.as_str(),
-                Measurement::Position(centre),
-            );
-            self.log.sample(t, &scan.receiver, &sample, false)?;
-            match world.push_sample(&scan.receiver, sample) {
-                Ok(()) => r.accept_detection(world, scan.stamp_secs, &centre),
-                Err(ModelError::StaleSample { .. }) => {}
-                Err(e) => return Err(e).context("a pole detection was refused"),
-            }
+        if let Some(sample) = &result.sample {
+            self.log.sample(t, &scan.receiver, sample, false)?;
         }
-        record::scan(recorder, t, &self.sim, r, detection.as_ref(), world);
+        if let Some(robot) = node.robot(result.robot) {
+            record::scan(
+                recorder,
+                t,
+                &self.sim,
+                robot,
+                result.detection.as_ref(),
+                &self.world,
+            );
+        }
         Ok(())
     }
 
@@ -330,49 +312,74 @@ impl HandoverRun {
     pub fn control_tick(&mut self, recorder: &mut Recorder) -> anyhow::Result<()> {
         let t = self.sim.time_secs();
         let relations_before = self.log.is_enabled().then(|| snapshot(self.world.model()));
-        let changes = control::tick(
-            &self.app,
-            &mut self.world,
-            &mut self.sim,
-            &mut self.robots,
-            self.roles,
-            &mut self.phase,
-            t,
-        )?;
-        for change in &changes {
-            record::topology(recorder, &self.world, t, change);
+        // Each system decides for its own robots from its own view and the last task...
+        let mut commands = Commands::default();
+        let mut reports = Vec::new();
+        for node in &mut self.nodes {
+            reports.extend(node.tick(&self.world, &self.app, t, &mut commands)?);
         }
+        // ... the application on their reports: the phase, and the topology changes of the
+        // common model, which every view follows...
+        let decision = self.phase.tick(&self.app, self.roles, &reports, t);
+        for change in &decision.changes {
+            change
+                .apply(&mut self.world)
+                .with_context(|| format!("the topology change {change:?} was refused"))?;
+        }
+        for note in &decision.notes {
+            record::topology(recorder, &self.world, t, note);
+        }
+        let task = self.phase.task();
+        for node in &mut self.nodes {
+            node.follow(task.clone());
+        }
+        // ... and the robots act on their commands from the next physics step on.
+        commands
+            .apply_to(&mut self.sim)
+            .context("the simulation refused a command")?;
         if let Some(before) = relations_before {
             self.log
                 .changes(t, &before, &snapshot(self.world.model()))?;
         }
+        let estimates: Vec<Vec<Option<Pose>>> = self
+            .nodes
+            .iter()
+            .map(|n| n.estimates(&self.world, &self.app, &self.frames))
+            .collect();
+        self.accumulate_errors(&estimates, t)
+    }
+
+    /// Every view's errors at `t` against what its estimates stand for (`estimates`: per
+    /// system in the model's order, per tracked frame), and the odometry drift.
+    fn accumulate_errors(&mut self, estimates: &[Vec<Option<Pose>>], t: f64) -> anyhow::Result<()> {
         let (world, sim, app) = (&self.world, &self.sim, &self.app);
-        let Ok(origin) = world.model().frame(&app.origin) else {
+        if world.model().frame(&app.origin).is_err() {
             return Ok(());
-        };
+        }
         // The baton in a gripper (ground truth: the simulator's grasp joint holds it).
         let holder = sim.holder();
         let held = holder.is_some();
-        for frame in &self.frames {
-            let Ok(f) = world.model().frame(frame) else {
+        for (index, frame) in self.frames.iter().enumerate() {
+            if world.model().frame(frame).is_err() {
                 continue;
-            };
+            }
             // Against what the estimate stands for: a Start Position is the odometry frame.
             let Some(truth) = record::truth_of_estimate(sim, app, frame) else {
                 continue;
             };
             self.log.truth(t, &app.origin, frame, &truth)?;
-            for view in world.views() {
-                if let Ok(estimate) = view.pose(world.model(), origin, f) {
+            for (node, estimates) in self.nodes.iter().zip(estimates) {
+                let system = node.system();
+                if let Some(estimate) = estimates.get(index).copied().flatten() {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();
-                    self.errors.add(view.system(), frame, error);
+                    self.errors.add(system, frame, error);
                     if held && frame == &app.baton {
                         let own = self
-                            .robots
+                            .robot_systems
                             .iter()
-                            .any(|r| r.system == view.system() && Some(r.sim_index) == holder);
+                            .any(|(s, sim_index)| s == system && Some(*sim_index) == holder);
                         let key = if own { BATON_HELD } else { BATON_HELD_BY_OTHER };
-                        self.held.add(view.system(), key, error);
+                        self.held.add(system, key, error);
                     }
                 }
             }

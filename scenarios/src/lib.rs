@@ -17,6 +17,7 @@ pub use cli::{
     save_path_for_run, scenario_name,
 };
 pub use handover::{
+    Actuation, Command as RobotCommand, Commands, Decision, Event, Machine, ModelChange, Phase, Report, ScanResult, SystemNode, Task,
     BATON_HELD, BATON_HELD_BY_OTHER, HandoverConfig, HandoverRun, RobotSpec, run_handover,
     run_handover_logged,
 };
