@@ -15,6 +15,7 @@ mod config;
 mod control;
 mod machine;
 mod protocol;
+mod reality;
 mod record;
 mod roles;
 mod system;
@@ -26,12 +27,13 @@ use worldmodel::{Pose, World};
 
 pub use command::{Actuation, Command, Commands};
 pub use config::{HandoverConfig, RobotSpec};
-pub use machine::{Decision, Machine, Phase};
+pub use machine::{Decision, Machine, Phase, Progress};
 pub use protocol::{Event, ModelChange, Report, Task};
+pub use reality::Reality;
 pub use system::{ScanResult, SystemNode};
 
 use crate::offline::{LogWriter, snapshot};
-use crate::{ErrorAccumulator, HandoverOptions, Recorder, RunMetrics, Verdict};
+use crate::{HandoverOptions, Recorder, RunMetrics};
 
 /// The key, in [`RunMetrics::baton_held_m`] per view, of the baton's error while the view's
 /// own robot's gripper holds it (the view knows the arm chain).
@@ -54,34 +56,77 @@ fn tracked_frames(app: &HandoverConfig) -> Vec<String> {
 }
 
 /// Everything one run needs, loaded from one scenario file.
-struct Scenario {
-    name: String,
-    app: HandoverConfig,
-    sim_config: sim::SimConfig,
-    model: worldmodel::Model,
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// The file's stem.
+    pub name: String,
+    /// The `[application]` table.
+    pub app: HandoverConfig,
+    /// The `[sim]` table, with the seed of the run.
+    pub sim_config: sim::SimConfig,
+    /// The common logical model, `[model]`.
+    pub model: worldmodel::Model,
 }
 
-fn load(options: &HandoverOptions) -> anyhow::Result<Scenario> {
-    let file = options.scenario.display().to_string();
-    let text = std::fs::read_to_string(&options.scenario)
-        .with_context(|| format!("reading scenario {file}"))?;
-    let model = worldmodel::parse_model(&text, &file)?;
-    let mut sim_config = sim::SimConfig::from_toml_str(&text, &file)?;
-    let app = HandoverConfig::from_toml_str(&text, &file)?;
-    crate::runner::check_deliveries(&model, &sim_config, &file)?;
-    if let Some(seed) = options.seed {
-        sim_config.seed = seed;
+impl Scenario {
+    /// Loads the scenario file of `options`, with its seed.
+    ///
+    /// # Errors
+    /// The file cannot be read or is malformed (the error names file:line:column).
+    pub fn load(options: &HandoverOptions) -> anyhow::Result<Self> {
+        let file = options.scenario.display().to_string();
+        let text = std::fs::read_to_string(&options.scenario)
+            .with_context(|| format!("reading scenario {file}"))?;
+        let model = worldmodel::parse_model(&text, &file)?;
+        let mut sim_config = sim::SimConfig::from_toml_str(&text, &file)?;
+        let app = HandoverConfig::from_toml_str(&text, &file)?;
+        crate::runner::check_deliveries(&model, &sim_config, &file)?;
+        if let Some(seed) = options.seed {
+            sim_config.seed = seed;
+        }
+        let name = options
+            .scenario
+            .file_stem()
+            .map_or_else(|| file.clone(), |s| s.to_string_lossy().into_owned());
+        Ok(Self {
+            name,
+            app,
+            sim_config,
+            model,
+        })
     }
-    let name = options
-        .scenario
-        .file_stem()
-        .map_or_else(|| file.clone(), |s| s.to_string_lossy().into_owned());
-    Ok(Scenario {
-        name,
-        app,
-        sim_config,
-        model,
-    })
+
+    /// A world model of the scenario's model, every view on `estimator` when given.
+    ///
+    /// # Errors
+    /// The model refuses the estimator.
+    pub fn world(&self, estimator: Option<worldmodel::EstimatorKind>) -> anyhow::Result<World> {
+        let mut world = World::from_model(self.model.clone());
+        if let Some(kind) = estimator {
+            for system in world.model().systems().to_vec() {
+                world.set_estimator(&system, kind)?;
+            }
+        }
+        Ok(world)
+    }
+
+    /// The scenario's robot index of the giver and of the receiver.
+    ///
+    /// # Errors
+    /// Either is not among the application's robots.
+    pub fn roles(&self) -> anyhow::Result<(usize, usize)> {
+        let position = |name: &str, role: &str| {
+            self.app
+                .robots
+                .iter()
+                .position(|r| r.name == name)
+                .with_context(|| format!("the {role} `{name}` is not among the robots"))
+        };
+        Ok((
+            position(&self.app.giver, "giver")?,
+            position(&self.app.receiver, "receiver")?,
+        ))
+    }
 }
 
 /// Runs one handover and returns its metrics. Fails on a malformed scenario (the error names
@@ -110,44 +155,30 @@ pub fn run_handover_logged(
     Ok(run.metrics(wall.elapsed().as_secs_f64()))
 }
 
-/// A handover run advanced one physics step at a time ([`run_handover`] loops over it; the
-/// benches time its parts).
+/// A handover run in one process, advanced one physics step at a time ([`run_handover`]
+/// loops over it; the benches time its parts): the reality, every system on its view of one
+/// shared world model, and the application, passing their messages by value in the order a
+/// lock-step distributed run passes them.
 pub struct HandoverRun {
-    name: String,
     app: HandoverConfig,
     pole_detection: sim::PoleDetectionConfig,
-    duration_secs: f64,
-    sim: sim::World,
+    reality: Reality,
     world: World,
     /// One per system of the model, in the model's order.
     nodes: Vec<SystemNode>,
-    /// Per robot of the application: its system and its index in the simulation.
-    robot_systems: Vec<(String, usize)>,
     roles: (usize, usize),
-    frames: Vec<String>,
-    errors: ErrorAccumulator,
-    drift: ErrorAccumulator,
-    held: ErrorAccumulator,
-    phase: Machine,
-    outcome: control::Outcome,
-    control_every: u64,
+    machine: Machine,
     record_every: u64,
     drawing: record::Drawing,
-    step: u64,
-    seed: u64,
     /// The sensor log being written (`--record-log`; disabled by default).
     log: LogWriter,
-    /// What the last step delivered (its buffers kept from step to step).
-    out: sim::StepOutput,
 }
 
 impl std::fmt::Debug for HandoverRun {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("HandoverRun")
-            .field("scenario", &self.name)
-            .field("seed", &self.seed)
-            .field("time_secs", &self.sim.time_secs())
-            .field("phase", &self.phase)
+            .field("reality", &self.reality)
+            .field("phase", &self.machine.phase)
             .finish()
     }
 }
@@ -156,87 +187,54 @@ impl HandoverRun {
     /// Loads the scenario, builds the simulation and the world model, and logs the static
     /// scene and the first model graph to `recorder`.
     pub fn new(options: &HandoverOptions, recorder: &mut Recorder) -> anyhow::Result<Self> {
-        let Scenario {
-            name,
-            app,
-            sim_config,
-            model,
-        } = load(options)?;
-        let duration_secs = options.duration_secs.unwrap_or(app.duration_secs);
-        let sim = sim::World::new(&sim_config)?;
-        let mut world = World::from_model(model);
-        if let Some(kind) = options.estimator {
-            for system in world.model().systems().to_vec() {
-                world.set_estimator(&system, kind)?;
-            }
-        }
+        let scenario = Scenario::load(options)?;
+        let duration_secs = options.duration_secs.unwrap_or(scenario.app.duration_secs);
+        let reality = Reality::new(&scenario, duration_secs)?;
+        let world = scenario.world(options.estimator)?;
         let nodes = world
             .model()
             .systems()
             .iter()
-            .map(|system| SystemNode::new(system, &app, world.model(), &sim_config))
+            .map(|system| {
+                SystemNode::new(system, &scenario.app, world.model(), &scenario.sim_config)
+            })
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let first = nodes.first().context("the model has no system")?;
-        let robot_systems = (0..app.robots.len())
-            .filter_map(|i| first.robot(i))
-            .map(|r| (r.system.clone(), r.sim_index))
-            .collect();
-        let position = |name: &str| app.robots.iter().position(|r| r.name == name);
-        let giver = position(&app.giver).context("giver")?;
-        let receiver = position(&app.receiver).context("receiver")?;
-        let control_every = (1.0 / (app.control_rate_hz * sim.dt_secs()))
-            .round()
-            .max(1.0) as u64;
-        let record_every = (0.1 / sim.dt_secs()).round().max(1.0) as u64;
-        let drawing = record::Drawing::new(&sim_config, &app, &sim);
+        let record_every = (0.1 / reality.sim().dt_secs()).round().max(1.0) as u64;
+        let drawing = record::Drawing::new(&scenario.sim_config, &scenario.app, reality.sim());
         record::static_scene(recorder, &drawing);
         record::model_graph(recorder, &world, 0.0);
         Ok(Self {
-            name,
-            frames: tracked_frames(&app),
-            pole_detection: sim_config.pole_detection.clone(),
-            duration_secs,
-            sim,
+            roles: scenario.roles()?,
+            pole_detection: scenario.sim_config.pole_detection.clone(),
+            app: scenario.app,
+            reality,
             world,
             nodes,
-            robot_systems,
-            roles: (giver, receiver),
-            errors: ErrorAccumulator::new(),
-            drift: ErrorAccumulator::new(),
-            held: ErrorAccumulator::new(),
-            phase: Machine::default(),
-            outcome: control::Outcome::default(),
-            control_every,
+            machine: Machine::default(),
             record_every,
             drawing,
-            step: 0,
-            seed: sim_config.seed,
-            app,
             log: LogWriter::disabled(),
-            out: sim::StepOutput::default(),
         })
     }
 
     /// Whether the simulated duration has passed, or the application has finished (its
     /// handover done and settled, or given up).
     pub fn is_done(&self) -> bool {
-        let t = self.sim.time_secs();
-        t >= self.duration_secs || self.phase.finished(&self.app, t)
+        self.reality.is_done()
     }
 
     /// Simulated time, seconds.
     pub fn time_secs(&self) -> f64 {
-        self.sim.time_secs()
+        self.reality.time_secs()
     }
 
     /// One physics step: the samples and scans it delivers go to the views (pole detection
     /// on each scan), then the control tick when one is due, then a recorded frame when one
     /// is due.
     pub fn step(&mut self, recorder: &mut Recorder) -> anyhow::Result<()> {
-        let mut out = std::mem::take(&mut self.out);
-        self.sim.step_into(&mut out);
-        self.step += 1;
-        let t = self.sim.time_secs();
+        let control = self.reality.step_physics();
+        let mut out = self.reality.take_output();
+        let t = self.reality.time_secs();
         for delivery in out.samples.drain(..) {
             self.log
                 .sample(t, &delivery.receiver, &delivery.sample, false)?;
@@ -244,34 +242,21 @@ impl HandoverRun {
                 .nodes
                 .iter()
                 .find(|n| *n.system() == *delivery.receiver)
-                .with_context(|| format!("a sample for the unknown system `{}`", delivery.receiver))?;
+                .with_context(|| {
+                    format!("a sample for the unknown system `{}`", delivery.receiver)
+                })?;
             node.ingest(&mut self.world, delivery.sample)?;
         }
         for scan in &out.scans {
             self.scan(recorder, t, scan)?;
         }
-        self.out = out;
-        if self.step.is_multiple_of(self.control_every) {
+        self.reality.give_back(out);
+        if control {
             self.control_tick(recorder)?;
         }
         // Ground truth, for the metrics only.
-        // Lifted: held, and its bottom at least half the lift above the floor.
-        if !self.outcome.lifted
-            && self.sim.holder().is_some()
-            && self
-                .sim
-                .truth_pose(&self.app.baton)
-                .is_some_and(|p| p.translation.z > 0.5 * self.app.lift_m)
-        {
-            self.outcome.lifted = true;
-        }
-        if self.outcome.lifted && !self.outcome.floor_after_pickup && self.sim.baton_on_floor() {
-            if std::env::var_os("HANDOVER_TRACE").is_some() {
-                eprintln!("{t:7.3} s  the baton touches the floor");
-            }
-            self.outcome.floor_after_pickup = true;
-        }
-        if self.step.is_multiple_of(self.record_every) {
+        self.reality.observe_outcome();
+        if self.reality.steps().is_multiple_of(self.record_every) {
             self.record_frame(recorder);
         }
         Ok(())
@@ -297,7 +282,7 @@ impl HandoverRun {
             record::scan(
                 recorder,
                 t,
-                &self.sim,
+                self.reality.sim(),
                 robot,
                 result.detection.as_ref(),
                 &self.world,
@@ -310,7 +295,7 @@ impl HandoverRun {
     /// topology changes they make), then every view's errors against what its estimates
     /// stand for, and the odometry drift.
     pub fn control_tick(&mut self, recorder: &mut Recorder) -> anyhow::Result<()> {
-        let t = self.sim.time_secs();
+        let t = self.reality.time_secs();
         let relations_before = self.log.is_enabled().then(|| snapshot(self.world.model()));
         // Each system decides for its own robots from its own view and the last task...
         let mut commands = Commands::default();
@@ -320,7 +305,7 @@ impl HandoverRun {
         }
         // ... the application on their reports: the phase, and the topology changes of the
         // common model, which every view follows...
-        let decision = self.phase.tick(&self.app, self.roles, &reports, t);
+        let decision = self.machine.tick(&self.app, self.roles, &reports, t);
         for change in &decision.changes {
             change
                 .apply(&mut self.world)
@@ -329,67 +314,27 @@ impl HandoverRun {
         for note in &decision.notes {
             record::topology(recorder, &self.world, t, note);
         }
-        let task = self.phase.task();
+        let task = self.machine.task();
+        self.reality.set_progress(self.machine.progress());
         for node in &mut self.nodes {
             node.follow(task.clone());
         }
         // ... and the robots act on their commands from the next physics step on.
-        commands
-            .apply_to(&mut self.sim)
-            .context("the simulation refused a command")?;
+        self.reality.apply(&mut commands)?;
         if let Some(before) = relations_before {
             self.log
                 .changes(t, &before, &snapshot(self.world.model()))?;
         }
-        let estimates: Vec<Vec<Option<Pose>>> = self
+        let estimates: Vec<(&str, Vec<Option<Pose>>)> = self
             .nodes
             .iter()
-            .map(|n| n.estimates(&self.world, &self.app, &self.frames))
+            .map(|n| {
+                let frames = self.reality.frames();
+                (n.system(), n.estimates(&self.world, &self.app, frames))
+            })
             .collect();
-        self.accumulate_errors(&estimates, t)
-    }
-
-    /// Every view's errors at `t` against what its estimates stand for (`estimates`: per
-    /// system in the model's order, per tracked frame), and the odometry drift.
-    fn accumulate_errors(&mut self, estimates: &[Vec<Option<Pose>>], t: f64) -> anyhow::Result<()> {
-        let (world, sim, app) = (&self.world, &self.sim, &self.app);
-        if world.model().frame(&app.origin).is_err() {
-            return Ok(());
-        }
-        // The baton in a gripper (ground truth: the simulator's grasp joint holds it).
-        let holder = sim.holder();
-        let held = holder.is_some();
-        for (index, frame) in self.frames.iter().enumerate() {
-            if world.model().frame(frame).is_err() {
-                continue;
-            }
-            // Against what the estimate stands for: a Start Position is the odometry frame.
-            let Some(truth) = record::truth_of_estimate(sim, app, frame) else {
-                continue;
-            };
-            self.log.truth(t, &app.origin, frame, &truth)?;
-            for (node, estimates) in self.nodes.iter().zip(estimates) {
-                let system = node.system();
-                if let Some(estimate) = estimates.get(index).copied().flatten() {
-                    let error = (estimate.translation.vector - truth.translation.vector).norm();
-                    self.errors.add(system, frame, error);
-                    if held && frame == &app.baton {
-                        let own = self
-                            .robot_systems
-                            .iter()
-                            .any(|(s, sim_index)| s == system && Some(*sim_index) == holder);
-                        let key = if own { BATON_HELD } else { BATON_HELD_BY_OTHER };
-                        self.held.add(system, key, error);
-                    }
-                }
-            }
-        }
-        for r in &app.robots {
-            if let Some(d) = record::odometry_drift_m(sim, app, &r.start) {
-                self.drift.add(crate::metrics::TRUTH, &r.start, d);
-            }
-        }
-        Ok(())
+        self.reality
+            .accumulate_errors(self.world.model(), &estimates, t, &mut self.log)
     }
 
     /// One recorded frame at the current time (nothing when `recorder` is disabled).
@@ -397,80 +342,16 @@ impl HandoverRun {
         record::frame(
             recorder,
             &mut self.drawing,
-            self.sim.time_secs(),
-            &self.sim,
+            self.reality.time_secs(),
+            self.reality.sim(),
             &self.world,
             &self.app,
-            &self.frames,
+            self.reality.frames(),
         );
     }
 
     /// The metrics of the run so far, with `wall_secs` as the wall-clock time it took.
     pub fn metrics(&self, wall_secs: f64) -> RunMetrics {
-        let (sim, app, outcome) = (&self.sim, &self.app, &self.outcome);
-        let sim_secs = sim.time_secs();
-        let holders = sim.holders();
-        let receiver = sim.robot_index(&app.receiver);
-        let verdict = Verdict {
-            lifted: outcome.lifted,
-            held_by_receiver_at_end: receiver.is_some()
-                && holders == receiver.into_iter().collect::<Vec<_>>(),
-            floor_after_pickup: outcome.floor_after_pickup,
-            on_floor_at_end: sim.baton_on_floor(),
-            apart: robots_apart(sim, app),
-        };
-        if std::env::var_os("HANDOVER_TRACE").is_some() {
-            eprintln!("{verdict:?}");
-        }
-        let failure_reason = self.phase.failure.clone().or_else(|| {
-            (!self.phase.finished(app, sim_secs) && self.phase.failure.is_none()).then(|| {
-                format!(
-                    "{}: the run ended before the handover was done",
-                    self.phase.phase.name()
-                )
-            })
-        });
-        // The application saw nothing wrong, yet ground truth disagrees: say what.
-        let failure_reason = failure_reason.or_else(|| verdict.failure());
-        RunMetrics {
-            scenario: self.name.clone(),
-            seed: self.seed,
-            // The verdict's unmet conditions are in `failure_reason` when nothing else is.
-            success: failure_reason.is_none(),
-            failure_reason,
-            handover_success: self.phase.handed_over && verdict.held_by_receiver_at_end,
-            baton_on_floor_at_end: verdict.on_floor_at_end,
-            sim_secs,
-            wall_secs,
-            real_time_factor: crate::real_time_factor(sim_secs, wall_secs),
-            errors: self.errors.stats(),
-            odometry_drift_m: self
-                .drift
-                .stats()
-                .remove(crate::metrics::TRUTH)
-                .unwrap_or_default(),
-            baton_held_m: self.held.stats(),
-        }
+        self.reality.metrics(wall_secs)
     }
 }
-
-/// Whether every two robots' bases stand farther apart than their footprints' diagonals
-/// (ground truth, for the metrics).
-fn robots_apart(sim: &sim::World, app: &HandoverConfig) -> bool {
-    let positions: Vec<_> = app
-        .robots
-        .iter()
-        .filter_map(|r| sim.truth_pose(&r.base))
-        .map(|p| p.translation.vector.xy())
-        .collect();
-    positions.len() == app.robots.len()
-        && positions.iter().enumerate().all(|(i, a)| {
-            positions[i + 1..]
-                .iter()
-                .all(|b| (a - b).norm() > ROBOTS_APART_M)
-        })
-}
-
-/// Base centres farther apart than this are apart: twice a youBot's half-diagonal
-/// (0.35 m) plus a margin, m.
-const ROBOTS_APART_M: f64 = 1.0;

@@ -17,9 +17,9 @@ pub use cli::{
     save_path_for_run, scenario_name,
 };
 pub use handover::{
-    Actuation, Command as RobotCommand, Commands, Decision, Event, Machine, ModelChange, Phase, Report, ScanResult, SystemNode, Task,
-    BATON_HELD, BATON_HELD_BY_OTHER, HandoverConfig, HandoverRun, RobotSpec, run_handover,
-    run_handover_logged,
+    Actuation, BATON_HELD, BATON_HELD_BY_OTHER, Command as RobotCommand, Commands, Decision, Event,
+    HandoverConfig, HandoverRun, Machine, ModelChange, Phase, Progress, Reality, Report, RobotSpec,
+    ScanResult, Scenario as HandoverScenario, SystemNode, Task, run_handover, run_handover_logged,
 };
 pub use kinematics::ArmChain;
 pub use metrics::{

@@ -38,15 +38,6 @@ pub(super) struct Lane {
     pub(super) heading: f64,
 }
 
-/// What happened, for the metrics (ground truth, never read by the application).
-#[derive(Clone, Debug, Default)]
-pub struct Outcome {
-    /// The baton was lifted off the floor by a gripper.
-    pub lifted: bool,
-    /// The baton touched the floor after it was lifted.
-    pub floor_after_pickup: bool,
-}
-
 /// One robot as the application drives it.
 #[derive(Debug)]
 pub struct Robot {
@@ -338,7 +329,12 @@ impl Robot {
     /// This robot's base in Origin, per `system`'s view. In a Vicon outage the robot's own
     /// view still tells it: its Start Position is a Placement, held at its last value, and
     /// odometry moves the base in it (paper Fig. 6); another robot's view cannot (stale).
-    pub(super) fn base_in(&self, world: &World, app: &HandoverConfig, system: &str) -> Option<Pose> {
+    pub(super) fn base_in(
+        &self,
+        world: &World,
+        app: &HandoverConfig,
+        system: &str,
+    ) -> Option<Pose> {
         world.pose(system, &app.origin, &self.spec.base).ok()
     }
 
@@ -391,7 +387,11 @@ impl Robot {
 
     /// Puts the gripper at `target_in_base` (side grasp), continuing from the last solution
     /// while it keeps the arm turned towards the target (elbow up), else starting afresh.
-    pub(super) fn reach(&mut self, out: &mut Commands, target_in_base: &Vector3<f64>) -> anyhow::Result<()> {
+    pub(super) fn reach(
+        &mut self,
+        out: &mut Commands,
+        target_in_base: &Vector3<f64>,
+    ) -> anyhow::Result<()> {
         let mount = self.chain.mount_point();
         let towards = (target_in_base - mount).xy();
         let facing = towards.y.atan2(towards.x);
@@ -442,7 +442,12 @@ impl Robot {
     }
 
     /// Whether the gripper is within `tolerance_m` of `target_in_base` (joint encoders).
-    pub(super) fn gripper_at(&self, world: &World, target_in_base: &Vector3<f64>, tolerance_m: f64) -> bool {
+    pub(super) fn gripper_at(
+        &self,
+        world: &World,
+        target_in_base: &Vector3<f64>,
+        tolerance_m: f64,
+    ) -> bool {
         self.gripper_in_base(world)
             .is_some_and(|p| (p - target_in_base).norm() < tolerance_m)
     }
@@ -638,7 +643,12 @@ pub(super) fn approach_yaw(
 }
 
 /// Where the giver's base stands to take the baton at `baton` facing `yaw`.
-pub(super) fn stand_off(app: &HandoverConfig, giver: &Robot, baton: Vector2<f64>, yaw: f64) -> Vector2<f64> {
+pub(super) fn stand_off(
+    app: &HandoverConfig,
+    giver: &Robot,
+    baton: Vector2<f64>,
+    yaw: f64,
+) -> Vector2<f64> {
     let mount = giver.chain.mount_point();
     baton - Rotation2::new(yaw) * Vector2::new(mount.x + app.pickup_reach_m, mount.y)
 }
@@ -770,7 +780,11 @@ pub(super) fn carry_point(
 
 /// Where the receiver waits: on its left, short of the handover line by the pre-grasp
 /// offset, at its grasp height.
-pub(super) fn receiver_ready_point(robot: &Robot, app: &HandoverConfig, giver_carry_z: f64) -> Vector3<f64> {
+pub(super) fn receiver_ready_point(
+    robot: &Robot,
+    app: &HandoverConfig,
+    giver_carry_z: f64,
+) -> Vector3<f64> {
     let mount = robot.chain.mount_point();
     let z = giver_carry_z - app.grasp_height_m + app.receiver_grasp_height_m;
     Vector3::new(mount.x, app.carry_lateral_m - app.pregrasp_offset_m, z)
@@ -792,7 +806,12 @@ pub(super) fn planned_meeting(
 }
 
 /// Distance of the two arm mounts along the heading of the first, per `system`'s view.
-pub(super) fn mount_gap(world: &World, system: &str, robots: &[Robot], app: &HandoverConfig) -> Option<f64> {
+pub(super) fn mount_gap(
+    world: &World,
+    system: &str,
+    robots: &[Robot],
+    app: &HandoverConfig,
+) -> Option<f64> {
     let [a, b] = robots else {
         return None;
     };

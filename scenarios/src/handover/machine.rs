@@ -11,9 +11,10 @@ use super::HandoverConfig;
 use super::protocol::{Event, ModelChange, Report, Task};
 
 /// Where the application is in the handover.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Phase {
     /// Waiting for the views: each robot's base pose and arm angles.
+    #[default]
     Start,
     /// The giver drives to the pick-up pose by the baton.
     Approach,
@@ -84,6 +85,30 @@ impl Phase {
     /// Whether the run is over for the robots (they stand).
     pub fn is_final(self) -> bool {
         matches!(self, Phase::Done | Phase::Failed)
+    }
+}
+
+/// Where the application is, for whoever ends the run and judges it (the simulation's side).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// The current phase.
+    pub phase: Phase,
+    /// Why the application gave up, once it has.
+    pub failure: Option<String>,
+    /// When it reached [`Phase::Done`] or [`Phase::Failed`], s.
+    pub finished_secs: Option<f64>,
+    /// It completed the handover (both topology changes).
+    pub handed_over: bool,
+}
+
+impl Progress {
+    /// Whether the run can end: `settle_secs` after success, at once after a failure.
+    pub fn finished(&self, app: &HandoverConfig, t: f64) -> bool {
+        match (self.phase, self.finished_secs) {
+            (Phase::Failed, Some(_)) => true,
+            (_, Some(s)) => t - s >= app.settle_secs,
+            _ => false,
+        }
     }
 }
 
@@ -196,12 +221,13 @@ impl Machine {
         }
     }
 
-    /// Whether the run can end: `settle_secs` after success, at once after a failure.
-    pub fn finished(&self, app: &HandoverConfig, t: f64) -> bool {
-        match (self.phase, self.finished_secs) {
-            (Phase::Failed, Some(_)) => true,
-            (_, Some(s)) => t - s >= app.settle_secs,
-            _ => false,
+    /// Where it is, for the simulation's side.
+    pub fn progress(&self) -> Progress {
+        Progress {
+            phase: self.phase,
+            failure: self.failure.clone(),
+            finished_secs: self.finished_secs,
+            handed_over: self.handed_over,
         }
     }
 
@@ -343,9 +369,10 @@ impl Machine {
                 Some(Event::Holding { prior }) => {
                     let gripper = &app.robots[r].gripper;
                     decision.changes.push(grasp(app, gripper, prior));
-                    decision
-                        .notes
-                        .push(format!("handover: added placement {gripper} -> {}", app.baton));
+                    decision.notes.push(format!(
+                        "handover: added placement {gripper} -> {}",
+                        app.baton
+                    ));
                     self.enter(Phase::Release, t);
                 }
                 _ => {}
@@ -356,9 +383,10 @@ impl Machine {
                     from: gripper.clone(),
                     to: app.baton.clone(),
                 });
-                decision
-                    .notes
-                    .push(format!("handover: removed placement {gripper} -> {}", app.baton));
+                decision.notes.push(format!(
+                    "handover: removed placement {gripper} -> {}",
+                    app.baton
+                ));
                 self.handed_over = true;
                 self.enter(Phase::Retract, t);
             }

@@ -7,9 +7,9 @@ use nalgebra::{Vector2, Vector3};
 use worldmodel::{World, yaw_of};
 
 use super::control::{
-    Grip, Robot, along, approach_yaw, carry_point, detour, grasp_prior, grip, handover_point,
-    hold, insert_back_m, median, mount_gap, plan_lanes, planned_meeting, receiver_ready_point,
-    stand_off, wrap,
+    Grip, Robot, along, approach_yaw, carry_point, detour, grasp_prior, grip, handover_point, hold,
+    insert_back_m, median, mount_gap, plan_lanes, planned_meeting, receiver_ready_point, stand_off,
+    wrap,
 };
 use super::machine::Phase;
 use super::protocol::{Event, Report, Task};
@@ -321,9 +321,7 @@ fn receiver(
     let system = cast.robots[r].system.clone();
     let robots = &mut *cast.robots;
     // The giver's carrying height in its base frame, as the giver reported its grasp.
-    let carry_z = task
-        .giver_grasp_in_base
-        .map(|grasp| grasp.z + app.lift_m);
+    let carry_z = task.giver_grasp_in_base.map(|grasp| grasp.z + app.lift_m);
     match task.phase {
         Phase::Start | Phase::Approach | Phase::Reach | Phase::Insert | Phase::Close => {
             hold(out, &robots[r])?;

@@ -61,7 +61,10 @@ impl SystemNode {
                 .position(|r| r.spec.name == name)
                 .with_context(|| format!("the {role} `{name}` is not among the robots"))
         };
-        let roles = (index_of(&app.giver, "giver")?, index_of(&app.receiver, "receiver")?);
+        let roles = (
+            index_of(&app.giver, "giver")?,
+            index_of(&app.receiver, "receiver")?,
+        );
         let mine = (0..robots.len())
             .filter(|&i| robots[i].system == system)
             .collect();
