@@ -41,6 +41,119 @@ pub enum Command {
     Replay(crate::ReplayArgs),
     /// Estimates constant model parameters from a sensor log by nonlinear least squares.
     Calibrate(crate::CalibrateArgs),
+    /// Runs one role of a distributed handover (sim, application, system:NAME) over Zenoh.
+    #[cfg(feature = "zenoh")]
+    Node(NodeArgs),
+}
+
+/// How the roles of a distributed run go (`handover --distributed`, `node`).
+#[derive(Debug, Clone, Args)]
+pub struct DistributedArgs {
+    /// Lock-step: the sim advances a control period only after every role answered the last
+    /// (deterministic: the metrics equal the single-process run's). Default: free-running,
+    /// simulated time paced to the wall clock.
+    #[arg(long)]
+    pub lockstep: bool,
+
+    /// Free-running: simulated seconds per wall-clock second.
+    #[arg(long, value_name = "K", default_value_t = 1.0, value_parser = parse_positive)]
+    pub speed: f64,
+
+    /// A role whose peers are silent this long ends with an error, s.
+    #[arg(long, value_name = "SECS", default_value_t = 10.0, value_parser = parse_positive)]
+    pub peer_timeout: f64,
+
+    /// Probability that a sample on a system's sample topic is lost (seeded).
+    #[arg(long, value_name = "P", default_value_t = 0.0, value_parser = parse_probability)]
+    pub loss: f64,
+}
+
+impl DistributedArgs {
+    /// The settings of a node of this run.
+    pub fn settings(&self, parent_pid: Option<u32>) -> crate::handover::distributed::NodeSettings {
+        crate::handover::distributed::NodeSettings {
+            lockstep: self.lockstep,
+            speed: self.speed,
+            peer_timeout_secs: self.peer_timeout,
+            parent_pid,
+            loss: self.loss,
+        }
+    }
+}
+
+/// Options of `scenarios node`: one role of a distributed handover.
+#[cfg(feature = "zenoh")]
+#[derive(Debug, Args)]
+pub struct NodeArgs {
+    /// Scenario file (TOML), as for `handover`.
+    #[arg(long, value_name = "PATH.toml")]
+    pub scenario: Option<PathBuf>,
+
+    /// The role: sim, application or system:NAME (a system of the model).
+    #[arg(long, value_name = "ROLE", value_parser = parse_role)]
+    pub role: crate::handover::distributed::Role,
+
+    /// A Zenoh endpoint to listen on (`tcp/0.0.0.0:7447`, `unixsock-stream//tmp/a.sock`);
+    /// repeatable.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+
+    /// A Zenoh endpoint of a peer to connect to (retried until it listens); repeatable.
+    #[arg(long, alias = "endpoint", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+
+    /// The run's id: every key is under `wm/<run id>/`, so parallel runs never cross.
+    #[arg(long, value_name = "ID", default_value = "run")]
+    pub run_id: String,
+
+    /// Find peers by UDP multicast scouting (off: only the endpoints given).
+    #[arg(long)]
+    pub multicast: bool,
+
+    /// Random seed; default: the scenario file's seed.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+
+    /// Simulated duration in seconds; default: the scenario file's duration.
+    #[arg(long, value_name = "SECS", value_parser = parse_duration_secs)]
+    pub duration: Option<f64>,
+
+    /// Run every view on this estimator instead of the scenario file's choice.
+    #[arg(long, value_name = "cycle|time-aware|ukf", value_parser = parse_estimator)]
+    pub estimator: Option<EstimatorKind>,
+
+    /// The parent process id: the role ends when that process is gone.
+    #[arg(long, value_name = "PID")]
+    pub parent_pid: Option<u32>,
+
+    /// Write the role's outcome (the sim: the metrics; every role: its transport figures).
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+
+    /// Lock-step, speed, timeouts, faults.
+    #[command(flatten)]
+    pub distributed: DistributedArgs,
+}
+
+#[cfg(feature = "zenoh")]
+fn parse_role(text: &str) -> Result<crate::handover::distributed::Role, String> {
+    text.parse()
+}
+
+/// A number > 0 and finite.
+fn parse_positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("`{text}` is not a positive number")),
+    }
+}
+
+/// A probability in [0, 1].
+fn parse_probability(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        _ => Err(format!("`{text}` is not a probability in [0, 1]")),
+    }
 }
 
 /// Options of `scenarios handover`.
@@ -80,6 +193,15 @@ pub struct HandoverArgs {
     /// Where the recording goes.
     #[command(flatten)]
     pub recording: RecordingArgs,
+
+    /// Run every role (sim, application, each system) as its own process over Zenoh on
+    /// unix sockets of a fresh directory (needs the `zenoh` feature).
+    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log"])]
+    pub distributed: bool,
+
+    /// How a distributed run goes.
+    #[command(flatten)]
+    pub distributed_args: DistributedArgs,
 }
 
 /// An estimator's name as the model file and `--estimator` spell it.

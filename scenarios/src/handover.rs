@@ -19,6 +19,9 @@ mod reality;
 mod record;
 mod roles;
 mod system;
+pub mod distributed;
+#[cfg(feature = "zenoh")]
+pub mod launch;
 
 use std::time::Instant;
 

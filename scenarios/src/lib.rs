@@ -12,8 +12,13 @@ mod runner;
 pub mod transport;
 pub mod vicon_study;
 
+#[cfg(feature = "zenoh")]
+pub use cli::NodeArgs;
+pub use handover::distributed::{NodeSettings, Role as NodeRole};
+#[cfg(feature = "zenoh")]
+pub use handover::launch::{DistributedRun, NodeOutcome, NodeRun, run_distributed, run_node};
 pub use cli::{
-    Cli, Command, DEFAULT_HANDOVER_SCENARIO, HandoverArgs, HandoverOptions, RecordingArgs,
+    Cli, Command, DEFAULT_HANDOVER_SCENARIO, DistributedArgs, HandoverArgs, HandoverOptions, RecordingArgs,
     save_path_for_run, scenario_name,
 };
 pub use handover::{
@@ -23,7 +28,7 @@ pub use handover::{
 };
 pub use kinematics::ArmChain;
 pub use metrics::{
-    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, Verdict,
+    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, TransportFigures, Verdict,
     real_time_factor,
 };
 pub use multilateration::{

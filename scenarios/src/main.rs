@@ -39,6 +39,8 @@ fn main() -> ExitCode {
         Command::Multilateration(args) => scenarios::run_multilateration_command(args),
         Command::Replay(args) => scenarios::run_replay_command(args),
         Command::Calibrate(args) => scenarios::run_calibrate_command(args),
+        #[cfg(feature = "zenoh")]
+        Command::Node(args) => node(args),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,
@@ -68,7 +70,10 @@ fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
         }
     };
     let seeds: Vec<u64> = (0..args.runs).map(|i| first_seed.wrapping_add(i)).collect();
-    let results = run_seeds(&seeds, &name, |seed| -> anyhow::Result<RunMetrics> {
+    let one_run = |seed: u64| -> anyhow::Result<RunMetrics> {
+        if args.distributed {
+            return distributed(args, seed);
+        }
         let run_index = seed.wrapping_sub(first_seed);
         let mut recorder = args
             .recording
@@ -81,7 +86,13 @@ fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
             .with_context(|| format!("the handover of {} failed to run", scenario.display()))?;
         recorder.finish().context("cannot finish the recording")?;
         Ok(metrics)
-    });
+    };
+    // A distributed run starts its own processes: one seed after the other.
+    let results: Vec<_> = if args.distributed {
+        seeds.iter().map(|&seed| one_run(seed)).collect()
+    } else {
+        run_seeds(&seeds, &name, one_run)
+    };
     let runs = results.into_iter().collect::<anyhow::Result<Vec<_>>>()?;
     for run in &runs {
         println!("{}", summary_line(run));
@@ -103,6 +114,56 @@ fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
         write_json(path, metrics)?;
     }
     Ok(all_succeeded)
+}
+
+/// One distributed handover of `seed` (every role a child process over Zenoh).
+#[cfg(feature = "zenoh")]
+fn distributed(args: &HandoverArgs, seed: u64) -> anyhow::Result<RunMetrics> {
+    let settings = args.distributed_args.settings(None);
+    // Free-running at speed K takes duration / K of wall time; lock-step as long as it takes.
+    let duration = args.duration.unwrap_or(120.0);
+    let wall = if settings.lockstep {
+        600.0
+    } else {
+        duration / settings.speed + 60.0
+    };
+    let run = scenarios::DistributedRun {
+        settings,
+        program: None,
+        wall_timeout: std::time::Duration::from_secs_f64(wall),
+    };
+    scenarios::run_distributed(&args.options(Some(seed)), &run)
+}
+
+/// Without the `zenoh` feature there is no distributed run.
+#[cfg(not(feature = "zenoh"))]
+fn distributed(_args: &HandoverArgs, _seed: u64) -> anyhow::Result<RunMetrics> {
+    anyhow::bail!("--distributed needs the `zenoh` feature (a build without it runs in one process)")
+}
+
+/// Runs `scenarios node`: one role of a distributed handover.
+#[cfg(feature = "zenoh")]
+fn node(args: &scenarios::NodeArgs) -> anyhow::Result<bool> {
+    let scenario = match &args.scenario {
+        Some(path) => path.clone(),
+        None => std::path::PathBuf::from(scenarios::DEFAULT_HANDOVER_SCENARIO),
+    };
+    let run = scenarios::NodeRun {
+        options: scenarios::HandoverOptions {
+            scenario,
+            seed: args.seed,
+            duration_secs: args.duration,
+            estimator: args.estimator,
+        },
+        role: args.role.clone(),
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
+        run_id: args.run_id.clone(),
+        multicast: args.multicast,
+        settings: args.distributed.settings(args.parent_pid),
+        json: args.json.clone(),
+    };
+    scenarios::run_node(&run)
 }
 
 /// One line per run: outcome, simulated time and real-time factor.

@@ -64,6 +64,37 @@ pub struct RunMetrics {
     /// `"Baton (held by the other)"` while the other robot does (handover; empty otherwise).
     #[serde(default)]
     pub baton_held_m: ErrorsByView,
+    /// A distributed run's transport figures per role (`sim`, `application`,
+    /// `system:NAME`); absent for a run in one process.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transport: Option<BTreeMap<String, TransportFigures>>,
+}
+
+/// What one role's transport carried in a distributed run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransportFigures {
+    /// Messages published.
+    pub sent: u64,
+    /// Messages received and decoded.
+    pub received: u64,
+    /// Messages dropped as malformed or foreign (each key logged once).
+    pub malformed: u64,
+    /// Messages dropped on purpose by the fault injection (`--loss`).
+    #[serde(default)]
+    pub dropped: u64,
+    /// Sensor samples that reached the role's view.
+    #[serde(default)]
+    pub samples: u64,
+    /// Samples per wall-clock second over the run.
+    #[serde(default)]
+    pub samples_per_sec: f64,
+    /// Added latency of a physics step's deliveries, from the sim's send to the role's
+    /// receipt: median, ms.
+    #[serde(default)]
+    pub latency_median_ms: f64,
+    /// The same, 99th percentile, ms.
+    #[serde(default)]
+    pub latency_p99_ms: f64,
 }
 
 impl RunMetrics {
@@ -73,6 +104,7 @@ impl RunMetrics {
         Self {
             wall_secs: 0.0,
             real_time_factor: 0.0,
+            transport: None,
             ..self.clone()
         }
     }
@@ -280,6 +312,7 @@ mod tests {
             errors: ErrorsByView::new(),
             odometry_drift_m: StatsByFrame::new(),
             baton_held_m: ErrorsByView::new(),
+            transport: None,
         }
     }
 

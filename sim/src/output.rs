@@ -18,7 +18,8 @@ pub struct Delivery {
 ///
 /// Ray `i` points at `angle_min_rad + i · angle_increment_rad` about z of the sensor frame
 /// (0 = sensor x). `ranges_m[i]` is `None` when nothing was hit within the range limits.
-#[derive(Clone, Debug, PartialEq)]
+/// Serde gives it a wire form (a distributed run's scans).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LaserScan {
     /// Measurement time, seconds.
     pub stamp_secs: f64,

@@ -9,8 +9,9 @@ use crate::Pose;
 /// What one sensor reading says, in the frames of the observation that gives it meaning.
 ///
 /// The observation `from → to` says how to read it: a pose is `from_from_to`, a position is
-/// the origin of `to` in `from`, and so on (see [`crate::ObservationKind`]).
-#[derive(Clone, Debug, PartialEq)]
+/// the origin of `to` in `from`, and so on (see [`crate::ObservationKind`]). Serde gives it
+/// a wire form (a distributed run's samples).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Measurement {
     /// Full pose `from_from_to`.
     Pose(Pose),
@@ -51,7 +52,7 @@ impl Measurement {
 /// let s = Sample::new(0.25, "compass", Measurement::Yaw(0.1));
 /// assert_eq!(&*s.sensor, "compass");
 /// ```
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sample {
     /// Measurement time, seconds of simulation (or robot) time.
     pub stamp_secs: f64,

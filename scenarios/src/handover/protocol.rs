@@ -5,7 +5,7 @@
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use worldmodel::{PlacementDof, Pose, RelationKind, RelationNoise, World};
+use worldmodel::{Model, PlacementDof, Pose, RelationKind, RelationNoise, World};
 
 use super::machine::Phase;
 
@@ -154,30 +154,52 @@ impl ModelChange {
     pub fn apply(&self, world: &mut World) -> worldmodel::Result<()> {
         match self {
             ModelChange::Remove { from, to } => world.remove_relation(from, to),
-            ModelChange::AddPlacement {
-                from,
-                to,
-                dof,
-                prior,
-                prior_std,
-            } => {
-                let kind = RelationKind::Placement {
-                    dof: *dof,
-                    prior: *prior,
-                };
-                let default = RelationNoise::default_for(&kind);
-                let noise = RelationNoise {
-                    prior_std: if prior_std.is_empty() {
-                        default.prior_std.clone()
-                    } else {
-                        prior_std.clone()
-                    },
-                    ..default
-                };
+            ModelChange::AddPlacement { from, to, .. } => {
+                let (kind, noise) = self.placement();
                 world
                     .add_relation_with_noise(from, to, kind, noise)
                     .map(|_| ())
             }
         }
+    }
+
+    /// Applies the change to a model alone (the application's common model, no views).
+    ///
+    /// # Errors
+    /// As [`Self::apply`].
+    pub fn apply_to_model(&self, model: &mut Model) -> worldmodel::Result<()> {
+        match self {
+            ModelChange::Remove { from, to } => model.remove_relation(from, to).map(|_| ()),
+            ModelChange::AddPlacement { from, to, .. } => {
+                let (kind, noise) = self.placement();
+                model
+                    .add_relation_with_noise(from, to, kind, Some(noise))
+                    .map(|_| ())
+            }
+        }
+    }
+
+    /// The relation kind and noise of an added Placement (a removal: a planar one, unused).
+    fn placement(&self) -> (RelationKind, RelationNoise) {
+        let (dof, prior, prior_std) = match self {
+            ModelChange::AddPlacement {
+                dof,
+                prior,
+                prior_std,
+                ..
+            } => (*dof, *prior, prior_std.as_slice()),
+            ModelChange::Remove { .. } => (PlacementDof::Planar, None, &[][..]),
+        };
+        let kind = RelationKind::Placement { dof, prior };
+        let default = RelationNoise::default_for(&kind);
+        let noise = RelationNoise {
+            prior_std: if prior_std.is_empty() {
+                default.prior_std.clone()
+            } else {
+                prior_std.to_vec()
+            },
+            ..default
+        };
+        (kind, noise)
     }
 }

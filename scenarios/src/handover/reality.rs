@@ -282,6 +282,7 @@ impl Reality {
                 .remove(crate::metrics::TRUTH)
                 .unwrap_or_default(),
             baton_held_m: self.held.stats(),
+            transport: None,
         }
     }
 }
