@@ -13,15 +13,15 @@
 mod command;
 mod config;
 mod control;
+pub mod distributed;
+#[cfg(feature = "zenoh")]
+pub mod launch;
 mod machine;
 mod protocol;
 mod reality;
 mod record;
 mod roles;
 mod system;
-pub mod distributed;
-#[cfg(feature = "zenoh")]
-pub mod launch;
 
 use std::time::Instant;
 

@@ -7,6 +7,7 @@ mod kinematics;
 mod metrics;
 mod multilateration;
 mod offline;
+mod process;
 mod recording;
 mod runner;
 pub mod transport;
@@ -14,13 +15,15 @@ pub mod vicon_study;
 
 #[cfg(feature = "zenoh")]
 pub use cli::NodeArgs;
-pub use handover::distributed::{NodeSettings, Role as NodeRole};
+pub use cli::{
+    Cli, Command, DEFAULT_HANDOVER_SCENARIO, DistributedArgs, HandoverArgs, HandoverOptions,
+    RecordingArgs, save_path_for_run, scenario_name,
+};
+pub use handover::distributed::{
+    NodeSettings, Role as NodeRole, run_application, run_sim, run_system,
+};
 #[cfg(feature = "zenoh")]
 pub use handover::launch::{DistributedRun, NodeOutcome, NodeRun, run_distributed, run_node};
-pub use cli::{
-    Cli, Command, DEFAULT_HANDOVER_SCENARIO, DistributedArgs, HandoverArgs, HandoverOptions, RecordingArgs,
-    save_path_for_run, scenario_name,
-};
 pub use handover::{
     Actuation, BATON_HELD, BATON_HELD_BY_OTHER, Command as RobotCommand, Commands, Decision, Event,
     HandoverConfig, HandoverRun, Machine, ModelChange, Phase, Progress, Reality, Report, RobotSpec,
@@ -28,8 +31,8 @@ pub use handover::{
 };
 pub use kinematics::ArmChain;
 pub use metrics::{
-    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, TransportFigures, Verdict,
-    real_time_factor,
+    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame,
+    TransportFigures, Verdict, real_time_factor,
 };
 pub use multilateration::{
     CHECKPOINT_SECS, Checkpoint, DEFAULT_MULTILATERATION_SCENARIO, ELLIPSE_95_SIGMA, MotionSegment,
@@ -44,6 +47,7 @@ pub use offline::{
     calibrate_log, calibration_data, replay, replay_recorded, run_calibrate_command,
     run_replay_command, write_calibrated_model,
 };
+pub use process::{ChildExit, Children, ParentWatch, ProcessError};
 pub use recording::{APPLICATION_ID, Layout, Recorder, SIM_TIMELINE, entity_path, recording_id};
 #[cfg(feature = "rerun")]
 pub use recording::{Cell, RrdContents, StoreContents, read_rrd};

@@ -138,7 +138,9 @@ fn distributed(args: &HandoverArgs, seed: u64) -> anyhow::Result<RunMetrics> {
 /// Without the `zenoh` feature there is no distributed run.
 #[cfg(not(feature = "zenoh"))]
 fn distributed(_args: &HandoverArgs, _seed: u64) -> anyhow::Result<RunMetrics> {
-    anyhow::bail!("--distributed needs the `zenoh` feature (a build without it runs in one process)")
+    anyhow::bail!(
+        "--distributed needs the `zenoh` feature (a build without it runs in one process)"
+    )
 }
 
 /// Runs `scenarios node`: one role of a distributed handover.

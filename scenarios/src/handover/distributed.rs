@@ -327,14 +327,16 @@ pub fn run_sim(
     expected.push("application".into());
     let deadline = Instant::now() + Duration::from_secs_f64(settings.peer_timeout_secs);
     while !expected.is_empty() {
-        while let Some(hello) = mail
+        let keys: Vec<String> = mail
             .queues
             .keys()
-            .find(|k| k.starts_with("hello/"))
+            .filter(|k| k.starts_with("hello/"))
             .cloned()
-            .and_then(|k| mail.take::<Hello>(&k))
-        {
-            expected.retain(|r| *r != hello.role);
+            .collect();
+        for key in keys {
+            while let Some(hello) = mail.take::<Hello>(&key) {
+                expected.retain(|r| *r != hello.role);
+            }
         }
         if expected.is_empty() {
             break;
@@ -342,6 +344,11 @@ pub fn run_sim(
         if Instant::now() >= deadline {
             bail!("the roles {expected:?} did not announce themselves");
         }
+        mail.pump(Duration::from_millis(20), None)?;
+    }
+    // The last declarations of the mesh reach their peers.
+    let settle = Instant::now() + Duration::from_millis(200);
+    while Instant::now() < settle {
         mail.pump(Duration::from_millis(20), None)?;
     }
     let mut log = LogWriter::disabled();
@@ -449,7 +456,11 @@ pub fn run_sim(
 }
 
 /// Announces `role` until `started` says the run is under way.
-fn announce(mail: &mut Mailbox<'_>, role: &str, started: impl Fn(&Mailbox<'_>) -> bool) -> anyhow::Result<()> {
+fn announce(
+    mail: &mut Mailbox<'_>,
+    role: &str,
+    started: impl Fn(&Mailbox<'_>) -> bool,
+) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs_f64(mail.settings.peer_timeout_secs);
     let mut next = Instant::now();
     while !started(mail) {
@@ -512,7 +523,9 @@ pub fn run_system(
     // The lossy link: its own seeded generator (the run's seed and the system's name).
     let mut loss_rng = {
         use rand::SeedableRng as _;
-        let salt = system.bytes().fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
+        let salt = system
+            .bytes()
+            .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
         rand::rngs::StdRng::seed_from_u64(scenario.sim_config.seed ^ salt)
     };
     loop {
@@ -595,7 +608,11 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
+    #[allow(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        clippy::cast_precision_loss
+    )]
     let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
     sorted[rank - 1]
 }
@@ -657,7 +674,9 @@ pub fn run_application(
     transport.declare_queryable("app/snapshot")?;
     let mut mail = Mailbox::new(transport, settings.clone());
     let first = format!("system/{}/reports", systems.first().context("no system")?);
-    announce(&mut mail, "application", |m| has(m, &first) || has(m, "sim/end"))?;
+    announce(&mut mail, "application", |m| {
+        has(m, &first) || has(m, "sim/end")
+    })?;
     let mut machine = Machine::default();
     let mut snapshot = SnapshotMsg {
         changes: Vec::new(),
@@ -691,7 +710,10 @@ pub fn run_application(
                 break;
             }
             if heard.elapsed().as_secs_f64() > settings.peer_timeout_secs {
-                bail!("application: no system reported for {} s", settings.peer_timeout_secs);
+                bail!(
+                    "application: no system reported for {} s",
+                    settings.peer_timeout_secs
+                );
             }
             mail.pump(Duration::from_millis(20), Some(&snapshot))?;
         }

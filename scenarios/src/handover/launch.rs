@@ -60,6 +60,21 @@ pub fn run_node(run: &NodeRun) -> anyhow::Result<bool> {
     zenoh.multicast_scouting = run.multicast;
     zenoh.scouting_delay_ms = Some(200);
     let mut transport = ZenohTransport::open(&zenoh)?;
+    // Announce only once linked to every peer it was told to connect to (the others connect
+    // to it): when the sim has heard every role, every link of the mesh stands.
+    let deadline =
+        std::time::Instant::now() + Duration::from_secs_f64(run.settings.peer_timeout_secs);
+    while transport.peer_count() < run.connect.len() {
+        if std::time::Instant::now() >= deadline {
+            bail!(
+                "{}: connected to {} of the peers {:?}",
+                run.role,
+                transport.peer_count(),
+                run.connect
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let role = run.role.to_string();
     let (metrics, figures) = match &run.role {
         Role::Sim => {
@@ -150,7 +165,12 @@ pub fn run_distributed(
             .iter()
             .map(|s| Role::System(s.clone())),
     );
-    let socket = |i: usize| format!("unixsock-stream/{}", dir.path(&format!("{i}.sock")).display());
+    let socket = |i: usize| {
+        format!(
+            "unixsock-stream/{}",
+            dir.path(&format!("{i}.sock")).display()
+        )
+    };
     let mut children = Children::new();
     for (i, role) in roles.iter().enumerate() {
         let mut command = Command::new(&program);
@@ -210,7 +230,10 @@ pub fn run_distributed(
         }
     }
     if !failed.is_empty() {
-        bail!("distributed run {run_id}: roles failed: {}", failed.join(", "));
+        bail!(
+            "distributed run {run_id}: roles failed: {}",
+            failed.join(", ")
+        );
     }
     gather(&dir.0, roles.len())
 }
