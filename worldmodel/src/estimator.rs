@@ -158,6 +158,9 @@ pub struct Explanation {
     pub estimates: Vec<EstimateInfo>,
     /// The logical relations without any geometric relation.
     pub unresolved: Vec<Unresolved>,
+    /// What the view can and cannot derive from the model alone ([`crate::World::lint`]
+    /// without declared queries); `None` from an estimator, set by the view.
+    pub lint: Option<crate::ViewLint>,
 }
 
 impl std::fmt::Display for Explanation {
@@ -185,6 +188,11 @@ impl std::fmt::Display for Explanation {
         }
         for u in &self.unresolved {
             writeln!(f, "  unresolved {}: {}", u.relation, u.reason)?;
+        }
+        if let Some(lint) = &self.lint {
+            for line in lint.lines() {
+                writeln!(f, "  {line}")?;
+            }
         }
         Ok(())
     }

@@ -22,6 +22,7 @@ mod calibrate;
 mod error;
 mod estimator;
 mod file;
+mod lint;
 mod math;
 mod model;
 mod motion;
@@ -40,6 +41,10 @@ pub use estimator::{
     Step, TimeAwareConfig, TimeAwareEstimator, UkfEstimator, UkfParameters, Unresolved,
 };
 pub use file::{line_column, load_model_file, parse_model};
+pub use lint::{
+    Ambiguity, IdleObservation, Lint, Query, QueryLint, QueryNeed, QueryStatus, RelationDofs,
+    ViewLint,
+};
 pub use math::{
     Pose, QUATERNION_NORM_TOLERANCE, Twist, planar_pose, pose_is_finite, try_rotation_from_xyzw,
     yaw_of,

@@ -94,8 +94,12 @@ impl WorldView {
     }
 
     /// Every estimate with its cycle; every unresolved relation with the reason.
+    /// With the view's lint (a line per relation whose degrees of freedom no observation
+    /// constrains, named as `x, y, roll, pitch of Origin -> Quad`).
     pub fn explain(&self, model: &Model) -> Explanation {
-        self.estimator.explain(model)
+        let mut explanation = self.estimator.explain(model);
+        explanation.lint = Some(crate::lint::lint_view(model, &self.system, self.kind, &[]));
+        explanation
     }
 
     // ---- UKF additions ----

@@ -1394,6 +1394,7 @@ impl Structure {
             system: self.system.clone(),
             estimates: self.infos(model),
             unresolved,
+            ..Explanation::default()
         }
     }
 }

@@ -44,7 +44,7 @@
 //! first. Fixed Positions and sensor-given relations count as exact.
 
 mod explain;
-mod layout;
+pub(crate) mod layout;
 pub(crate) mod measure;
 mod query;
 mod unscented;

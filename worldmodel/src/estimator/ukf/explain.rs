@@ -211,6 +211,7 @@ impl UkfEstimator {
             system: self.system.clone(),
             estimates: self.estimate_infos(model),
             unresolved,
+            ..Explanation::default()
         }
     }
 }
