@@ -41,6 +41,8 @@ pub enum Command {
     Replay(crate::ReplayArgs),
     /// Estimates constant model parameters from a sensor log by nonlinear least squares.
     Calibrate(crate::CalibrateArgs),
+    /// Says what each view of a scenario file can and cannot derive, before a run.
+    Lint(crate::LintArgs),
 }
 
 /// Options of `scenarios handover`.

@@ -4,6 +4,7 @@
 mod cli;
 mod handover;
 mod kinematics;
+mod lint;
 mod metrics;
 mod multilateration;
 mod offline;
@@ -20,6 +21,9 @@ pub use handover::{
     run_handover_logged,
 };
 pub use kinematics::ArmChain;
+pub use lint::{
+    LintArgs, ScenarioLint, Undelivered, lint_scenario, print_lint_warnings, run_lint_command,
+};
 pub use metrics::{
     ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, Verdict,
     real_time_factor,

@@ -9,6 +9,7 @@
 //!                  [--estimator cycle|time-aware|ukf] [--out ESTIMATES.csv] [--json PATH]
 //! scenarios calibrate --scenario MODEL.toml --log LOG.csv --param NAME [--param NAME ...]
 //!                     [--json PATH] [--write-model PATH.toml]
+//! scenarios lint --scenario PATH.toml [--json [PATH]] [--estimator cycle|time-aware|ukf]
 //! ```
 //! (handover and multilateration also take `--record-log PATH.csv`.)
 //!
@@ -16,6 +17,9 @@
 //! did not end in B's gripper, or touched the floor; for the multilateration: the start-position
 //! error at `goal_secs`, 2 s, was over `goal_start_error_m`, 5 cm), 2 on an error such as a malformed
 //! scenario file (the error chain is printed, naming file, line and column) or bad arguments.
+//! `lint` exits 0 with warnings, 2 when a query the application declares it needs cannot be
+//! answered at all. A handover or multilateration run prints the lint's warnings on stderr
+//! when it starts.
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -39,6 +43,7 @@ fn main() -> ExitCode {
         Command::Multilateration(args) => scenarios::run_multilateration_command(args),
         Command::Replay(args) => scenarios::run_replay_command(args),
         Command::Calibrate(args) => scenarios::run_calibrate_command(args),
+        Command::Lint(args) => scenarios::run_lint_command(args),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,
@@ -58,6 +63,7 @@ fn main() -> ExitCode {
 fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
     let scenario = args.scenario_path();
     let name = scenario_name(&scenario);
+    scenarios::print_lint_warnings(&scenario, args.estimator);
     // Without --seed, the first run takes the scenario's seed and the others follow it.
     let first_seed = match args.seed {
         Some(seed) => seed,

@@ -73,31 +73,48 @@ pub(crate) fn check_deliveries(
     sim: &sim::SimConfig,
     file: &str,
 ) -> anyhow::Result<()> {
+    if let Some(u) = undelivered(model, sim).first() {
+        anyhow::bail!(
+            "{file}: [model] sensor `{}` goes to system `{}`, but [sim] delivers it to {}",
+            u.sensor,
+            u.system,
+            if u.delivered_to.is_empty() {
+                "no system".to_string()
+            } else {
+                format!("{:?} only", u.delivered_to)
+            }
+        );
+    }
+    Ok(())
+}
+
+/// Every `(sensor, system)` of the `[model]` observations that `[sim]` does not deliver, in
+/// the model's order (what `scenarios lint` reports and a run refuses).
+pub(crate) fn undelivered(
+    model: &worldmodel::Model,
+    sim: &sim::SimConfig,
+) -> Vec<crate::lint::Undelivered> {
     let deliveries = sim.deliveries();
+    let mut out = Vec::new();
     for (_, o) in model.observations() {
         for system in &o.systems {
             if !deliveries
                 .iter()
                 .any(|(sensor, to)| sensor == &o.sensor && to == system)
             {
-                let to: Vec<&str> = deliveries
-                    .iter()
-                    .filter(|(sensor, _)| sensor == &o.sensor)
-                    .map(|(_, to)| to.as_str())
-                    .collect();
-                anyhow::bail!(
-                    "{file}: [model] sensor `{}` goes to system `{system}`, but [sim] delivers it to {}",
-                    o.sensor,
-                    if to.is_empty() {
-                        "no system".to_string()
-                    } else {
-                        format!("{to:?} only")
-                    }
-                );
+                out.push(crate::lint::Undelivered {
+                    sensor: o.sensor.clone(),
+                    system: system.clone(),
+                    delivered_to: deliveries
+                        .iter()
+                        .filter(|(sensor, _)| sensor == &o.sensor)
+                        .map(|(_, to)| to.clone())
+                        .collect(),
+                });
             }
         }
     }
-    Ok(())
+    out
 }
 
 #[cfg(test)]

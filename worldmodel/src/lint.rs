@@ -96,15 +96,7 @@ pub struct RelationDofs {
 impl std::fmt::Display for RelationDofs {
     /// `x, y, roll, pitch of Origin -> Quad`.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} of {}", self.dofs.join(", "), self.relation)?;
-        if !self.coupled_with.is_empty() {
-            write!(
-                f,
-                " (only its combination with {} is constrained)",
-                self.coupled_with.join(", ")
-            )?;
-        }
-        Ok(())
+        write!(f, "{} of {}", self.dofs.join(", "), self.relation)
     }
 }
 
@@ -197,14 +189,27 @@ impl ViewLint {
     /// header.
     pub fn lines(&self) -> Vec<String> {
         let mut out = Vec::new();
+        let coupling = |d: &RelationDofs| {
+            if d.coupled_with.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; only its combination with {} is constrained",
+                    d.coupled_with.join(", ")
+                )
+            }
+        };
         for d in &self.unconstrained {
-            out.push(format!(
-                "unconstrained {d}: no observation of this view constrains it"
-            ));
+            out.push(if d.coupled_with.is_empty() {
+                format!("unconstrained {d}: no observation of this view constrains it")
+            } else {
+                format!("unconstrained {d}{}", coupling(d).replacen(';', ":", 1))
+            });
         }
         for d in &self.only_with_motion {
             out.push(format!(
-                "only with motion {d}: constrained only when the robot moves or turns"
+                "only with motion {d}: constrained only when the robot moves or turns{}",
+                coupling(d)
             ));
         }
         for a in &self.ambiguities {
@@ -264,7 +269,12 @@ impl std::fmt::Display for ViewLint {
         {
             writeln!(
                 f,
-                "  every degree of freedom is constrained by an observation"
+                "  every degree of freedom{} is constrained by an observation",
+                if self.rotation_from_prior.is_empty() {
+                    ""
+                } else {
+                    " but the rotations below"
+                }
             )?;
         }
         for line in lines {

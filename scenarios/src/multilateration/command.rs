@@ -78,6 +78,7 @@ impl MultilaterationArgs {
 pub fn run_multilateration_command(args: &MultilaterationArgs) -> anyhow::Result<bool> {
     let scenario = args.scenario_path();
     let name = crate::scenario_name(&scenario);
+    crate::print_lint_warnings(&scenario, None);
     // Without --seed the first run takes the scenario's seed and the others follow it.
     let first_seed = match args.seed {
         Some(seed) => seed,
