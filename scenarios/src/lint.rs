@@ -43,6 +43,23 @@ pub struct Undelivered {
     pub delivered_to: Vec<String>,
 }
 
+impl std::fmt::Display for Undelivered {
+    /// ``[model] sensor `arm_a_j1` goes to system `youbot_b`, but [sim] delivers it to
+    /// ["youbot_a"] only``.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "[model] sensor `{}` goes to system `{}`, but [sim] delivers it to ",
+            self.sensor, self.system
+        )?;
+        if self.delivered_to.is_empty() {
+            write!(f, "no system")
+        } else {
+            write!(f, "{:?} only", self.delivered_to)
+        }
+    }
+}
+
 /// The lint of one scenario file.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ScenarioLint {
@@ -63,18 +80,7 @@ impl ScenarioLint {
     /// Every finding as a line, for the warnings a run prints.
     pub fn warnings(&self) -> Vec<String> {
         let mut out = self.lint.warnings();
-        for u in &self.undelivered {
-            out.push(format!(
-                "sensor `{}`: [model] sends it to `{}`, [sim] delivers it to {}",
-                u.sensor,
-                u.system,
-                if u.delivered_to.is_empty() {
-                    "no system".to_string()
-                } else {
-                    format!("{:?} only", u.delivered_to)
-                }
-            ));
-        }
+        out.extend(self.undelivered.iter().map(ToString::to_string));
         out
     }
 }
@@ -91,11 +97,7 @@ impl std::fmt::Display for ScenarioLint {
         )?;
         write!(f, "{}", self.lint)?;
         for u in &self.undelivered {
-            writeln!(
-                f,
-                "sensor `{}` goes to `{}` in [model], [sim] delivers it to {:?}",
-                u.sensor, u.system, u.delivered_to
-            )?;
+            writeln!(f, "{u}")?;
         }
         Ok(())
     }

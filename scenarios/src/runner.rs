@@ -74,16 +74,7 @@ pub(crate) fn check_deliveries(
     file: &str,
 ) -> anyhow::Result<()> {
     if let Some(u) = undelivered(model, sim).first() {
-        anyhow::bail!(
-            "{file}: [model] sensor `{}` goes to system `{}`, but [sim] delivers it to {}",
-            u.sensor,
-            u.system,
-            if u.delivered_to.is_empty() {
-                "no system".to_string()
-            } else {
-                format!("{:?} only", u.delivered_to)
-            }
-        );
+        anyhow::bail!("{file}: {u}");
     }
     Ok(())
 }

@@ -23,8 +23,8 @@ use crate::calibrate::lm;
 use crate::estimator::ukf::layout::{Layout, RelationPath};
 use crate::estimator::ukf::measure::{self, StateModel};
 use crate::{
-    Measurement, Model, MotionModel, ObservationId, ObservationKind, PlacementDof, Pose,
-    RelationId, RelationKind, UNOBSERVABLE_EIGENVALUE,
+    Measurement, Model, MotionModel, ObservationId, ObservationKind, Pose, RelationId,
+    RelationKind, UNOBSERVABLE_EIGENVALUE,
 };
 
 /// How many configurations of the Dynamic Connections the motion problem stacks.
@@ -62,22 +62,20 @@ pub(crate) fn generic_configuration(motion: &MotionModel, c: usize) -> Vec<f64> 
 /// omnidirectional base), `x, y, z, roll, pitch, yaw` (full Placement: the translation and the
 /// rotation vector of a right perturbation, about the child's axes), `angle`, `offset`.
 pub(crate) fn dof_names(kind: &RelationKind) -> Vec<&'static str> {
-    match kind {
-        RelationKind::Static { .. } => Vec::new(),
-        RelationKind::Placement {
-            dof: PlacementDof::Planar,
-            ..
-        } => vec!["x", "y", "yaw"],
-        RelationKind::Placement {
-            dof: PlacementDof::Full,
-            ..
-        } => vec!["x", "y", "z", "roll", "pitch", "yaw"],
-        RelationKind::Dynamic { motion } => match motion {
-            MotionModel::OmniBase => vec!["x", "y", "yaw"],
-            MotionModel::Revolute { .. } => vec!["angle"],
-            MotionModel::Prismatic { .. } => vec!["offset"],
-        },
-    }
+    let positions = match kind {
+        RelationKind::Dynamic { motion } => motion.position_dim(),
+        _ => kind.state_dim(),
+    };
+    kind.state_variables()
+        .into_iter()
+        .take(positions)
+        .map(|name| match name {
+            "rx" => "roll",
+            "ry" => "pitch",
+            "rz" => "yaw",
+            name => name,
+        })
+        .collect()
 }
 
 /// Whether a degree of freedom is a rotation.
