@@ -160,6 +160,21 @@ fn youbot_world_youbot_view_has_nothing_unconstrained_and_the_observer_only_the_
             QueryStatus::Unanswerable { .. }
         ));
         assert!(lint.has_unanswerable_query());
+        // The cycle structure's relations without a cycle are among the unconstrained ones.
+        if kind != EstimatorKind::Ukf {
+            let explanation = world.explain("observer").unwrap();
+            assert!(!explanation.unresolved.is_empty());
+            for u in &explanation.unresolved {
+                assert!(
+                    observer
+                        .unconstrained
+                        .iter()
+                        .any(|d| u.relation.ends_with(&d.relation)),
+                    "{kind}: {} not in {observer}",
+                    u.relation
+                );
+            }
+        }
         // Every relation is on a query's or an observation's path.
         assert!(
             lint.unused_relations.is_empty(),
