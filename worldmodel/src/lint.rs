@@ -36,7 +36,7 @@ use serde::Serialize;
 
 use crate::estimator::ukf::layout::{ObservationRole, logical_path};
 use crate::{EstimatorKind, Model, World};
-use observability::{Component, MOTION_CONFIGURATIONS, Solved, ViewProblem, is_rotation};
+use observability::{Component, Configs, MOTION_CONFIGURATIONS, Solved, ViewProblem, is_rotation};
 
 /// What a declared query needs of the pose `from_from_to`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -159,8 +159,12 @@ pub struct ViewLint {
     /// Degrees of freedom no observation of the view constrains, even with motion.
     pub unconstrained: Vec<RelationDofs>,
     /// Degrees of freedom constrained only when the robot moves (observable only if the
-    /// Dynamic Connections change).
+    /// Dynamic Connections change; translating is enough).
     pub only_with_motion: Vec<RelationDofs>,
+    /// Degrees of freedom constrained only when the robot turns (or its joints move):
+    /// translating alone leaves them undetermined, as straight driving cannot tell a marker
+    /// offset on the base from the start position.
+    pub only_when_turning: Vec<RelationDofs>,
     /// Rotations of a relation whose translation a position observation fixes: only the
     /// prior (or, for the cycle estimator, the sensor frame's rotation) gives them.
     pub rotation_from_prior: Vec<RelationDofs>,
@@ -177,6 +181,7 @@ impl ViewLint {
     pub fn is_clean(&self) -> bool {
         self.unconstrained.is_empty()
             && self.only_with_motion.is_empty()
+            && self.only_when_turning.is_empty()
             && self.ambiguities.iter().all(|a| a.resolved_by_motion)
             && self.idle_observations.is_empty()
             && self
@@ -208,7 +213,13 @@ impl ViewLint {
         }
         for d in &self.only_with_motion {
             out.push(format!(
-                "only with motion {d}: constrained only when the robot moves or turns{}",
+                "only with motion {d}: constrained only when the robot moves{}",
+                coupling(d)
+            ));
+        }
+        for d in &self.only_when_turning {
+            out.push(format!(
+                "only when turning {d}: translating alone leaves it open; the robot must turn (or its joints move){}",
                 coupling(d)
             ));
         }
@@ -265,6 +276,7 @@ impl std::fmt::Display for ViewLint {
         let lines = self.lines();
         if self.unconstrained.is_empty()
             && self.only_with_motion.is_empty()
+            && self.only_when_turning.is_empty()
             && self.ambiguities.is_empty()
         {
             writeln!(
@@ -397,8 +409,9 @@ pub(crate) fn lint_view(
             });
         }
     }
-    let instant = problem.solve(&used, 1);
-    let motion = problem.solve(&used, MOTION_CONFIGURATIONS);
+    let instant = problem.solve(&used, Configs::INSTANT);
+    let translating = problem.solve(&used, Configs::TRANSLATING);
+    let motion = problem.solve(&used, Configs::MOVING);
     for (m, informative) in problem.measuring.iter().zip(&motion.informative) {
         if !informative && let Some(o) = used.observation(m.oid) {
             idle.push(IdleObservation {
@@ -445,13 +458,20 @@ pub(crate) fn lint_view(
             .zip(&motion.undetermined[i])
             .all(|(n, u)| is_rotation(n) || !u);
         let from_prior = translation_fixed && position_paths.contains(&s.rid);
-        let (mut never, mut moving, mut prior_rot) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut never, mut moving, mut turning, mut prior_rot) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (k, name) in s.names.iter().enumerate() {
-            let (now, later) = (instant.undetermined[i][k], motion.undetermined[i][k]);
+            let (now, straight, later) = (
+                instant.undetermined[i][k],
+                translating.undetermined[i][k],
+                motion.undetermined[i][k],
+            );
             if later && from_prior && is_rotation(name) {
                 prior_rot.push(name.to_string());
             } else if later {
                 never.push(name.to_string());
+            } else if now && straight {
+                turning.push(name.to_string());
             } else if now {
                 moving.push(name.to_string());
             }
@@ -466,6 +486,10 @@ pub(crate) fn lint_view(
         }
         if !moving.is_empty() {
             out.only_with_motion.push(dofs(moving, coupled(&instant)));
+        }
+        if !turning.is_empty() {
+            out.only_when_turning
+                .push(dofs(turning, coupled(&translating)));
         }
         if !prior_rot.is_empty() {
             out.rotation_from_prior.push(dofs(prior_rot, Vec::new()));
@@ -518,7 +542,7 @@ fn query_status(model: &Model, problem: &ViewProblem, motion: &Solved, q: &Query
             reason: "no path of logical relations joins its frames".to_string(),
         };
     };
-    let components = problem.query_components(model, &path, motion, MOTION_CONFIGURATIONS);
+    let components = problem.query_components(model, &path, motion, Configs::MOVING);
     let needed = match q.need {
         QueryNeed::Pose => 6,
         QueryNeed::Position => 3,
@@ -556,7 +580,7 @@ fn linearisation(model: &Model, problem: &ViewProblem) -> String {
         text.push_str(&format!(" (identity without one: {})", without.join(", ")));
     }
     text.push_str(&format!(
-        ", the Dynamic Connections at generic configurations (1 instant; {MOTION_CONFIGURATIONS} for motion); rates left out (they follow from the positions over time)"
+        ", the Dynamic Connections at generic configurations (1 instant; {MOTION_CONFIGURATIONS} translating, {MOTION_CONFIGURATIONS} translating and turning); rates left out (they follow from the positions over time)"
     ));
     text
 }

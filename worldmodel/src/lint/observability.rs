@@ -10,10 +10,12 @@
 //! the unknowns. Placements are linearised at their priors (identity without one), Dynamic
 //! Connections at generic configurations.
 //!
-//! Two problems are built: one configuration of every Dynamic Connection (one instant), and
-//! [`MOTION_CONFIGURATIONS`] of them with the Placements shared (the robot moved and turned;
-//! each configuration's state Dynamic Connections are unknowns of their own). A direction in
-//! the null space of the first but not of the second is constrained only by motion.
+//! Three problems are built ([`Configs`]): one configuration of every Dynamic Connection
+//! (one instant); [`MOTION_CONFIGURATIONS`] of them with the bases translating only; as many
+//! with the bases translating and turning and the joints moving. The Placements are shared
+//! across configurations, each configuration's state Dynamic Connections are unknowns of
+//! their own. A direction in the null space of the first but not of the third is constrained
+//! only by motion; if the second keeps it, only by turning.
 
 use std::collections::HashMap;
 
@@ -40,20 +42,48 @@ const ZERO_COLUMN: f64 = 1e-7;
 /// How many starting points the search for a second solution tries.
 const SEARCH_STARTS: usize = 12;
 
-/// A generic configuration `c` of a motion model's position variables: no zeros, no
-/// symmetric values, the base both moved and turned between any two.
-pub(crate) fn generic_configuration(motion: &MotionModel, c: usize) -> Vec<f64> {
-    const BASE: [[f64; 3]; MOTION_CONFIGURATIONS] = [
-        [0.7, -0.4, 0.5],
-        [1.9, 0.8, -0.6],
-        [-0.5, 1.6, 1.4],
-        [0.3, -1.2, 2.3],
-    ];
-    const JOINT: [f64; MOTION_CONFIGURATIONS] = [0.35, -0.6, 0.9, 0.15];
-    match motion {
-        MotionModel::OmniBase => BASE[c % MOTION_CONFIGURATIONS].to_vec(),
-        MotionModel::Revolute { .. } | MotionModel::Prismatic { .. } => {
-            vec![JOINT[c % MOTION_CONFIGURATIONS]]
+/// Which configurations of the Dynamic Connections a problem stacks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Configs {
+    /// How many.
+    pub count: usize,
+    /// Whether the bases turn and the joints move between them (else the bases only
+    /// translate, at the yaw of the first, and the joints stay).
+    pub turning: bool,
+}
+
+impl Configs {
+    /// One instant.
+    pub(crate) const INSTANT: Configs = Configs {
+        count: 1,
+        turning: false,
+    };
+    /// The bases translate only.
+    pub(crate) const TRANSLATING: Configs = Configs {
+        count: MOTION_CONFIGURATIONS,
+        turning: false,
+    };
+    /// The bases translate and turn, the joints move.
+    pub(crate) const MOVING: Configs = Configs {
+        count: MOTION_CONFIGURATIONS,
+        turning: true,
+    };
+
+    /// Configuration `c` of a motion model's position variables: no zeros, no symmetric
+    /// values; with `turning`, the base both moved and turned between any two.
+    pub(crate) fn at(&self, motion: &MotionModel, c: usize) -> Vec<f64> {
+        const BASE: [[f64; 3]; MOTION_CONFIGURATIONS] = [
+            [0.7, -0.4, 0.5],
+            [1.9, 0.8, -0.6],
+            [-0.5, 1.6, 1.4],
+            [0.3, -1.2, 2.3],
+        ];
+        const JOINT: [f64; MOTION_CONFIGURATIONS] = [0.35, -0.6, 0.9, 0.15];
+        let c = c % MOTION_CONFIGURATIONS;
+        let still = if self.turning { c } else { 0 };
+        match motion {
+            MotionModel::OmniBase => vec![BASE[c][0], BASE[c][1], BASE[still][2]],
+            MotionModel::Revolute { .. } | MotionModel::Prismatic { .. } => vec![JOINT[still]],
         }
     }
 }
@@ -199,13 +229,13 @@ impl ViewProblem {
 
     /// Number of unknowns for `configs` configurations, and the column of each state
     /// relation's first variable at configuration `c`.
-    fn columns(&self, configs: usize) -> (usize, Vec<Vec<usize>>) {
+    fn columns(&self, configs: Configs) -> (usize, Vec<Vec<usize>>) {
         let mut n = 0;
         let mut offsets = Vec::with_capacity(self.state.len());
         for s in &self.state {
-            let copies = if s.dynamic { configs } else { 1 };
-            let mut at = Vec::with_capacity(configs);
-            for c in 0..configs {
+            let copies = if s.dynamic { configs.count } else { 1 };
+            let mut at = Vec::with_capacity(configs.count);
+            for c in 0..configs.count {
                 at.push(n + s.names.len() * c.min(copies - 1));
             }
             n += s.names.len() * copies;
@@ -216,13 +246,13 @@ impl ViewProblem {
 
     /// The linearisation point: Placements at their priors, Dynamic Connections at generic
     /// configurations.
-    fn start(&self, configs: usize) -> DVector<f64> {
+    fn start(&self, configs: Configs) -> DVector<f64> {
         let (n, offsets) = self.columns(configs);
         let mut u = DVector::zeros(n);
         for (s, at) in self.state.iter().zip(&offsets) {
             for (c, &offset) in at.iter().enumerate() {
                 let values = match &s.model {
-                    StateModel::Motion(motion) => generic_configuration(motion, c),
+                    StateModel::Motion(motion) => configs.at(motion, c),
                     _ => s.prior.clone(),
                 };
                 for (k, v) in values.iter().enumerate().take(s.names.len()) {
@@ -242,15 +272,20 @@ impl ViewProblem {
     }
 
     /// `from_from_to` of one relation at configuration `c`.
-    fn relation_pose(&self, model: &Model, rid: RelationId, c: usize, poses: &[Pose]) -> Pose {
+    fn relation_pose(
+        &self,
+        model: &Model,
+        rid: RelationId,
+        configs: Configs,
+        c: usize,
+        poses: &[Pose],
+    ) -> Pose {
         if let Some(&i) = self.index_of.get(&rid) {
             return poses[i];
         }
         match model.relation(rid).map(|r| &r.kind) {
             Some(RelationKind::Static { transform }) => *transform,
-            Some(RelationKind::Dynamic { motion }) => {
-                motion.transform(&generic_configuration(motion, c))
-            }
+            Some(RelationKind::Dynamic { motion }) => motion.transform(&configs.at(motion, c)),
             // A Placement is always state; a removed relation is not on a live path.
             _ => Pose::identity(),
         }
@@ -261,12 +296,13 @@ impl ViewProblem {
         &self,
         model: &Model,
         path: &RelationPath,
+        configs: Configs,
         c: usize,
         poses: &[Pose],
     ) -> Pose {
         let mut pose = Pose::identity();
         for (rid, forward) in path {
-            let p = self.relation_pose(model, *rid, c, poses);
+            let p = self.relation_pose(model, *rid, configs, c, poses);
             if *forward {
                 pose *= p;
             } else {
@@ -293,14 +329,14 @@ impl ViewProblem {
     }
 
     /// The measurement each observation would give at `u`, per configuration.
-    fn references(&self, model: &Model, u: &DVector<f64>, configs: usize) -> Vec<Measurement> {
+    fn references(&self, model: &Model, u: &DVector<f64>, configs: Configs) -> Vec<Measurement> {
         let (_, offsets) = self.columns(configs);
         let mut poses = Vec::new();
         let mut out = Vec::new();
-        for c in 0..configs {
+        for c in 0..configs.count {
             self.state_poses(u.as_slice(), &offsets, c, &mut poses);
             for m in &self.measuring {
-                let expected = self.compose(model, &m.path, c, &poses);
+                let expected = self.compose(model, &m.path, configs, c, &poses);
                 let q = self.state_q(m, u.as_slice(), &offsets, c);
                 let dim = model.observation(m.oid).map_or(0, |o| o.noise_std.len());
                 let like =
@@ -317,7 +353,7 @@ impl ViewProblem {
         model: &Model,
         u: &DVector<f64>,
         references: &[Measurement],
-        configs: usize,
+        configs: Configs,
     ) -> (DVector<f64>, Vec<usize>) {
         let (_, offsets) = self.columns(configs);
         let mut poses = Vec::new();
@@ -325,13 +361,13 @@ impl ViewProblem {
         let mut owner = Vec::new();
         let mut buffer = [0.0; 16];
         let mut k = 0;
-        for c in 0..configs {
+        for c in 0..configs.count {
             self.state_poses(u.as_slice(), &offsets, c, &mut poses);
             for (mi, m) in self.measuring.iter().enumerate() {
                 let value = &references[k];
                 k += 1;
                 let rows = measure::residual_dim(value).min(buffer.len());
-                let expected = self.compose(model, &m.path, c, &poses);
+                let expected = self.compose(model, &m.path, configs, c, &poses);
                 let q = self.state_q(m, u.as_slice(), &offsets, c);
                 let omni = m.state_of.is_some_and(|i| {
                     matches!(
@@ -349,7 +385,7 @@ impl ViewProblem {
 
     /// Solves the problem of `configs` configurations: null space, undetermined DOFs,
     /// coupled relations, and a second solution if one fits as well.
-    pub(crate) fn solve(&self, model: &Model, configs: usize) -> Solved {
+    pub(crate) fn solve(&self, model: &Model, configs: Configs) -> Solved {
         let u0 = self.start(configs);
         let references = self.references(model, &u0, configs);
         let f = |u: &DVector<f64>| self.residuals(model, u, &references, configs).0;
@@ -380,7 +416,7 @@ impl ViewProblem {
         let offsets_ref = &offsets;
         let columns_of = |i: usize| -> Vec<usize> {
             let s = &self.state[i];
-            let copies = if s.dynamic { configs } else { 1 };
+            let copies = if s.dynamic { configs.count } else { 1 };
             (0..copies)
                 .flat_map(|c| (0..s.names.len()).map(move |k| offsets_ref[i][c] + k))
                 .collect()
@@ -427,7 +463,7 @@ impl ViewProblem {
     fn second_solution(
         &self,
         model: &Model,
-        configs: usize,
+        configs: Configs,
         u0: &DVector<f64>,
         references: &[Measurement],
         j: &DMatrix<f64>,
@@ -455,7 +491,7 @@ impl ViewProblem {
         for start in 0..SEARCH_STARTS {
             let mut x = u0.clone();
             for (s, at) in self.state.iter().zip(&offsets) {
-                let copies = if s.dynamic { configs } else { 1 };
+                let copies = if s.dynamic { configs.count } else { 1 };
                 for &first in at.iter().take(copies) {
                     for k in 0..s.names.len() {
                         let col = first + k;
@@ -522,17 +558,17 @@ impl ViewProblem {
         model: &Model,
         path: &RelationPath,
         solved: &Solved,
-        configs: usize,
+        configs: Configs,
     ) -> [Component; 6] {
         let u0 = self.start(configs);
         let (_, offsets) = self.columns(configs);
         let mut poses = Vec::new();
         self.state_poses(u0.as_slice(), &offsets, 0, &mut poses);
-        let reference = self.compose(model, path, 0, &poses);
+        let reference = self.compose(model, path, configs, 0, &poses);
         let g = |u: &DVector<f64>| {
             let mut poses = Vec::new();
             self.state_poses(u.as_slice(), &offsets, 0, &mut poses);
-            let pose = self.compose(model, path, 0, &poses);
+            let pose = self.compose(model, path, configs, 0, &poses);
             let t = pose.translation.vector - reference.translation.vector;
             let r = (reference.rotation.inverse() * pose.rotation).scaled_axis();
             DVector::from_iterator(6, t.iter().chain(r.iter()).copied())

@@ -252,3 +252,75 @@ fn a_senders_height_with_planar_motion_is_unconstrained() {
         "{view}"
     );
 }
+
+#[test]
+fn a_marker_offset_on_the_base_is_told_from_the_start_position_only_when_turning() {
+    // Vicon sees the position of a marker whose offset on the base is unknown. Translating,
+    // p_k = s + R(θ)·(t_k + R(ψ)·m): the odometry's t_k fix θ, but s + R(θ)·R(ψ)·m stays one
+    // unknown; turning (ψ_k changing) separates s and m. No position gives the marker's yaw.
+    let text = r#"
+[model]
+systems = ["robot"]
+estimator = "ukf"
+frames = ["Origin", "Start Position", "youBot", "Marker"]
+[[model.relations]]
+kind = "placement"
+from = "Origin"
+to = "Start Position"
+dof = "planar"
+[[model.relations]]
+kind = "dynamic"
+from = "Start Position"
+to = "youBot"
+motion = "omni_base"
+[[model.relations]]
+kind = "placement"
+from = "youBot"
+to = "Marker"
+dof = "planar"
+[[model.observations]]
+sensor = "odometry"
+kind = "pose"
+from = "Start Position"
+to = "youBot"
+noise = [0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
+systems = ["robot"]
+[[model.observations]]
+sensor = "vicon"
+kind = "position"
+from = "Origin"
+to = "Marker"
+noise = [0.001, 0.001, 0.001]
+systems = ["robot"]
+"#;
+    let model = parse_model(text, "marker.toml").unwrap();
+    let view = &World::from_model(model).lint(&[]).views[0];
+    let plain = |list: &[RelationDofs]| -> Vec<(String, Vec<String>)> {
+        list.iter()
+            .map(|d| (d.relation.clone(), d.dofs.clone()))
+            .collect()
+    };
+    let named = |relation: &str, dofs: &[&str]| {
+        (
+            relation.to_string(),
+            dofs.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+        )
+    };
+    assert!(view.unconstrained.is_empty(), "{view}");
+    assert_eq!(
+        plain(&view.only_when_turning),
+        [
+            named("Origin -> Start Position", &["x", "y"]),
+            named("youBot -> Marker", &["x", "y"])
+        ],
+        "{view}"
+    );
+    assert_eq!(
+        plain(&view.only_with_motion),
+        [named("Origin -> Start Position", &["yaw"])]
+    );
+    assert_eq!(
+        plain(&view.rotation_from_prior),
+        [named("youBot -> Marker", &["yaw"])]
+    );
+}
