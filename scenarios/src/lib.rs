@@ -7,6 +7,7 @@ mod kinematics;
 mod metrics;
 mod multilateration;
 mod offline;
+mod process;
 mod recording;
 mod runner;
 pub mod transport;
@@ -38,6 +39,7 @@ pub use offline::{
     calibrate_log, calibration_data, replay, replay_recorded, run_calibrate_command,
     run_replay_command, write_calibrated_model,
 };
+pub use process::{ChildExit, Children, ParentWatch, ProcessError};
 pub use recording::{APPLICATION_ID, Layout, Recorder, SIM_TIMELINE, entity_path, recording_id};
 #[cfg(feature = "rerun")]
 pub use recording::{Cell, RrdContents, StoreContents, read_rrd};

@@ -11,6 +11,17 @@
 
 use std::time::Duration;
 
+mod codec;
+mod key;
+mod memory;
+#[cfg(feature = "zenoh")]
+mod zenoh;
+
+pub use codec::{CodecError, MAGIC, WIRE_VERSION, decode, encode};
+pub use memory::{MemoryHub, MemoryTransport};
+#[cfg(feature = "zenoh")]
+pub use zenoh::{ZenohOptions, ZenohTransport};
+
 /// What went wrong in a transport.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
