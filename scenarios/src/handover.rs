@@ -58,9 +58,10 @@ fn load(options: &HandoverOptions) -> anyhow::Result<Scenario> {
     let text = std::fs::read_to_string(&options.scenario)
         .with_context(|| format!("reading scenario {file}"))?;
     let model = worldmodel::parse_model(&text, &file)?;
-    let mut sim_config = sim::SimConfig::from_toml_str(&text, &file)?;
+    let mut sim_config = sim::SimConfig::from_toml_str_checked(&text, &file)?;
     let app = HandoverConfig::from_toml_str(&text, &file)?;
-    crate::runner::check_deliveries(&model, &sim_config, &file)?;
+    app.check_against(&model, &sim_config, &text, &file)?;
+    crate::runner::check_deliveries(&model, &sim_config, &text, &file)?;
     if let Some(seed) = options.seed {
         sim_config.seed = seed;
     }
@@ -117,6 +118,8 @@ pub struct HandoverRun {
     errors: ErrorAccumulator,
     drift: ErrorAccumulator,
     held: ErrorAccumulator,
+    /// Per view and frame, 1 for a control tick the view answered, 0 for one it did not.
+    answered: ErrorAccumulator,
     phase: Machine,
     outcome: control::Outcome,
     control_every: u64,
@@ -191,6 +194,7 @@ impl HandoverRun {
             errors: ErrorAccumulator::new(),
             drift: ErrorAccumulator::new(),
             held: ErrorAccumulator::new(),
+            answered: ErrorAccumulator::new(),
             phase: Machine::default(),
             outcome: control::Outcome::default(),
             control_every,
@@ -243,9 +247,10 @@ impl HandoverRun {
             self.control_tick(recorder)?;
         }
         // Ground truth, for the metrics only.
-        // Lifted: held, and its bottom at least half the lift above the floor.
+        // Lifted: held by the giver alone, its bottom at least half the lift above the floor.
+        let giver = self.robots.get(self.roles.0).map(|r| r.sim_index);
         if !self.outcome.lifted
-            && self.sim.holder().is_some()
+            && self.sim.holder().is_some_and(|h| Some(h) == giver)
             && self
                 .sim
                 .truth_pose(&self.app.baton)
@@ -363,7 +368,10 @@ impl HandoverRun {
             };
             self.log.truth(t, &app.origin, frame, &truth)?;
             for view in world.views() {
-                if let Ok(estimate) = view.pose(world.model(), origin, f) {
+                let estimate = view.pose(world.model(), origin, f);
+                self.answered
+                    .add(view.system(), frame, f64::from(u8::from(estimate.is_ok())));
+                if let Ok(estimate) = estimate {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();
                     self.errors.add(view.system(), frame, error);
                     if held && frame == &app.baton {
@@ -443,6 +451,7 @@ impl HandoverRun {
                 .remove(crate::metrics::TRUTH)
                 .unwrap_or_default(),
             baton_held_m: self.held.stats(),
+            coverage: crate::metrics::coverage(&self.answered),
         }
     }
 }

@@ -2,6 +2,7 @@
 //! their metrics, the command line and the Rerun recording.
 
 mod cli;
+mod config_check;
 mod handover;
 mod kinematics;
 mod metrics;
@@ -21,8 +22,8 @@ pub use handover::{
 };
 pub use kinematics::ArmChain;
 pub use metrics::{
-    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, Verdict,
-    real_time_factor,
+    CoverageByView, ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics,
+    StatsByFrame, Verdict, real_time_factor,
 };
 pub use multilateration::{
     CHECKPOINT_SECS, Checkpoint, DEFAULT_MULTILATERATION_SCENARIO, ELLIPSE_95_SIGMA, MotionSegment,

@@ -64,6 +64,27 @@ pub struct RunMetrics {
     /// `"Baton (held by the other)"` while the other robot does (handover; empty otherwise).
     #[serde(default)]
     pub baton_held_m: ErrorsByView,
+    /// The share of control ticks at which each view answered each tracked frame (had an
+    /// estimate of it in the room frame), in `[0, 1]`: `coverage[view][frame]`. The error
+    /// figures count only the ticks answered; this shows the gaps.
+    #[serde(default)]
+    pub coverage: CoverageByView,
+}
+
+/// Shares per view, then per frame: `coverage[view][frame]`, in `[0, 1]`.
+pub type CoverageByView = BTreeMap<String, BTreeMap<String, f64>>;
+
+/// The coverage of an accumulator fed 1 for each tick answered and 0 for each one missed:
+/// the mean per view and frame.
+pub(crate) fn coverage(answered: &ErrorAccumulator) -> CoverageByView {
+    answered
+        .stats()
+        .into_iter()
+        .map(|(view, frames)| {
+            let frames = frames.into_iter().map(|(f, s)| (f, s.mean_m)).collect();
+            (view, frames)
+        })
+        .collect()
 }
 
 impl RunMetrics {
@@ -280,6 +301,7 @@ mod tests {
             errors: ErrorsByView::new(),
             odometry_drift_m: StatsByFrame::new(),
             baton_held_m: ErrorsByView::new(),
+            coverage: CoverageByView::new(),
         }
     }
 
@@ -347,6 +369,20 @@ mod tests {
     }
 
     #[test]
+    fn coverage_is_the_share_of_ticks_answered() {
+        // A answered 3 of 4 ticks of the baton, B 0 of 2: 0.75 and 0.
+        let mut answered = ErrorAccumulator::new();
+        for hit in [1.0, 1.0, 0.0, 1.0] {
+            answered.add("A", "Baton", hit);
+        }
+        answered.add("B", "Baton", 0.0);
+        answered.add("B", "Baton", 0.0);
+        let c = coverage(&answered);
+        assert_eq!(c["A"]["Baton"], 0.75);
+        assert_eq!(c["B"]["Baton"], 0.0);
+    }
+
+    #[test]
     fn json_has_exactly_the_required_keys() {
         let mut metrics = run(7, true);
         let mut errors = ErrorAccumulator::new();
@@ -372,6 +408,7 @@ mod tests {
             "errors",
             "odometry_drift_m",
             "baton_held_m",
+            "coverage",
         ];
         expected.sort_unstable();
         let mut keys_sorted = keys.clone();

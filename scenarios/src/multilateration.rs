@@ -75,9 +75,10 @@ fn load(options: &MultilaterationOptions) -> anyhow::Result<Scenario> {
     let text = std::fs::read_to_string(&options.scenario)
         .with_context(|| format!("reading scenario {file}"))?;
     let model = worldmodel::parse_model(&text, &file)?;
-    let mut sim_config = sim::SimConfig::from_toml_str(&text, &file)?;
+    let mut sim_config = sim::SimConfig::from_toml_str_checked(&text, &file)?;
     let app = MultilaterationConfig::from_toml_str(&text, &file)?;
-    crate::runner::check_deliveries(&model, &sim_config, &file)?;
+    app.check_against(&model, &sim_config, &text, &file)?;
+    crate::runner::check_deliveries(&model, &sim_config, &text, &file)?;
     if let Some(seed) = options.seed {
         sim_config.seed = seed;
     }

@@ -63,17 +63,37 @@ mod tests {
 }
 
 /// Checks that the simulation of a scenario file delivers every sensor of its `[model]` to
-/// every system the model lists for it: a system the model names but `[sim]` never sends to
-/// would just have no data, silently.
+/// every system the model lists for it (a system the model names but `[sim]` never sends to
+/// would just have no data, silently), and that every sensor `[sim]` delivers has an
+/// observation in `[model]` for that system (its samples would be refused mid-run).
 ///
 /// # Errors
 /// The first observation whose sensor does not reach a system it names, with the file.
 pub(crate) fn check_deliveries(
     model: &worldmodel::Model,
     sim: &sim::SimConfig,
+    text: &str,
     file: &str,
 ) -> anyhow::Result<()> {
     let deliveries = sim.deliveries();
+    // A sample the model has no observation for would be refused mid-run.
+    for (sensor, system) in &deliveries {
+        let observed = model
+            .observation_of(sensor)
+            .ok()
+            .and_then(|id| model.observation(id))
+            .is_some_and(|o| o.systems.iter().any(|s| s == system));
+        if !observed {
+            // Where the file first names the sensor (its [sim] entry, which comes first).
+            let at = text
+                .find(&format!("\"{sensor}\""))
+                .map(|offset| worldmodel::line_column(text, offset))
+                .map_or_else(|| file.to_string(), |(l, c)| format!("{file}:{l}:{c}"));
+            anyhow::bail!(
+                "{at}: [sim] delivers sensor `{sensor}` to system `{system}`, but no [model] observation of it goes to that system"
+            );
+        }
+    }
     for (_, o) in model.observations() {
         for system in &o.systems {
             if !deliveries
@@ -85,8 +105,13 @@ pub(crate) fn check_deliveries(
                     .filter(|(sensor, _)| sensor == &o.sensor)
                     .map(|(_, to)| to.as_str())
                     .collect();
+                // The observation's `sensor = "..."` line in [model].
+                let at = text
+                    .find(&format!("sensor = \"{}\"", o.sensor))
+                    .map(|offset| worldmodel::line_column(text, offset))
+                    .map_or_else(|| file.to_string(), |(l, c)| format!("{file}:{l}:{c}"));
                 anyhow::bail!(
-                    "{file}: [model] sensor `{}` goes to system `{system}`, but [sim] delivers it to {}",
+                    "{at}: [model] sensor `{}` goes to system `{system}`, but [sim] delivers it to {}",
                     o.sensor,
                     if to.is_empty() {
                         "no system".to_string()
@@ -111,14 +136,37 @@ mod delivery_tests {
         let text = std::fs::read_to_string(path).unwrap();
         let model = worldmodel::parse_model(&text, "handover.toml").unwrap();
         let sim = sim::SimConfig::from_toml_str(&text, "handover.toml").unwrap();
-        assert!(super::check_deliveries(&model, &sim, "handover.toml").is_ok());
+        assert!(super::check_deliveries(&model, &sim, &text, "handover.toml").is_ok());
         let unshared = text.replace("shared_with = [\"youbot_b\"]", "");
         assert_ne!(unshared, text);
         let sim = sim::SimConfig::from_toml_str(&unshared, "handover.toml").unwrap();
-        let err = super::check_deliveries(&model, &sim, "handover.toml").unwrap_err();
+        let err = super::check_deliveries(&model, &sim, &unshared, "handover.toml").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "handover.toml: [model] sensor `arm_a_j1` goes to system `youbot_b`, but [sim] delivers it to [\"youbot_a\"] only"
+            "handover.toml:335:1: [model] sensor `arm_a_j1` goes to system `youbot_b`, but [sim] delivers it to [\"youbot_a\"] only"
+        );
+    }
+
+    /// The other way (found by the scenario fuzzer): `[sim]` delivers a sensor that the
+    /// `[model]` has no observation of; refused at load, at the sensor's `[sim]` entry.
+    #[test]
+    #[allow(clippy::unwrap_used)] // test
+    fn a_simulated_sensor_the_model_does_not_observe_is_refused_at_its_entry() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/handover.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let from = "sensor = \"gripper_b_f2\"\nkind = \"state\"";
+        assert_eq!(text.matches(from).count(), 1);
+        let unobserved = text.replacen(from, "sensor = \"gripper_b_f3\"\nkind = \"state\"", 1);
+        let model = worldmodel::parse_model(&unobserved, "handover.toml").unwrap();
+        let sim = sim::SimConfig::from_toml_str(&unobserved, "handover.toml").unwrap();
+        let err = super::check_deliveries(&model, &sim, &unobserved, "handover.toml").unwrap_err();
+        // `"gripper_b_f2"` first appears in [sim.robots.gripper_encoder] of youBot B, line
+        // 194, column 30 (`sensors = ["gripper_b_f1", "gripper_b_f2"]`).
+        assert!(
+            err.to_string().starts_with(
+                "handover.toml:194:28: [sim] delivers sensor `gripper_b_f2` to system `youbot_b`"
+            ),
+            "{err}"
         );
     }
 }

@@ -56,7 +56,7 @@ pub struct StudyFigures {
 
 fn load(path: &str) -> anyhow::Result<(String, sim::SimConfig)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {path}"))?;
-    let config = sim::SimConfig::from_toml_str(&text, path)?;
+    let config = sim::SimConfig::from_toml_str_checked(&text, path)?;
     Ok((text, config))
 }
 

@@ -43,6 +43,13 @@ fn at(m: &MultilaterationMetrics, t_secs: f64) -> scenarios::Checkpoint {
         .unwrap_or_else(|| panic!("no checkpoint at {t_secs} s: {:?}", m.checkpoints))
 }
 
+/// `text` with `from` replaced by `to`, which must occur exactly once (a missed edit would
+/// silently run the shipped file).
+fn edit(text: &str, from: &str, to: &str) -> String {
+    assert_eq!(text.matches(from).count(), 1, "`{from}` must occur once");
+    text.replacen(from, to, 1)
+}
+
 /// Writes a variant of the shipped scenario to a temporary file.
 fn variant(name: &str, edit: impl FnOnce(String) -> String) -> PathBuf {
     let text = std::fs::read_to_string(asset("multilateration.toml")).unwrap();
@@ -131,27 +138,33 @@ fn start_placement_is_consistent_over_50_seeds() {
 fn a_users_constellation_runs_without_code_changes() {
     // Three senders elsewhere, a start turned by 120°, a curved motion.
     let path = variant("user", |text| {
-        let text = text
-            .replace(
-                "{ sensor = \"range_4\", frame = \"Sender 4\", xyz = [10.0, 10.0, 0.0] },\n",
-                "",
-            )
-            .replace("xyz = [-3.0, -3.0, 0.0] }", "xyz = [5.0, -6.0, 0.0] }")
-            .replace(
-                "start_in_origin = { xyz = [-2.0, 7.0, 0.0] }",
-                "start_in_origin = { xyz = [1.0, 2.0, 0.0], rpy = [0.0, 0.0, 2.0944] }",
-            )
-            .replace(
-                "transform = { translation = [-3.0, -3.0, 0.0] }",
-                "transform = { translation = [5.0, -6.0, 0.0] }",
-            );
+        let text = edit(
+            &text,
+            "{ sensor = \"range_4\", frame = \"Sender 4\", xyz = [10.0, 10.0, 0.0] },\n",
+            "",
+        );
+        let text = edit(
+            &text,
+            "xyz = [-3.0, -3.0, 0.0] }",
+            "xyz = [5.0, -6.0, 0.0] }",
+        );
+        let text = edit(
+            &text,
+            "start_in_origin = { xyz = [-2.0, 7.0, 0.0] }",
+            "start_in_origin = { xyz = [1.0, 2.0, 0.0], rpy = [0.0, 0.0, 2.0944] }",
+        );
+        let text = edit(
+            &text,
+            "transform = { translation = [-3.0, -3.0, 0.0] }",
+            "transform = { translation = [5.0, -6.0, 0.0] }",
+        );
         let sender_4 = "[[model.relations]]\nkind = \"static\"\nfrom = \"Origin\"\nto = \"Sender 4\"\ntransform = { translation = [10.0, 10.0, 0.0] }\n\n";
         let range_4 = "[[model.observations]]\nsensor = \"range_4\"\nkind = \"distance\"\nfrom = \"Sender 4\"\nto = \"youBot\"\nnoise = [0.05]\nsystems = [\"youbot\"]\n\n";
-        let text = text
-            .replace(sender_4, "")
-            .replace(range_4, "")
-            .replace("\"Sender 3\", \"Sender 4\",", "\"Sender 3\",");
-        text.replace(
+        let text = edit(&text, sender_4, "");
+        let text = edit(&text, range_4, "");
+        let text = edit(&text, "\"Sender 3\", \"Sender 4\",", "\"Sender 3\",");
+        edit(
+            &text,
             "twist = [0.4, -0.4, 0.0]\n",
             "twist = [0.3, 0.2, 0.0]\n\n[[application.motion]]\nfrom_secs = 3.0\ntwist = [0.3, 0.0, 0.4]\n",
         )
@@ -197,7 +210,7 @@ fn same_seed_gives_identical_metrics() {
 #[test]
 fn malformed_application_names_file_line_and_column() {
     let path = variant("bad", |text| {
-        text.replace("\nrate_hz = 50.0 ", "\nrate_hz = \"fast\" ")
+        edit(&text, "\nrate_hz = 50.0 ", "\nrate_hz = \"fast\" ")
     });
     let options = MultilaterationOptions {
         scenario: path.clone(),
@@ -224,11 +237,13 @@ fn fewer_than_three_senders_are_refused_naming_the_view() {
     // Two distances and a compass cannot fix a planar start: the application says so
     // instead of reporting a meaningless error.
     let path = variant("two_senders", |text| {
-        text.replace(
+        let text = edit(
+            &text,
             "sensor = \"range_3\"\nkind = \"distance\"",
             "sensor = \"range_3\"\nkind = \"height\"",
-        )
-        .replace(
+        );
+        edit(
+            &text,
             "sensor = \"range_4\"\nkind = \"distance\"",
             "sensor = \"range_4\"\nkind = \"height\"",
         )

@@ -41,7 +41,10 @@ pub struct SimConfig {
     /// Seed of every random generator (each sensor derives its own from it and its id).
     #[serde(default)]
     pub seed: u64,
-    /// Physics step, seconds (e.g. 1/120).
+    /// Physics step, seconds (e.g. 1/120), in [1e-4, 0.02]: from 10 kHz (a 45 s handover is
+    /// 450 000 steps) to 50 Hz (the explicit traction forces and the 5 mm finger clearance
+    /// need finer). Every sensor's `rate_hz` is at most `1/dt_secs`: a sensor reads the
+    /// simulated state, which changes only at steps.
     pub dt_secs: f64,
     /// Gravity, m/s², pointing down −z (default 9.81).
     #[serde(default = "default_gravity")]
@@ -156,6 +159,37 @@ impl SimConfig {
             .map_err(|e| toml_error::to_error(&e, text, file_name))
     }
 
+    /// Parses the `[sim]` table ([`SimConfig::from_toml_str`]) and validates it: a refused
+    /// value comes back as [`Error::InFile`], naming `file_name:line:column` of the value in
+    /// `text` (or of the table that lacks it) and the parameter.
+    ///
+    /// # Example
+    /// ```
+    /// let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/handover.toml");
+    /// let text = std::fs::read_to_string(path)?.replace("dt_secs = 0.01 ", "dt_secs = 1.0 ");
+    /// let err = sim::SimConfig::from_toml_str_checked(&text, "h.toml").unwrap_err();
+    /// assert!(err.to_string().starts_with("h.toml:9:11: invalid parameter `sim.dt_secs`"), "{err}");
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    ///
+    /// # Errors
+    /// [`Error::Toml`] if the text does not parse, [`Error::InFile`] if a value is refused.
+    pub fn from_toml_str_checked(text: &str, file_name: &str) -> Result<SimConfig> {
+        let config = Self::from_toml_str(text, file_name)?;
+        config.validate_in(text, file_name)?;
+        Ok(config)
+    }
+
+    /// [`SimConfig::validate`], with a refused parameter located in `text`, the document
+    /// this configuration was read from ([`Error::InFile`]).
+    ///
+    /// # Errors
+    /// The first problem found, as [`Error::InFile`] around the typed error.
+    pub fn validate_in(&self, text: &str, file_name: &str) -> Result<()> {
+        self.validate()
+            .map_err(|error| error.located_in(text, file_name))
+    }
+
     /// Reads and parses a scenario file (see [`SimConfig::from_toml_str`]).
     ///
     /// # Errors
@@ -182,6 +216,36 @@ impl SimConfig {
     /// Largest gripper opening, m (two finger strokes).
     pub fn gripper_opening_m(&self) -> f64 {
         2.0 * self.youbot.gripper.stroke_m
+    }
+
+    /// Every sensor's timing with the dotted path of its table (`sim.robots[0].laser.timing`,
+    /// `sim.vicon.timing`, `sim.ranging[0].timing`).
+    pub fn timings(&self) -> Vec<(String, &TimingConfig)> {
+        let mut out = Vec::new();
+        for (i, r) in self.robots.iter().enumerate() {
+            let sensors = [
+                ("odometry", r.odometry.as_ref().map(|o| &o.timing)),
+                ("laser", r.laser.as_ref().map(|l| &l.timing)),
+                ("arm_encoders", r.arm_encoders.as_ref().map(|a| &a.timing)),
+                (
+                    "gripper_encoder",
+                    r.gripper_encoder.as_ref().map(|g| &g.timing),
+                ),
+                ("compass", r.compass.as_ref().map(|c| &c.timing)),
+            ];
+            for (name, timing) in sensors {
+                if let Some(t) = timing {
+                    out.push((format!("sim.robots[{i}].{name}.timing"), t));
+                }
+            }
+        }
+        if let Some(v) = &self.vicon {
+            out.push(("sim.vicon.timing".to_string(), &v.timing));
+        }
+        for (i, r) in self.ranging.iter().enumerate() {
+            out.push((format!("sim.ranging[{i}].timing"), &r.timing));
+        }
+        out
     }
 
     /// Every `(sensor, system)` pair the simulation delivers data for: each robot's own

@@ -81,6 +81,19 @@ pub enum Error {
         /// Largest gripper opening (two strokes), metres.
         opening_m: f64,
     },
+    /// A refused parameter and where the scenario file writes it (the value, or the table
+    /// that lacks it); see [`crate::SimConfig::validate_in`].
+    #[error("{file}:{line}:{column}: {error}")]
+    InFile {
+        /// Name of the file.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column, in characters.
+        column: usize,
+        /// The refusal, naming the parameter.
+        error: Box<Error>,
+    },
     /// A robot index that the world does not have.
     #[error("no robot with index {robot} (the world has {count})")]
     UnknownRobot {
@@ -101,6 +114,41 @@ pub enum Error {
 pub type Result<T> = std::result::Result<T, Error>;
 
 impl Error {
+    /// The dotted path of the parameter at fault (`sim.robots[0].odometry.timing.rate_hz`),
+    /// for the errors that name one.
+    pub fn parameter(&self) -> Option<&str> {
+        match self {
+            Error::InvalidParameter { parameter, .. }
+            | Error::UnknownFrame { parameter, .. }
+            | Error::UnknownSystem { parameter, .. }
+            | Error::DuplicateFrame { parameter, .. }
+            | Error::DuplicateId { parameter, .. }
+            | Error::BatonWiderThanGripper { parameter, .. } => Some(parameter),
+            Error::InFile { error, .. } => error.parameter(),
+            Error::Io { .. }
+            | Error::Toml { .. }
+            | Error::UnknownRobot { .. }
+            | Error::NonFiniteCommand { .. } => None,
+        }
+    }
+
+    /// This error located in `text` (the scenario document) when it names a parameter that
+    /// the document writes, or that lies in a table it has ([`Error::InFile`]); else as it is.
+    pub fn located_in(self, text: &str, file: &str) -> Self {
+        let position = self
+            .parameter()
+            .and_then(|p| worldmodel::key_line_column(text, p));
+        match position {
+            Some((line, column)) if !matches!(self, Error::InFile { .. }) => Error::InFile {
+                file: file.to_string(),
+                line,
+                column,
+                error: Box::new(self),
+            },
+            _ => self,
+        }
+    }
+
     /// Shorthand for [`Error::InvalidParameter`].
     pub(crate) fn invalid(parameter: impl Into<String>, reason: impl Into<String>) -> Self {
         Error::InvalidParameter {

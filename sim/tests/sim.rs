@@ -931,3 +931,107 @@ fn stepping_into_a_kept_output_delivers_what_step_returns() {
         "{samples} samples, {scans} scans"
     );
 }
+
+/// `text` with the one occurrence of `from` replaced by `to` (a missed edit fails the test
+/// instead of silently testing the shipped file).
+fn edited(text: &str, from: &str, to: &str) -> String {
+    assert_eq!(text.matches(from).count(), 1, "`{from}` must occur once");
+    text.replacen(from, to, 1)
+}
+
+/// The refusal of an edited handover file, checked at load: it must name
+/// `h.toml:LINE:COLUMN` (the line and column, in characters, of `at` in the edited text)
+/// and the parameter.
+fn refused_at(text: &str, at: &str, parameter: &str) -> String {
+    let offset = text.find(at).unwrap();
+    let line = text[..offset].matches('\n').count() + 1;
+    let column = text[..offset].rsplit('\n').next().unwrap().chars().count() + 1;
+    let err = SimConfig::from_toml_str_checked(text, "h.toml").unwrap_err();
+    assert_eq!(err.parameter(), Some(parameter), "{err}");
+    let message = err.to_string();
+    assert!(
+        message.starts_with(&format!("h.toml:{line}:{column}: ")) && message.contains(parameter),
+        "expected h.toml:{line}:{column} and `{parameter}`: {message}"
+    );
+    message
+}
+
+#[test]
+fn scenario_values_that_would_hang_or_mislead_are_refused_naming_key_and_position() {
+    // The shipped file loads.
+    assert!(SimConfig::from_toml_str_checked(HANDOVER, "h.toml").is_ok());
+    // dt_secs outside [1e-4, 0.02].
+    for dt in ["1e-6", "0.05", "nan"] {
+        let text = edited(HANDOVER, "dt_secs = 0.01 ", &format!("dt_secs = {dt} "));
+        refused_at(&text, dt, "sim.dt_secs");
+    }
+    // A rate above the physics rate (100 Hz) would have made `Schedule::due` loop.
+    let text = edited(
+        HANDOVER,
+        "rate_hz = 100.0, latency",
+        "rate_hz = 1e12, latency",
+    );
+    let m = refused_at(&text, "1e12, latency", "sim.vicon.timing.rate_hz");
+    assert!(m.contains("physics rate"), "{m}");
+    let text = edited(
+        HANDOVER,
+        "solver_iterations = 2",
+        "solver_iterations = 1000000000000",
+    );
+    refused_at(&text, "1000000000000", "sim.solver_iterations");
+    // The baton below the floor, tilted, inside robot A's footprint (0.58 x 0.38 m at the
+    // origin: x = 0.30 leaves 1 cm to the front edge, less than the 1.5 cm radius).
+    let baton = "pose_in_origin = { xyz = [1.2, 0.0, 0.0] }";
+    for (to, at, key) in [
+        ("{ xyz = [1.2, 0.0, -0.1] }", "[1.2, 0.0, -0.1]", "xyz"),
+        (
+            "{ xyz = [1.2, 0.0, 0.0], rpy = [0.2, 0.0, 0.0] }",
+            "[0.2,",
+            "rpy",
+        ),
+        ("{ xyz = [0.30, 0.0, 0.0] }", "[0.30,", "xyz"),
+    ] {
+        let text = edited(HANDOVER, baton, &format!("pose_in_origin = {to}"));
+        refused_at(&text, at, &format!("sim.baton.pose_in_origin.{key}"));
+    }
+    // Clear of the footprint: x = 0.31 leaves 2 cm > 1.5 cm.
+    let text = edited(
+        HANDOVER,
+        baton,
+        "pose_in_origin = { xyz = [0.31, 0.0, 0.0] }",
+    );
+    assert!(SimConfig::from_toml_str_checked(&text, "h.toml").is_ok());
+    // B's footprint, turned by its yaw π: B at (4.0, 0.7), the baton 0.2 m beside it.
+    let text = edited(
+        HANDOVER,
+        baton,
+        "pose_in_origin = { xyz = [4.0, 0.9, 0.0] }",
+    );
+    let m = refused_at(&text, "[4.0, 0.9,", "sim.baton.pose_in_origin.xyz");
+    assert!(m.contains("youbot_b"), "{m}");
+    // A robot start off the floor or not level.
+    let start_b = "xyz = [4.0, 0.7, 0.0], rpy = [0.0, 0.0, 3.141592653589793] }";
+    let text = edited(
+        HANDOVER,
+        start_b,
+        "xyz = [4.0, 0.7, 0.0], rpy = [0.1, 0.0, 3.141592653589793] }",
+    );
+    refused_at(
+        &text,
+        "[0.1, 0.0, 3.14",
+        "sim.robots[1].start_in_origin.rpy",
+    );
+    let text = edited(HANDOVER, "xyz = [4.0, 0.7, 0.0]", "xyz = [4.0, 0.7, 0.2]");
+    refused_at(
+        &text,
+        "[4.0, 0.7, 0.2]",
+        "sim.robots[1].start_in_origin.xyz",
+    );
+    // The column counts characters: a `§` (2 bytes) before the value on its line.
+    let text = edited(
+        HANDOVER,
+        r#"{ sensor = "vicon_a", frame = "Marker A" }"#,
+        r#"{ sensor = "vicon_§", frame = "Marker Z" }"#,
+    );
+    refused_at(&text, "\"Marker Z\"", "sim.vicon.markers[0].frame");
+}

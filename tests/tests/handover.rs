@@ -283,3 +283,35 @@ fn numbers(text: &str) -> Vec<f64> {
         .filter_map(|token| token.parse().ok())
         .collect()
 }
+
+/// A run that must fail: pads with almost no friction (μ = 0.01) hold at most
+/// 2·μ·F = 2 · 0.01 · 10 N = 0.2 N in the pad plane, a tenth of the baton's weight
+/// (0.2 kg · 9.81 m/s² = 1.96 N): the baton slides out as the giver lifts, so it is never
+/// lifted, the receiver never holds it, and the run says why.
+#[test]
+fn a_grip_without_friction_fails_the_run_with_its_reason() {
+    let text = std::fs::read_to_string(shipped()).unwrap();
+    let from = "grip_friction = 1.0 ";
+    assert_eq!(
+        text.matches(from).count(),
+        1,
+        "the shipped file sets grip_friction"
+    );
+    let slippery = text.replacen(from, "grip_friction = 0.01 ", 1);
+    let path = std::env::temp_dir().join(format!(
+        "handover_slippery_test_{}.toml",
+        std::process::id()
+    ));
+    std::fs::write(&path, slippery).unwrap();
+    let options = HandoverOptions {
+        scenario: path,
+        seed: None,
+        duration_secs: None,
+        estimator: None,
+    };
+    let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
+    assert!(!m.success && !m.handover_success, "{m:?}");
+    let reason = m.failure_reason.as_deref().unwrap_or("");
+    assert!(!reason.is_empty(), "a failed run names its reason: {m:?}");
+    println!("failure_reason: {reason}");
+}

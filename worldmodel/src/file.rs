@@ -149,19 +149,80 @@ struct ObservationSpec {
 }
 
 /// Line and column (1-based) of a byte offset in `text`, for error messages about a file.
+/// The column counts characters, not bytes; an offset past the end is the end, and one
+/// inside a multi-byte character is that character's. Never panics. The one implementation
+/// every crate of the workspace uses.
 ///
 /// # Example
 /// ```
 /// assert_eq!(worldmodel::line_column("a = 1\nb = x", 10), (2, 5));
+/// // `§` is two bytes, one character: `x` is the 6th character of its line.
+/// assert_eq!(worldmodel::line_column("a = 1\n§ = x", 11), (2, 5));
+/// assert_eq!(worldmodel::line_column("§", 1), (1, 1)); // inside `§`
 /// ```
 pub fn line_column(text: &str, offset: usize) -> (usize, usize) {
-    let before = &text[..offset.min(text.len())];
+    let before = text.get(..text.floor_char_boundary(offset)).unwrap_or("");
     let line = before.matches('\n').count() + 1;
-    let column = before
-        .rfind('\n')
-        .map_or(before.len(), |nl| before.len() - nl - 1)
-        + 1;
+    let line_start = before.rfind('\n').map_or(0, |nl| nl + 1);
+    let column = before.get(line_start..).map_or(0, |s| s.chars().count()) + 1;
     (line, column)
+}
+
+/// Where a TOML document writes a key: the line and column (1-based, see [`line_column`])
+/// of the value at `path`, a dotted key with array indices
+/// (`sim.robots[1].odometry.timing.rate_hz`), or, when the document lacks it (a missing
+/// key, a default), of the deepest table or array along the path that it has. `None` when
+/// the text is not TOML or lacks even the first key.
+///
+/// # Example
+/// ```
+/// let text = "[sim]\ndt_secs = 0.01\n[[sim.robots]]\nname = \"a\"\n[[sim.robots]]\nname = \"b\"\n";
+/// assert_eq!(worldmodel::key_line_column(text, "sim.dt_secs"), Some((2, 11)));
+/// assert_eq!(worldmodel::key_line_column(text, "sim.robots[1].name"), Some((6, 8)));
+/// assert_eq!(worldmodel::key_line_column(text, "application.x"), None);
+/// ```
+pub fn key_line_column(text: &str, path: &str) -> Option<(usize, usize)> {
+    key_span(text, path).map(|span| line_column(text, span.start))
+}
+
+/// The value of `key` in `table`.
+fn in_table<'t, 'i>(
+    table: &'t toml::de::DeTable<'i>,
+    key: &str,
+) -> Option<&'t Spanned<toml::de::DeValue<'i>>> {
+    table
+        .iter()
+        .find(|(k, _)| k.get_ref().as_ref() == key)
+        .map(|(_, v)| v)
+}
+
+/// The span of [`key_line_column`].
+fn key_span(text: &str, path: &str) -> Option<Range<usize>> {
+    use toml::de::DeValue;
+    let root = toml::de::DeTable::parse(text).ok()?;
+    let mut found: Option<&Spanned<DeValue<'_>>> = None;
+    for segment in path.split('.') {
+        let (key, indices) = segment.split_once('[').unwrap_or((segment, ""));
+        let next = match found.map(Spanned::get_ref) {
+            None => in_table(root.get_ref(), key),
+            Some(DeValue::Table(t)) => in_table(t, key),
+            Some(_) => None,
+        };
+        let Some(mut value) = next else { break };
+        found = Some(value);
+        for index in indices.split('[') {
+            let Ok(i) = index.trim_end_matches(']').parse::<usize>() else {
+                break;
+            };
+            let DeValue::Array(a) = value.get_ref() else {
+                break;
+            };
+            let Some(element) = a.get(i) else { break };
+            value = element;
+            found = Some(value);
+        }
+    }
+    found.map(Spanned::span)
 }
 
 fn at(text: &str, file: &str, span: Range<usize>, message: String) -> Error {

@@ -39,7 +39,7 @@ pub use estimator::{
     CycleEstimator, EstimateId, EstimateInfo, Estimator, EstimatorKind, Explanation, FilterBlock,
     Step, TimeAwareConfig, TimeAwareEstimator, UkfEstimator, UkfParameters, Unresolved,
 };
-pub use file::{line_column, load_model_file, parse_model};
+pub use file::{key_line_column, line_column, load_model_file, parse_model};
 pub use math::{
     Pose, QUATERNION_NORM_TOLERANCE, Twist, planar_pose, pose_is_finite, try_rotation_from_xyzw,
     yaw_of,

@@ -1108,6 +1108,13 @@ mod properties {
                 }
             }
             let pose = |x: usize, y: usize| world.pose("youbot", FRAMES[x], FRAMES[y]);
+            // The test can fail even when (a, b, c) answer nothing: a Static Connection the
+            // ops left (youBot -> Gripper A) answers with its Fixed Position, the truth.
+            if world.model().relation_between_names(FRAMES[3], FRAMES[7]).is_ok() {
+                let fixed = pose(3, 7);
+                prop_assert!(fixed.is_ok(), "youBot -> Gripper A is fixed, yet: {:?}", fixed);
+                prop_assert!(fixed.is_ok_and(|p| close(&p, &rel(3, 7))));
+            }
             if let (Ok(ab), Ok(ba)) = (pose(a, b), pose(b, a)) {
                 prop_assert!(close(&(ab * ba), &Pose::identity()));
                 prop_assert!(close(&ab, &rel(a, b)), "pose({a},{b}) differs from the ground truth");
@@ -1570,6 +1577,7 @@ mod algorithm1_exact {
         let mut seen: BTreeSet<u32> = ids(&world).into_iter().collect();
         // An added observation re-derives the view; a removed one searches again.
         for step in 0..3 {
+            let before: BTreeSet<u32> = ids(&world).into_iter().collect();
             world
                 .observe(
                     &format!("extra{step}"),
@@ -1580,11 +1588,14 @@ mod algorithm1_exact {
                     &["youbot"],
                 )
                 .unwrap();
-            for id in ids(&world) {
-                assert!(
-                    seen.insert(id) || ids(&world).contains(&id),
-                    "id {id} reused"
-                );
+            // Each id is one kept from before the change, or one never handed out.
+            let after = ids(&world);
+            assert!(
+                after.iter().any(|id| !before.contains(id)),
+                "the re-derivation made no new estimate"
+            );
+            for id in after {
+                assert!(before.contains(&id) || seen.insert(id), "id {id} reused");
             }
             let before: BTreeSet<u32> = ids(&world).into_iter().collect();
             world.remove_observation(&format!("extra{step}")).unwrap();

@@ -2,6 +2,8 @@
 
 use serde::Deserialize;
 
+use crate::config_check::{Checker, MAX_DURATION_SECS};
+
 /// One robot as the application knows it: its name and the frames and sensor it uses. The
 /// system whose view it acts on comes from the model (the system that receives its laser).
 #[derive(Clone, Debug, Deserialize)]
@@ -114,62 +116,310 @@ struct Document {
     application: HandoverConfig,
 }
 
+/// Largest distance, speed, gain or time of `[application]` accepted (m, m/s, 1/s, s).
+const MAX_VALUE: f64 = 1e6;
+
 impl HandoverConfig {
-    /// Parses the `[application]` table of a scenario file; errors name file:line:column.
+    /// Parses the `[application]` table of a scenario file and checks every number (finite,
+    /// in range) and the robot names; errors name `file:line:column` and the key.
+    ///
+    /// # Example
+    /// ```
+    /// let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/handover.toml");
+    /// let text = std::fs::read_to_string(path)?.replace("lift_m = 0.05", "lift_m = nan");
+    /// let err = scenarios::HandoverConfig::from_toml_str(&text, "h.toml").unwrap_err();
+    /// assert!(err.to_string().starts_with("h.toml:579:10: application.lift_m"), "{err}");
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn from_toml_str(text: &str, file: &str) -> anyhow::Result<Self> {
         let document: Document = toml::from_str(text).map_err(|e| {
             let (line, column) = worldmodel::line_column(text, e.span().map_or(0, |s| s.start));
             anyhow::anyhow!("{file}:{line}:{column}: {}", e.message().trim())
         })?;
         let config = document.application;
-        config.validate(file)?;
+        config.validate(&Checker { text, file })?;
         Ok(config)
     }
 
-    fn validate(&self, file: &str) -> anyhow::Result<()> {
+    fn validate(&self, c: &Checker<'_>) -> anyhow::Result<()> {
+        c.positive("duration_secs", self.duration_secs, MAX_DURATION_SECS)?;
         let positive = [
-            ("duration_secs", self.duration_secs),
             ("control_rate_hz", self.control_rate_hz),
             ("baton_diameter_m", self.baton_diameter_m),
-            ("approach_speed_mps", self.approach_speed_mps),
-            ("cruise_speed_mps", self.cruise_speed_mps),
+            ("pickup_reach_m", self.pickup_reach_m),
+            ("grasp_height_m", self.grasp_height_m),
+            ("receiver_grasp_height_m", self.receiver_grasp_height_m),
+            ("lift_m", self.lift_m),
+            ("pregrasp_offset_m", self.pregrasp_offset_m),
             ("insert_speed_mps", self.insert_speed_mps),
             ("reach_speed_mps", self.reach_speed_mps),
+            ("approach_speed_mps", self.approach_speed_mps),
+            ("cruise_speed_mps", self.cruise_speed_mps),
+            ("engage_distance_m", self.engage_distance_m),
+            ("handover_gate_m", self.handover_gate_m),
+            ("track_gate_m", self.track_gate_m),
+            ("insert_tolerance_m", self.insert_tolerance_m),
+            ("depart_distance_m", self.depart_distance_m),
+            ("gripper_open_m", self.gripper_open_m),
             ("position_gain_per_s", self.position_gain_per_s),
             ("yaw_gain_per_s", self.yaw_gain_per_s),
             ("lane_half_length_m", self.lane_half_length_m),
             ("clearance_m", self.clearance_m),
-            ("track_gate_m", self.track_gate_m),
             ("phase_timeout_secs", self.phase_timeout_secs),
             ("drive_timeout_secs", self.drive_timeout_secs),
             ("lost_track_secs", self.lost_track_secs),
             ("settle_secs", self.settle_secs),
         ];
         for (key, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                anyhow::bail!("{file}: application.{key} must be a positive number, not {value}");
+            c.positive(key, value, MAX_VALUE)?;
+        }
+        let non_negative = [
+            ("retract_m", self.retract_m),
+            ("gripper_closed_m", self.gripper_closed_m),
+            ("close_wait_secs", self.close_wait_secs),
+            ("release_wait_secs", self.release_wait_secs),
+        ];
+        for (key, value) in non_negative {
+            c.in_range(key, value, 0.0, MAX_VALUE)?;
+        }
+        c.in_range(
+            "carry_lateral_m",
+            self.carry_lateral_m,
+            -MAX_VALUE,
+            MAX_VALUE,
+        )?;
+        for (i, s) in self.grasp_prior_std.iter().enumerate() {
+            c.positive(&format!("grasp_prior_std[{i}]"), *s, MAX_VALUE)?;
+        }
+        if self.gripper_closed_m >= self.gripper_open_m {
+            return Err(c.refuse(
+                "gripper_closed_m",
+                format!(
+                    "{} m must be below gripper_open_m ({} m)",
+                    self.gripper_closed_m, self.gripper_open_m
+                ),
+            ));
+        }
+        for (i, r) in self.robots.iter().enumerate() {
+            if self.robots[..i].iter().any(|o| o.name == r.name) {
+                return Err(c.refuse(
+                    &format!("robots[{i}].name"),
+                    format!("robot `{}` is listed twice", r.name),
+                ));
             }
         }
-        if let Some(s) = self
-            .grasp_prior_std
-            .iter()
-            .find(|s| !(s.is_finite() && **s > 0.0))
-        {
-            anyhow::bail!("{file}: application.grasp_prior_std must be positive numbers, not {s}");
-        }
-        for name in [&self.giver, &self.receiver] {
+        for (key, name) in [("giver", &self.giver), ("receiver", &self.receiver)] {
             if !self.robots.iter().any(|r| &r.name == name) {
-                anyhow::bail!("{file}: application: robot `{name}` is not in application.robots");
+                return Err(c.refuse(key, format!("robot `{name}` is not in application.robots")));
             }
         }
         if self.giver == self.receiver {
-            anyhow::bail!("{file}: application.giver and application.receiver must differ");
+            return Err(c.refuse(
+                "receiver",
+                "the handover needs two robots: giver and receiver must differ",
+            ));
         }
+        Ok(())
+    }
+
+    /// Checks the table against the rest of the file: every frame and sensor it names is in
+    /// the `[model]`, every robot in `[sim]`, the control rate at most the physics rate, the
+    /// open gripper within its stroke. Warns (once) of a sensor latency longer than the run.
+    ///
+    /// # Errors
+    /// The first name or value refused, with `file:line:column` and the key.
+    pub fn check_against(
+        &self,
+        model: &worldmodel::Model,
+        sim: &sim::SimConfig,
+        text: &str,
+        file: &str,
+    ) -> anyhow::Result<()> {
+        let c = Checker { text, file };
+        let frame = |key: &str, name: &str| -> anyhow::Result<()> {
+            match model.frame(name) {
+                Ok(_) => Ok(()),
+                Err(_) => Err(c.refuse(key, format!("`{name}` is not a frame of [model]"))),
+            }
+        };
+        frame("origin", &self.origin)?;
+        frame("baton", &self.baton)?;
+        for (i, r) in self.robots.iter().enumerate() {
+            let p = format!("robots[{i}]");
+            for (key, name) in [
+                ("base", &r.base),
+                ("start", &r.start),
+                ("gripper", &r.gripper),
+                ("sensor", &r.sensor),
+            ] {
+                frame(&format!("{p}.{key}"), name)?;
+            }
+            let receives = model
+                .observation_of(&r.laser)
+                .ok()
+                .and_then(|id| model.observation(id))
+                .is_some_and(|o| !o.systems.is_empty());
+            if !receives {
+                return Err(c.refuse(
+                    &format!("{p}.laser"),
+                    format!(
+                        "`{}` is not a sensor of [model] that a system receives",
+                        r.laser
+                    ),
+                ));
+            }
+            if !sim.robots.iter().any(|s| s.robot_name() == r.name) {
+                return Err(c.refuse(
+                    &format!("{p}.name"),
+                    format!("`{}` is not a robot of [sim]", r.name),
+                ));
+            }
+        }
+        c.at_most_physics_rate("control_rate_hz", self.control_rate_hz, sim)?;
+        let opening_m = sim.gripper_opening_m();
+        if self.gripper_open_m > opening_m {
+            return Err(c.refuse(
+                "gripper_open_m",
+                format!(
+                    "{} m is wider than the gripper opens ({opening_m} m, [sim] stroke)",
+                    self.gripper_open_m
+                ),
+            ));
+        }
+        c.warn_of_latencies(sim, self.duration_secs);
         Ok(())
     }
 
     /// The robot of a name.
     pub fn robot(&self, name: &str) -> Option<&RobotSpec> {
         self.robots.iter().find(|r| r.name == name)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests")]
+mod tests {
+    use super::*;
+
+    const SHIPPED: &str = include_str!("../../../assets/handover.toml");
+
+    /// `text` with the one occurrence of `from` after `after` replaced by `to` (a missed
+    /// edit fails the test).
+    fn edited(text: &str, after: &str, from: &str, to: &str) -> String {
+        let start = text.find(after).unwrap();
+        let at = start + text[start..].find(from).unwrap();
+        format!("{}{to}{}", &text[..at], &text[at + from.len()..])
+    }
+
+    /// How the whole load refuses `text`, the message.
+    fn refusal(text: &str) -> Option<String> {
+        let model = worldmodel::parse_model(text, "h.toml").unwrap();
+        let sim = sim::SimConfig::from_toml_str_checked(text, "h.toml").unwrap();
+        HandoverConfig::from_toml_str(text, "h.toml")
+            .and_then(|app| app.check_against(&model, &sim, text, "h.toml"))
+            .err()
+            .map(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_shipped_application_passes_every_check() {
+        let model = worldmodel::parse_model(SHIPPED, "h.toml").unwrap();
+        let sim = sim::SimConfig::from_toml_str_checked(SHIPPED, "h.toml").unwrap();
+        let app = HandoverConfig::from_toml_str(SHIPPED, "h.toml").unwrap();
+        app.check_against(&model, &sim, SHIPPED, "h.toml").unwrap();
+    }
+
+    #[test]
+    fn each_refusal_names_the_key_and_its_position() {
+        let app = "\n[application]\n";
+        // (what is edited, into what, the message's start: line:column of the value)
+        let cases = [
+            (
+                "lift_m = 0.05",
+                "lift_m = nan",
+                "h.toml:579:10: application.lift_m",
+            ),
+            (
+                "lift_m = 0.05",
+                "lift_m = -0.05",
+                "h.toml:579:10: application.lift_m",
+            ),
+            (
+                "duration_secs = 45.0",
+                "duration_secs = 1e12",
+                "h.toml:569:17: application.duration_secs",
+            ),
+            (
+                "retract_m = 0.15",
+                "retract_m = inf",
+                "h.toml:584:13: application.retract_m",
+            ),
+            (
+                "carry_lateral_m = 0.35",
+                "carry_lateral_m = nan",
+                "h.toml:580:19: application.carry_lateral_m",
+            ),
+            (
+                "gripper_closed_m = 0.0",
+                "gripper_closed_m = 0.05",
+                "h.toml:594:20: application.gripper_closed_m",
+            ),
+            (
+                "[0.01, 0.01, 0.01, 0.05",
+                "[0.01, 0.0, 0.01, 0.05",
+                "h.toml:591:26: application.grasp_prior_std[1]",
+            ),
+            (
+                "receiver = \"youbot_b\"",
+                "receiver = \"youbot_a\"",
+                "h.toml:575:12: application.receiver",
+            ),
+            (
+                "receiver = \"youbot_b\"",
+                "receiver = \"youbot_c\"",
+                "h.toml:575:12: application.receiver",
+            ),
+            // Names resolved against the model and the simulation.
+            (
+                "origin = \"Origin\"",
+                "origin = \"Orgin\"",
+                "h.toml:571:10: application.origin",
+            ),
+            (
+                "start = \"Start Position B\"",
+                "start = \"Start Position C\"",
+                "h.toml:617:9: application.robots[1].start",
+            ),
+            (
+                "laser = \"laser_a\"",
+                "laser = \"laser_x\"",
+                "h.toml:612:9: application.robots[0].laser",
+            ),
+            (
+                "sensor = \"Sensor A\"",
+                "sensor = \"Sensor Z\"",
+                "h.toml:611:10: application.robots[0].sensor",
+            ),
+            // Against the simulation: 1000 Hz control on a 100 Hz physics step; an opening
+            // wider than the 4 cm stroke.
+            (
+                "control_rate_hz = 20.0",
+                "control_rate_hz = 1000.0",
+                "h.toml:570:19: application.control_rate_hz",
+            ),
+            (
+                "gripper_open_m = 0.04",
+                "gripper_open_m = 0.06",
+                "h.toml:593:18: application.gripper_open_m",
+            ),
+        ];
+        for (from, to, start) in cases {
+            let text = edited(SHIPPED, app, from, to);
+            let message = refusal(&text);
+            assert!(
+                message.as_ref().is_some_and(|m| m.starts_with(start)),
+                "{from} -> {to}: {message:?}"
+            );
+        }
     }
 }

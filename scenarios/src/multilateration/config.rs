@@ -2,6 +2,8 @@
 
 use serde::Deserialize;
 
+use crate::config_check::{Checker, MAX_DURATION_SECS};
+
 /// One segment of the commanded motion: the body twist of the base from `from_secs` until
 /// the next segment starts (or the run ends).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -77,40 +79,62 @@ impl MultilaterationConfig {
             anyhow::anyhow!("{file}:{line}:{column}: {}", e.message().trim())
         })?;
         let config = document.application;
-        config.validate(file)?;
+        config.validate(&Checker { text, file })?;
         Ok(config)
     }
 
-    fn validate(&self, file: &str) -> anyhow::Result<()> {
-        let positive = [
-            ("duration_secs", self.duration_secs),
-            ("rate_hz", self.rate_hz),
-            ("goal_secs", self.goal_secs),
-            ("goal_start_error_m", self.goal_start_error_m),
-        ];
-        for (key, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                anyhow::bail!("{file}: application.{key} must be a positive number, not {value}");
-            }
-        }
+    fn validate(&self, c: &Checker<'_>) -> anyhow::Result<()> {
+        c.positive("duration_secs", self.duration_secs, MAX_DURATION_SECS)?;
+        c.positive("rate_hz", self.rate_hz, 1e6)?;
+        // The goal lies within the run: at most duration_secs.
+        c.positive("goal_secs", self.goal_secs, self.duration_secs)?;
+        c.positive("goal_start_error_m", self.goal_start_error_m, 1e6)?;
         let mut previous = f64::NEG_INFINITY;
         for (i, segment) in self.motion.iter().enumerate() {
-            if !segment.from_secs.is_finite() || segment.from_secs < 0.0 {
-                anyhow::bail!(
-                    "{file}: application.motion[{i}].from_secs must be a non-negative number, not {}",
-                    segment.from_secs
-                );
-            }
+            let key = format!("motion[{i}].from_secs");
+            c.in_range(&key, segment.from_secs, 0.0, MAX_DURATION_SECS)?;
             if segment.from_secs <= previous {
-                anyhow::bail!(
-                    "{file}: application.motion[{i}].from_secs must be later than the segment before"
-                );
+                return Err(c.refuse(&key, "must be later than the segment before"));
             }
-            if segment.twist.iter().any(|v| !v.is_finite()) {
-                anyhow::bail!("{file}: application.motion[{i}].twist has a non-finite value");
+            for (k, v) in segment.twist.iter().enumerate() {
+                c.in_range(&format!("motion[{i}].twist[{k}]"), *v, -1e6, 1e6)?;
             }
             previous = segment.from_secs;
         }
+        Ok(())
+    }
+
+    /// Checks the table against the rest of the file: the system and frames it names are in
+    /// the `[model]`, the rate at most the physics rate. Warns (once) of a sensor latency
+    /// longer than the run.
+    ///
+    /// # Errors
+    /// The first name or value refused, with `file:line:column` and the key.
+    pub fn check_against(
+        &self,
+        model: &worldmodel::Model,
+        sim: &sim::SimConfig,
+        text: &str,
+        file: &str,
+    ) -> anyhow::Result<()> {
+        let c = Checker { text, file };
+        for (key, name) in [
+            ("origin", &self.origin),
+            ("start", &self.start),
+            ("base", &self.base),
+        ] {
+            if model.frame(name).is_err() {
+                return Err(c.refuse(key, format!("`{name}` is not a frame of [model]")));
+            }
+        }
+        if !model.systems().iter().any(|s| s == &self.system) {
+            return Err(c.refuse(
+                "system",
+                format!("`{}` is not a system of [model]", self.system),
+            ));
+        }
+        c.at_most_physics_rate("rate_hz", self.rate_hz, sim)?;
+        c.warn_of_latencies(sim, self.duration_secs);
         Ok(())
     }
 
@@ -158,6 +182,7 @@ goal_start_error_m = 0.05
     #[test]
     fn bad_values_name_the_key() {
         let text = BASE.replace("rate_hz = 50.0", "rate_hz = 0.0");
+        assert_ne!(text, BASE);
         let err = MultilaterationConfig::from_toml_str(&text, "m.toml").unwrap_err();
         assert!(err.to_string().contains("application.rate_hz"), "{err}");
 
@@ -167,6 +192,19 @@ goal_start_error_m = 0.05
         );
         let err = MultilaterationConfig::from_toml_str(&text, "m.toml").unwrap_err();
         assert!(err.to_string().contains("application.motion[1]"), "{err}");
+    }
+
+    #[test]
+    fn a_goal_after_the_end_of_the_run_is_refused_at_its_line() {
+        let text = BASE.replace("goal_secs = 2.0", "goal_secs = 20.0");
+        assert_ne!(text, BASE);
+        let err = MultilaterationConfig::from_toml_str(&text, "m.toml").unwrap_err();
+        // `goal_secs` is on line 9 of BASE, its value at column 13.
+        assert!(
+            err.to_string()
+                .starts_with("m.toml:9:13: application.goal_secs"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -5,7 +5,7 @@ use crate::Error;
 pub(super) fn to_error(e: &toml::de::Error, text: &str, file: &str) -> Error {
     let message = e.message().trim().to_string();
     let start = e.span().map_or(0, |s| s.start).min(text.len());
-    let (line, column) = line_column(text, start);
+    let (line, column) = worldmodel::line_column(text, start);
     let key = key_from_message(&message).unwrap_or_else(|| key_at(text, e.span()));
     Error::Toml {
         file: file.to_string(),
@@ -14,17 +14,6 @@ pub(super) fn to_error(e: &toml::de::Error, text: &str, file: &str) -> Error {
         key,
         message,
     }
-}
-
-/// 1-based line and column of a byte offset.
-fn line_column(text: &str, offset: usize) -> (usize, usize) {
-    let before = text.get(..offset).unwrap_or(text);
-    let line = before.matches('\n').count() + 1;
-    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
-    let column = before
-        .get(line_start..)
-        .map_or(1, |s| s.chars().count() + 1);
-    (line, column)
 }
 
 /// `unknown field `x``, `missing field `x``: the field named in backticks.
@@ -75,12 +64,6 @@ fn key_at(text: &str, span: Option<std::ops::Range<usize>>) -> String {
 #[allow(clippy::unwrap_used)] // tests may panic
 mod tests {
     use super::*;
-
-    #[test]
-    fn line_and_column_are_one_based() {
-        assert_eq!(line_column("ab\ncd", 4), (2, 2));
-        assert_eq!(line_column("ab", 0), (1, 1));
-    }
 
     #[test]
     fn key_is_found_left_of_an_inline_value() {

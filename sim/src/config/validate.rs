@@ -9,18 +9,30 @@ use crate::{Error, Result};
 const ARM_JOINTS: usize = 5;
 /// Refuse scans with more rays than this (a typo in `step_rad` would stall the simulation).
 const MAX_LASER_RAYS: f64 = 100_000.0;
+/// The physics step's range, seconds: 0.1 ms (10 kHz; a 45 s handover is 450 000 steps) to
+/// 20 ms (50 Hz; the explicit traction forces and the 5 mm finger clearance need finer).
+const DT_SECS_RANGE: [f64; 2] = [1e-4, 0.02];
+/// Most solver iterations Rapier is asked for (the shipped files use 2-4; more only costs).
+const MAX_SOLVER_ITERATIONS: usize = 64;
+/// A baton is upright when its axis is within this of the vertical, rad (0.06°).
+const UPRIGHT_TOLERANCE_RAD: f64 = 1e-3;
+/// A robot start is planar when its z, roll and pitch are within this of zero (m, rad).
+const PLANAR_TOLERANCE: f64 = 1e-9;
+/// Relative slack when comparing a rate with the physics rate (`1/dt` is rounded).
+const RATE_SLACK: f64 = 1e-9;
 
 pub(super) fn validate(c: &SimConfig) -> Result<()> {
-    positive("sim.dt_secs", c.dt_secs)?;
-    non_negative("sim.gravity_mps2", c.gravity_mps2)?;
+    let [dt_lo, dt_hi] = DT_SECS_RANGE;
+    in_range("sim.dt_secs", c.dt_secs, dt_lo, dt_hi)?;
+    in_range("sim.gravity_mps2", c.gravity_mps2, 0.0, 100.0)?;
     non_negative(
         "sim.contact_recycle_distance_m",
         c.contact_recycle_distance_m,
     )?;
-    if c.solver_iterations == 0 {
+    if !(1..=MAX_SOLVER_ITERATIONS).contains(&c.solver_iterations) {
         return Err(Error::invalid(
             "sim.solver_iterations",
-            "must be at least 1",
+            format!("must be in 1..={MAX_SOLVER_ITERATIONS}"),
         ));
     }
 
@@ -49,6 +61,7 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
         // Several robots may deliver to one system.
         systems.0.insert(r.system.clone());
         pose(&format!("{p}.start_in_origin"), &r.start_in_origin)?;
+        planar(&format!("{p}.start_in_origin"), &r.start_in_origin)?;
         let f = &r.frames;
         frames.add(&format!("{p}.frames.base"), &f.base)?;
         frames.add(&format!("{p}.frames.start"), &f.start)?;
@@ -78,7 +91,6 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
         if let Some(o) = &r.odometry {
             let q = format!("{p}.odometry");
             ids(&mut sensors, &format!("{q}.sensor"), &o.sensor)?;
-            timing(&format!("{q}.timing"), &o.timing)?;
             non_negative(&format!("{q}.angle_noise_rad"), o.angle_noise_rad)?;
             for (k, e) in o.radius_error.iter().enumerate() {
                 in_range(&format!("{q}.radius_error[{k}]"), *e, -0.5, 0.5)?;
@@ -87,7 +99,6 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
         if let Some(l) = &r.laser {
             let q = format!("{p}.laser");
             ids(&mut sensors, &format!("{q}.sensor"), &l.sensor)?;
-            timing(&format!("{q}.timing"), &l.timing)?;
             in_range(
                 &format!("{q}.fov_rad"),
                 l.fov_rad,
@@ -122,7 +133,6 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
             for (j, s) in a.sensors.iter().enumerate() {
                 ids(&mut sensors, &format!("{q}.sensors[{j}]"), s)?;
             }
-            timing(&format!("{q}.timing"), &a.timing)?;
             non_negative(&format!("{q}.noise_rad"), a.noise_rad)?;
         }
         if let Some(e) = &r.gripper_encoder {
@@ -136,13 +146,11 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
             for (j, s) in e.sensors.iter().enumerate() {
                 ids(&mut sensors, &format!("{q}.sensors[{j}]"), s)?;
             }
-            timing(&format!("{q}.timing"), &e.timing)?;
             non_negative(&format!("{q}.noise_m"), e.noise_m)?;
         }
         if let Some(k) = &r.compass {
             let q = format!("{p}.compass");
             ids(&mut sensors, &format!("{q}.sensor"), &k.sensor)?;
-            timing(&format!("{q}.timing"), &k.timing)?;
             non_negative(&format!("{q}.noise_rad"), k.noise_rad)?;
         }
     }
@@ -152,6 +160,9 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
         }
     }
 
+    for (parameter, t) in c.timings() {
+        timing(c, &parameter, t)?;
+    }
     youbot(c)?;
     baton(c)?;
     ground(c)?;
@@ -165,7 +176,6 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
         }
     }
     if let Some(v) = &c.vicon {
-        timing("sim.vicon.timing", &v.timing)?;
         non_negative("sim.vicon.position_noise_m", v.position_noise_m)?;
         non_negative("sim.vicon.rotation_noise_rad", v.rotation_noise_rad)?;
         for (i, s) in v.receivers.iter().enumerate() {
@@ -184,7 +194,6 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
         let p = format!("sim.ranging[{i}]");
         systems.require_system(&format!("{p}.system"), &r.system)?;
         frames.require(&format!("{p}.frame"), &r.frame)?;
-        timing(&format!("{p}.timing"), &r.timing)?;
         non_negative(&format!("{p}.noise_m"), r.noise_m)?;
         for (k, s) in r.senders.iter().enumerate() {
             ids(&mut sensors, &format!("{p}.senders[{k}].sensor"), &s.sensor)?;
@@ -311,6 +320,7 @@ fn baton(c: &SimConfig) -> Result<()> {
     in_range("sim.baton.restitution", b.restitution, 0.0, 1.0)?;
     pose("sim.baton.pose_in_origin", &b.pose_in_origin)?;
     positive("sim.baton.floor_tolerance_m", b.floor_tolerance_m)?;
+    baton_standing(c)?;
     let opening_m = c.gripper_opening_m();
     if b.diameter_m >= opening_m {
         return Err(Error::BatonWiderThanGripper {
@@ -318,6 +328,70 @@ fn baton(c: &SimConfig) -> Result<()> {
             diameter_m: b.diameter_m,
             opening_m,
         });
+    }
+    Ok(())
+}
+
+/// The baton stands on the floor (its bottom within `floor_tolerance_m` above it), upright,
+/// and clear of every robot's footprint (the base box at its start pose).
+fn baton_standing(c: &SimConfig) -> Result<()> {
+    let b = &c.baton;
+    let key = "sim.baton.pose_in_origin";
+    let z = b.pose_in_origin.xyz[2];
+    if !(0.0..=b.floor_tolerance_m).contains(&z) {
+        return Err(Error::invalid(
+            format!("{key}.xyz"),
+            format!(
+                "z = {z} m: the baton must stand on the floor (0 <= z <= floor_tolerance_m = {})",
+                b.floor_tolerance_m
+            ),
+        ));
+    }
+    let axis = b.pose_in_origin.to_pose().rotation * nalgebra::Vector3::z();
+    let tilt_rad = axis.z.clamp(-1.0, 1.0).acos();
+    if tilt_rad > UPRIGHT_TOLERANCE_RAD {
+        return Err(Error::invalid(
+            format!("{key}.rpy"),
+            format!(
+                "the baton is tilted {tilt_rad} rad; it must stand upright (within {UPRIGHT_TOLERANCE_RAD} rad)"
+            ),
+        ));
+    }
+    let base = &c.youbot.base;
+    let radius_m = 0.5 * b.diameter_m;
+    for (i, r) in c.robots.iter().enumerate() {
+        let start = r.start_in_origin.to_pose();
+        let p =
+            start.inverse_transform_point(&nalgebra::Point3::from(b.pose_in_origin.translation()));
+        let dx = (p.x.abs() - 0.5 * base.length_m).max(0.0);
+        let dy = (p.y.abs() - 0.5 * base.width_m).max(0.0);
+        if dx.hypot(dy) <= radius_m {
+            return Err(Error::invalid(
+                format!("{key}.xyz"),
+                format!(
+                    "the baton stands inside the footprint of robot `{}` (sim.robots[{i}].start_in_origin)",
+                    r.robot_name()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A robot starts on the floor, level: z, roll and pitch zero.
+fn planar(parameter: &str, p: &PoseConfig) -> Result<()> {
+    let off = [
+        ("xyz", p.xyz[2], "z"),
+        ("rpy", p.rpy[0], "roll"),
+        ("rpy", p.rpy[1], "pitch"),
+    ];
+    for (key, v, what) in off {
+        if v.abs() > PLANAR_TOLERANCE {
+            return Err(Error::invalid(
+                format!("{parameter}.{key}"),
+                format!("{what} = {v}: a robot starts on the floor, level (z, roll, pitch 0)"),
+            ));
+        }
     }
     Ok(())
 }
@@ -437,8 +511,21 @@ fn pose(parameter: &str, p: &PoseConfig) -> Result<()> {
     }
 }
 
-fn timing(parameter: &str, t: &TimingConfig) -> Result<()> {
-    positive(&format!("{parameter}.rate_hz"), t.rate_hz)?;
+/// A sensor's timing: at most one reading per physics step (a sensor reads the simulated
+/// state, which changes only at steps; a higher rate would repeat readings).
+fn timing(c: &SimConfig, parameter: &str, t: &TimingConfig) -> Result<()> {
+    let rate = format!("{parameter}.rate_hz");
+    positive(&rate, t.rate_hz)?;
+    let physics_hz = 1.0 / c.dt_secs;
+    if t.rate_hz > physics_hz * (1.0 + RATE_SLACK) {
+        return Err(Error::invalid(
+            rate,
+            format!(
+                "{} Hz is above the physics rate 1/dt_secs = {physics_hz} Hz (one reading per step at most)",
+                t.rate_hz
+            ),
+        ));
+    }
     non_negative(&format!("{parameter}.latency_secs"), t.latency_secs)?;
     non_negative(&format!("{parameter}.jitter_secs"), t.jitter_secs)?;
     for (i, [t0, t1]) in t.dropouts.iter().enumerate() {

@@ -14,7 +14,9 @@ use worldmodel::Sample;
 /// Tolerance when comparing step times to due times, seconds.
 const TIME_EPS_SECS: f64 = 1e-9;
 
-/// Measures at a fixed rate: due at the first step at or after each period.
+/// Measures at a fixed rate: due at the first step at or after each period. Validation keeps
+/// the rate at most one reading per physics step; a rate above it (or a first call late by
+/// many periods) still costs one call: the periods missed are skipped, never looped over.
 #[derive(Clone, Debug)]
 pub(crate) struct Schedule {
     period_secs: f64,
@@ -34,8 +36,16 @@ impl Schedule {
         if t_secs + TIME_EPS_SECS < self.next_due_secs {
             return false;
         }
-        while self.next_due_secs <= t_secs + TIME_EPS_SECS {
-            self.next_due_secs += self.period_secs;
+        // One period on: the case of every rate at most the step rate.
+        self.next_due_secs += self.period_secs;
+        if self.next_due_secs <= t_secs + TIME_EPS_SECS {
+            // Several periods behind: jump them in one go.
+            let behind = ((t_secs + TIME_EPS_SECS - self.next_due_secs) / self.period_secs).floor();
+            self.next_due_secs += (behind + 1.0) * self.period_secs;
+            if self.next_due_secs <= t_secs + TIME_EPS_SECS || self.next_due_secs.is_nan() {
+                // The period vanishes next to the time (or is not a number): due next step.
+                self.next_due_secs = t_secs + 2.0 * TIME_EPS_SECS;
+            }
         }
         true
     }
@@ -209,6 +219,19 @@ mod tests {
         let mut s = Schedule::new(100.0);
         let fired = (1..120).filter(|k| s.due(f64::from(*k) / 120.0)).count();
         assert_eq!(fired, 100);
+    }
+
+    #[test]
+    fn a_rate_above_the_step_rate_fires_once_a_step_and_returns() {
+        // 1 MHz on a 100 Hz step (refused by validation, yet no hang): due at every step,
+        // and the next due time lies within one period after it.
+        let mut s = Schedule::new(1e6);
+        assert!((1..=100).all(|k| s.due(f64::from(k) / 100.0)));
+        assert!(s.next_due_secs > 1.0 && s.next_due_secs <= 1.0 + 1e-6 + 1e-9);
+        // A period that vanishes next to the time: still one call.
+        let mut s = Schedule::new(1e300);
+        assert!(s.due(1e6));
+        assert!(s.next_due_secs > 1e6);
     }
 
     #[test]
