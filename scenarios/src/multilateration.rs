@@ -257,18 +257,25 @@ fn nees(belief: &PlanarBelief, truth: &Pose) -> Option<f64> {
 }
 
 /// Gives `samples` to `system`'s view at once; if some arrived late and out of order (a
-/// sensor's sample older than its latest), one by one, dropping the stale ones.
+/// sensor's sample older than its latest), one by one, dropping the stale ones. An update
+/// the UKF refuses as not positive definite is dropped too: the filter keeps its last state
+/// and the run goes on (its figures then show it; found by the scenario fuzzer with a
+/// `[sim]` sender 1e12 m from where `[model]` puts it).
 fn push_batch(
     world: &mut World,
     system: &str,
     samples: Vec<worldmodel::Sample>,
 ) -> anyhow::Result<()> {
     match world.push_samples(system, &samples) {
-        Ok(()) => Ok(()),
+        Ok(()) | Err(ModelError::CovarianceNotPositiveDefinite { .. }) => Ok(()),
         Err(ModelError::StaleSample { .. }) => {
             for sample in samples {
                 match world.push_sample(system, sample) {
-                    Ok(()) | Err(ModelError::StaleSample { .. }) => {}
+                    Ok(())
+                    | Err(
+                        ModelError::StaleSample { .. }
+                        | ModelError::CovarianceNotPositiveDefinite { .. },
+                    ) => {}
                     Err(e) => return Err(e).context("a simulated sample was refused"),
                 }
             }

@@ -1,5 +1,6 @@
 //! End-to-end checks of the multilateration scenario (paper §6.2): the shipped constellation
-//! converges (bounds from the issue and the paper: < 5 cm at 2 s, < 1 cm at 10 s), the view
+//! converges (the issue's and the paper's goals: < 5 cm at 2 s, < 1 cm at 10 s; asserted
+//! within 2.5x of the measured figures, stated beside each assertion), the view
 //! runs the UKF because the model file says so, the estimate is consistent over seeds
 //! (Bar-Shalom NEES test), a user's own constellation runs without code changes, the same
 //! seed gives the same figures, and a malformed file names its culprit.
@@ -87,12 +88,15 @@ fn shipped_constellation_converges_within_5_cm_at_2_s_and_1_cm_at_10_s() {
     assert!(m.success, "{m:?}");
     let two = at(&m, 2.0);
     let ten = at(&m, 10.0);
-    assert!(two.start_position_error_m < 0.05, "{two:?}");
-    assert!(ten.start_position_error_m < 0.01, "{ten:?}");
-    // The robot's estimate inherits the start's error (odometry is exact to ~0.1 mm).
-    assert!(ten.robot_position_error_m < 0.01, "{ten:?}");
-    // The compass (0.02 rad at 50 Hz) fixes the start's yaw to well under a degree.
-    assert!(ten.start_yaw_error_rad < 0.01, "{ten:?}");
+    // The goals are 5 cm at 2 s and 1 cm at 10 s; measured on this seed (20261213):
+    // 8.4 mm and 1.4 mm. Held within 2.5x of the measured figures.
+    assert!(two.start_position_error_m < 0.021, "{two:?}");
+    assert!(ten.start_position_error_m < 0.0035, "{ten:?}");
+    // The robot's estimate inherits the start's error (odometry is exact to ~0.1 mm):
+    // measured 1.7 mm.
+    assert!(ten.robot_position_error_m < 0.0045, "{ten:?}");
+    // The compass (0.02 rad at 50 Hz) fixes the start's yaw: measured 0.31 mrad.
+    assert!(ten.start_yaw_error_rad < 0.001, "{ten:?}");
     // Exact wheel radii: the odometry frame leaves the true start only by the slip while the
     // base accelerates, about m·v/(4k) = 20 kg · 0.566 m/s / (4 · 1000 N s/m) = 2.8 mm by
     // hand; "well under the 1 cm goal".
@@ -101,8 +105,14 @@ fn shipped_constellation_converges_within_5_cm_at_2_s_and_1_cm_at_10_s() {
         "{}",
         m.odometry_drift_m
     );
-    // It started far off: the prior is the origin, 7.3 m from (-2, 7).
-    assert!(at(&m, 0.5).t_secs >= 0.5);
+    // It started far off (the prior is the origin, 7.3 m from (-2, 7)) and is within
+    // 2.5x of the measured 10.7 mm at 0.5 s, still converging towards the 10 s figure.
+    let half = at(&m, 0.5);
+    assert!(half.start_position_error_m < 0.027, "{half:?}");
+    assert!(
+        half.start_position_error_m > ten.start_position_error_m,
+        "{half:?} {ten:?}"
+    );
 }
 
 #[test]
@@ -110,8 +120,9 @@ fn median_over_seeds_converges_within_5_cm_at_2_s_and_1_cm_at_10_s() {
     let runs: Vec<_> = (1..=7).map(run).collect();
     let two = median(runs.iter().map(|m| at(m, 2.0).start_position_error_m));
     let ten = median(runs.iter().map(|m| at(m, 10.0).start_position_error_m));
-    assert!(two < 0.05, "median at 2 s: {two}");
-    assert!(ten < 0.01, "median at 10 s: {ten}");
+    // Goals 5 cm and 1 cm; measured medians of seeds 1-7: 4.7 mm and 1.7 mm (within 2.5x).
+    assert!(two < 0.012, "median at 2 s: {two}");
+    assert!(ten < 0.0043, "median at 10 s: {ten}");
     assert!(runs.iter().all(|m| m.success), "a seed missed the goal");
 }
 

@@ -287,7 +287,7 @@ fn numbers(text: &str) -> Vec<f64> {
 /// A run that must fail: pads with almost no friction (μ = 0.01) hold at most
 /// 2·μ·F = 2 · 0.01 · 10 N = 0.2 N in the pad plane, a tenth of the baton's weight
 /// (0.2 kg · 9.81 m/s² = 1.96 N): the baton slides out as the giver lifts, so it is never
-/// lifted, the receiver never holds it, and the run says why.
+/// lifted, the receiver never holds it, and the run says why (the giver's grasp phase).
 #[test]
 fn a_grip_without_friction_fails_the_run_with_its_reason() {
     let text = std::fs::read_to_string(shipped()).unwrap();
@@ -311,7 +311,11 @@ fn a_grip_without_friction_fails_the_run_with_its_reason() {
     };
     let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
     assert!(!m.success && !m.handover_success, "{m:?}");
+    // The giver's encoders see the fingers close through where the baton was: measured
+    // "close: the giver's fingers missed the baton 3 times" on seeds 20261213-20261217.
     let reason = m.failure_reason.as_deref().unwrap_or("");
-    assert!(!reason.is_empty(), "a failed run names its reason: {m:?}");
-    println!("failure_reason: {reason}");
+    assert!(
+        reason.starts_with("close: "),
+        "a failed run names its reason: {m:?}"
+    );
 }

@@ -133,6 +133,26 @@ impl MultilaterationConfig {
                 format!("`{}` is not a system of [model]", self.system),
             ));
         }
+        // The metrics compare with the simulation's truth of the same frames.
+        let in_sim = [
+            ("origin", self.origin == sim.frames.origin),
+            (
+                "start",
+                sim.robots.iter().any(|r| r.frames.start == self.start),
+            ),
+            (
+                "base",
+                sim.robots.iter().any(|r| r.frames.base == self.base),
+            ),
+        ];
+        for (key, found) in in_sim {
+            if !found {
+                return Err(c.refuse(
+                    key,
+                    "is not the matching frame of a robot (or the origin) of [sim]",
+                ));
+            }
+        }
         c.at_most_physics_rate("rate_hz", self.rate_hz, sim)?;
         c.warn_of_latencies(sim, self.duration_secs);
         Ok(())
