@@ -40,6 +40,12 @@ fn shipped_handover_succeeds_on_three_seeds_with_the_readme_figures() {
             ("youbot_a", "youBot A", "youBot B", "Start Position A"),
             ("youbot_b", "youBot B", "youBot A", "Start Position B"),
         ] {
+            // Coverage (the share of control ticks answered; the errors count only those):
+            // each view always knows its own base; the other base it misses in Vicon's
+            // dropout and while late data are stale: measured 0.987-0.990 over 10 seeds.
+            let c = &m.coverage[view];
+            assert_eq!(c[own], 1.0, "seed {seed} {view} {own}: {c:?}");
+            assert!(c[other] > 0.95, "seed {seed} {view} {other}: {c:?}");
             let e = &m.errors[view];
             assert!(
                 e[own].mean_m < 0.002,
