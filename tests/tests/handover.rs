@@ -325,3 +325,28 @@ fn a_grip_without_friction_fails_the_run_with_its_reason() {
         "a failed run names its reason: {m:?}"
     );
 }
+
+/// The README's success figures for the variants (50 seeds each in release: the Vicon
+/// outage 50 of 50, the single system 50 of 50, every view on the UKF 48 of 50), held on
+/// each file's own seed here (a debug build: one run each keeps `cargo test` short).
+#[test]
+fn the_readme_variants_succeed_on_their_own_seed() {
+    let assets = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    for (file, estimator) in [
+        ("handover_vicon_outage.toml", None),
+        ("handover_single.toml", None),
+        ("handover.toml", Some(worldmodel::EstimatorKind::Ukf)),
+    ] {
+        let options = HandoverOptions {
+            scenario: assets.join(file),
+            seed: None,
+            duration_secs: None,
+            estimator,
+        };
+        let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
+        assert!(
+            m.success && m.handover_success,
+            "{file} {estimator:?}: {m:?}"
+        );
+    }
+}
