@@ -2,6 +2,7 @@
 //! their metrics, the command line and the Rerun recording.
 
 mod cli;
+mod config_check;
 mod handover;
 mod kinematics;
 mod lint;
@@ -27,8 +28,8 @@ pub use lint::{
     LintArgs, ScenarioLint, Undelivered, lint_scenario, print_lint_warnings, run_lint_command,
 };
 pub use metrics::{
-    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame, Verdict,
-    real_time_factor,
+    CoverageByView, ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics,
+    StatsByFrame, Verdict, real_time_factor,
 };
 pub use multilateration::{
     CHECKPOINT_SECS, Checkpoint, DEFAULT_MULTILATERATION_SCENARIO, ELLIPSE_95_SIGMA, MotionSegment,

@@ -1,5 +1,6 @@
 //! End-to-end checks of the multilateration scenario (paper §6.2): the shipped constellation
-//! converges (bounds from the issue and the paper: < 5 cm at 2 s, < 1 cm at 10 s), the view
+//! converges (the issue's and the paper's goals: < 5 cm at 2 s, < 1 cm at 10 s; asserted
+//! within 2.5x of the measured figures, stated beside each assertion), the view
 //! runs the UKF because the model file says so, the estimate is consistent over seeds
 //! (Bar-Shalom NEES test), a user's own constellation runs without code changes, the same
 //! seed gives the same figures, and a malformed file names its culprit.
@@ -43,6 +44,13 @@ fn at(m: &MultilaterationMetrics, t_secs: f64) -> scenarios::Checkpoint {
         .unwrap_or_else(|| panic!("no checkpoint at {t_secs} s: {:?}", m.checkpoints))
 }
 
+/// `text` with `from` replaced by `to`, which must occur exactly once (a missed edit would
+/// silently run the shipped file).
+fn edit(text: &str, from: &str, to: &str) -> String {
+    assert_eq!(text.matches(from).count(), 1, "`{from}` must occur once");
+    text.replacen(from, to, 1)
+}
+
 /// Writes a variant of the shipped scenario to a temporary file.
 fn variant(name: &str, edit: impl FnOnce(String) -> String) -> PathBuf {
     let text = std::fs::read_to_string(asset("multilateration.toml")).unwrap();
@@ -80,12 +88,15 @@ fn shipped_constellation_converges_within_5_cm_at_2_s_and_1_cm_at_10_s() {
     assert!(m.success, "{m:?}");
     let two = at(&m, 2.0);
     let ten = at(&m, 10.0);
-    assert!(two.start_position_error_m < 0.05, "{two:?}");
-    assert!(ten.start_position_error_m < 0.01, "{ten:?}");
-    // The robot's estimate inherits the start's error (odometry is exact to ~0.1 mm).
-    assert!(ten.robot_position_error_m < 0.01, "{ten:?}");
-    // The compass (0.02 rad at 50 Hz) fixes the start's yaw to well under a degree.
-    assert!(ten.start_yaw_error_rad < 0.01, "{ten:?}");
+    // The goals are 5 cm at 2 s and 1 cm at 10 s; measured on this seed (20261213):
+    // 8.4 mm and 1.4 mm. Held within 2.5x of the measured figures.
+    assert!(two.start_position_error_m < 0.021, "{two:?}");
+    assert!(ten.start_position_error_m < 0.0035, "{ten:?}");
+    // The robot's estimate inherits the start's error (odometry is exact to ~0.1 mm):
+    // measured 1.7 mm.
+    assert!(ten.robot_position_error_m < 0.0045, "{ten:?}");
+    // The compass (0.02 rad at 50 Hz) fixes the start's yaw: measured 0.31 mrad.
+    assert!(ten.start_yaw_error_rad < 0.001, "{ten:?}");
     // Exact wheel radii: the odometry frame leaves the true start only by the slip while the
     // base accelerates, about m·v/(4k) = 20 kg · 0.566 m/s / (4 · 1000 N s/m) = 2.8 mm by
     // hand; "well under the 1 cm goal".
@@ -94,8 +105,14 @@ fn shipped_constellation_converges_within_5_cm_at_2_s_and_1_cm_at_10_s() {
         "{}",
         m.odometry_drift_m
     );
-    // It started far off: the prior is the origin, 7.3 m from (-2, 7).
-    assert!(at(&m, 0.5).t_secs >= 0.5);
+    // It started far off (the prior is the origin, 7.3 m from (-2, 7)) and is within
+    // 2.5x of the measured 10.7 mm at 0.5 s, still converging towards the 10 s figure.
+    let half = at(&m, 0.5);
+    assert!(half.start_position_error_m < 0.027, "{half:?}");
+    assert!(
+        half.start_position_error_m > ten.start_position_error_m,
+        "{half:?} {ten:?}"
+    );
 }
 
 #[test]
@@ -103,8 +120,9 @@ fn median_over_seeds_converges_within_5_cm_at_2_s_and_1_cm_at_10_s() {
     let runs: Vec<_> = (1..=7).map(run).collect();
     let two = median(runs.iter().map(|m| at(m, 2.0).start_position_error_m));
     let ten = median(runs.iter().map(|m| at(m, 10.0).start_position_error_m));
-    assert!(two < 0.05, "median at 2 s: {two}");
-    assert!(ten < 0.01, "median at 10 s: {ten}");
+    // Goals 5 cm and 1 cm; measured medians of seeds 1-7: 4.7 mm and 1.7 mm (within 2.5x).
+    assert!(two < 0.012, "median at 2 s: {two}");
+    assert!(ten < 0.0043, "median at 10 s: {ten}");
     assert!(runs.iter().all(|m| m.success), "a seed missed the goal");
 }
 
@@ -131,27 +149,33 @@ fn start_placement_is_consistent_over_50_seeds() {
 fn a_users_constellation_runs_without_code_changes() {
     // Three senders elsewhere, a start turned by 120°, a curved motion.
     let path = variant("user", |text| {
-        let text = text
-            .replace(
-                "{ sensor = \"range_4\", frame = \"Sender 4\", xyz = [10.0, 10.0, 0.0] },\n",
-                "",
-            )
-            .replace("xyz = [-3.0, -3.0, 0.0] }", "xyz = [5.0, -6.0, 0.0] }")
-            .replace(
-                "start_in_origin = { xyz = [-2.0, 7.0, 0.0] }",
-                "start_in_origin = { xyz = [1.0, 2.0, 0.0], rpy = [0.0, 0.0, 2.0944] }",
-            )
-            .replace(
-                "transform = { translation = [-3.0, -3.0, 0.0] }",
-                "transform = { translation = [5.0, -6.0, 0.0] }",
-            );
+        let text = edit(
+            &text,
+            "{ sensor = \"range_4\", frame = \"Sender 4\", xyz = [10.0, 10.0, 0.0] },\n",
+            "",
+        );
+        let text = edit(
+            &text,
+            "xyz = [-3.0, -3.0, 0.0] }",
+            "xyz = [5.0, -6.0, 0.0] }",
+        );
+        let text = edit(
+            &text,
+            "start_in_origin = { xyz = [-2.0, 7.0, 0.0] }",
+            "start_in_origin = { xyz = [1.0, 2.0, 0.0], rpy = [0.0, 0.0, 2.0944] }",
+        );
+        let text = edit(
+            &text,
+            "transform = { translation = [-3.0, -3.0, 0.0] }",
+            "transform = { translation = [5.0, -6.0, 0.0] }",
+        );
         let sender_4 = "[[model.relations]]\nkind = \"static\"\nfrom = \"Origin\"\nto = \"Sender 4\"\ntransform = { translation = [10.0, 10.0, 0.0] }\n\n";
         let range_4 = "[[model.observations]]\nsensor = \"range_4\"\nkind = \"distance\"\nfrom = \"Sender 4\"\nto = \"youBot\"\nnoise = [0.05]\nsystems = [\"youbot\"]\n\n";
-        let text = text
-            .replace(sender_4, "")
-            .replace(range_4, "")
-            .replace("\"Sender 3\", \"Sender 4\",", "\"Sender 3\",");
-        text.replace(
+        let text = edit(&text, sender_4, "");
+        let text = edit(&text, range_4, "");
+        let text = edit(&text, "\"Sender 3\", \"Sender 4\",", "\"Sender 3\",");
+        edit(
+            &text,
             "twist = [0.4, -0.4, 0.0]\n",
             "twist = [0.3, 0.2, 0.0]\n\n[[application.motion]]\nfrom_secs = 3.0\ntwist = [0.3, 0.0, 0.4]\n",
         )
@@ -197,7 +221,7 @@ fn same_seed_gives_identical_metrics() {
 #[test]
 fn malformed_application_names_file_line_and_column() {
     let path = variant("bad", |text| {
-        text.replace("\nrate_hz = 50.0 ", "\nrate_hz = \"fast\" ")
+        edit(&text, "\nrate_hz = 50.0 ", "\nrate_hz = \"fast\" ")
     });
     let options = MultilaterationOptions {
         scenario: path.clone(),
@@ -224,11 +248,13 @@ fn fewer_than_three_senders_are_refused_naming_the_view() {
     // Two distances and a compass cannot fix a planar start: the application says so
     // instead of reporting a meaningless error.
     let path = variant("two_senders", |text| {
-        text.replace(
+        let text = edit(
+            &text,
             "sensor = \"range_3\"\nkind = \"distance\"",
             "sensor = \"range_3\"\nkind = \"height\"",
-        )
-        .replace(
+        );
+        edit(
+            &text,
             "sensor = \"range_4\"\nkind = \"distance\"",
             "sensor = \"range_4\"\nkind = \"height\"",
         )

@@ -40,7 +40,7 @@ pub use estimator::{
     CycleEstimator, EstimateId, EstimateInfo, Estimator, EstimatorKind, Explanation, FilterBlock,
     Step, TimeAwareConfig, TimeAwareEstimator, UkfEstimator, UkfParameters, Unresolved,
 };
-pub use file::{line_column, load_model_file, parse_model};
+pub use file::{key_line_column, line_column, load_model_file, parse_model};
 pub use lint::{
     Ambiguity, IdleObservation, Lint, Query, QueryLint, QueryNeed, QueryStatus, RelationDofs,
     ViewLint,
