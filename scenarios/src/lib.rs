@@ -2,8 +2,10 @@
 //! their metrics, the command line and the Rerun recording.
 
 mod cli;
+mod config_check;
 mod handover;
 mod kinematics;
+mod lint;
 mod metrics;
 mod multilateration;
 mod offline;
@@ -30,9 +32,12 @@ pub use handover::{
     ScanResult, Scenario as HandoverScenario, SystemNode, Task, run_handover, run_handover_logged,
 };
 pub use kinematics::ArmChain;
+pub use lint::{
+    LintArgs, ScenarioLint, Undelivered, lint_scenario, print_lint_warnings, run_lint_command,
+};
 pub use metrics::{
-    ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics, StatsByFrame,
-    TransportFigures, Verdict, real_time_factor,
+    CoverageByView, ErrorAccumulator, ErrorStats, ErrorsByView, MultiRunMetrics, RunMetrics,
+    StatsByFrame, TransportFigures, Verdict, real_time_factor,
 };
 pub use multilateration::{
     CHECKPOINT_SECS, Checkpoint, DEFAULT_MULTILATERATION_SCENARIO, ELLIPSE_95_SIGMA, MotionSegment,

@@ -40,6 +40,12 @@ fn shipped_handover_succeeds_on_three_seeds_with_the_readme_figures() {
             ("youbot_a", "youBot A", "youBot B", "Start Position A"),
             ("youbot_b", "youBot B", "youBot A", "Start Position B"),
         ] {
+            // Coverage (the share of control ticks answered; the errors count only those):
+            // each view always knows its own base; the other base it misses in Vicon's
+            // dropout and while late data are stale: measured 0.987-0.990 over 10 seeds.
+            let c = &m.coverage[view];
+            assert_eq!(c[own], 1.0, "seed {seed} {view} {own}: {c:?}");
+            assert!(c[other] > 0.95, "seed {seed} {view} {other}: {c:?}");
             let e = &m.errors[view];
             assert!(
                 e[own].mean_m < 0.002,
@@ -282,4 +288,65 @@ fn numbers(text: &str) -> Vec<f64> {
         .filter(|token| token.contains('.'))
         .filter_map(|token| token.parse().ok())
         .collect()
+}
+
+/// A run that must fail: pads with almost no friction (μ = 0.01) hold at most
+/// 2·μ·F = 2 · 0.01 · 10 N = 0.2 N in the pad plane, a tenth of the baton's weight
+/// (0.2 kg · 9.81 m/s² = 1.96 N): the baton slides out as the giver lifts, so it is never
+/// lifted, the receiver never holds it, and the run says why (the giver's grasp phase).
+#[test]
+fn a_grip_without_friction_fails_the_run_with_its_reason() {
+    let text = std::fs::read_to_string(shipped()).unwrap();
+    let from = "grip_friction = 1.0 ";
+    assert_eq!(
+        text.matches(from).count(),
+        1,
+        "the shipped file sets grip_friction"
+    );
+    let slippery = text.replacen(from, "grip_friction = 0.01 ", 1);
+    let path = std::env::temp_dir().join(format!(
+        "handover_slippery_test_{}.toml",
+        std::process::id()
+    ));
+    std::fs::write(&path, slippery).unwrap();
+    let options = HandoverOptions {
+        scenario: path,
+        seed: None,
+        duration_secs: None,
+        estimator: None,
+    };
+    let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
+    assert!(!m.success && !m.handover_success, "{m:?}");
+    // The giver's encoders see the fingers close through where the baton was: measured
+    // "close: the giver's fingers missed the baton 3 times" on seeds 20261213-20261217.
+    let reason = m.failure_reason.as_deref().unwrap_or("");
+    assert!(
+        reason.starts_with("close: "),
+        "a failed run names its reason: {m:?}"
+    );
+}
+
+/// The README's success figures for the variants (50 seeds each in release: the Vicon
+/// outage 50 of 50, the single system 50 of 50, every view on the UKF 48 of 50), held on
+/// each file's own seed here (a debug build: one run each keeps `cargo test` short).
+#[test]
+fn the_readme_variants_succeed_on_their_own_seed() {
+    let assets = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    for (file, estimator) in [
+        ("handover_vicon_outage.toml", None),
+        ("handover_single.toml", None),
+        ("handover.toml", Some(worldmodel::EstimatorKind::Ukf)),
+    ] {
+        let options = HandoverOptions {
+            scenario: assets.join(file),
+            seed: None,
+            duration_secs: None,
+            estimator,
+        };
+        let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
+        assert!(
+            m.success && m.handover_success,
+            "{file} {estimator:?}: {m:?}"
+        );
+    }
 }

@@ -30,7 +30,11 @@ pub struct Reality {
     errors: ErrorAccumulator,
     drift: ErrorAccumulator,
     held: ErrorAccumulator,
+    /// Per view and frame, 1 for a control tick the view answered, 0 for one it did not.
+    answered: ErrorAccumulator,
     outcome: Outcome,
+    /// The giver's index in the simulation.
+    giver: Option<usize>,
     control_every: u64,
     step: u64,
     seed: u64,
@@ -76,6 +80,7 @@ impl Reality {
                 Ok((system, index))
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
+        let giver = sim.robot_index(&app.giver);
         let control_every = (1.0 / (app.control_rate_hz * sim.dt_secs()))
             .round()
             .max(1.0) as u64;
@@ -88,7 +93,9 @@ impl Reality {
             errors: ErrorAccumulator::new(),
             drift: ErrorAccumulator::new(),
             held: ErrorAccumulator::new(),
+            answered: ErrorAccumulator::new(),
             outcome: Outcome::default(),
+            giver,
             control_every,
             step: 0,
             seed: scenario.sim_config.seed,
@@ -192,7 +199,10 @@ impl Reality {
             };
             log.truth(t, &app.origin, frame, &truth)?;
             for (system, estimates) in estimates {
-                if let Some(estimate) = estimates.get(index).copied().flatten() {
+                let estimate = estimates.get(index).copied().flatten();
+                self.answered
+                    .add(system, frame, f64::from(u8::from(estimate.is_some())));
+                if let Some(estimate) = estimate {
                     let error = (estimate.translation.vector - truth.translation.vector).norm();
                     self.errors.add(system, frame, error);
                     if held && frame == &app.baton {
@@ -216,9 +226,9 @@ impl Reality {
 
     /// After a step: what ground truth says happened to the baton, for the verdict.
     pub fn observe_outcome(&mut self) {
-        // Lifted: held, and its bottom at least half the lift above the floor.
+        // Lifted: held by the giver alone, its bottom at least half the lift above the floor.
         if !self.outcome.lifted
-            && self.sim.holder().is_some()
+            && self.sim.holder().is_some_and(|h| Some(h) == self.giver)
             && self
                 .sim
                 .truth_pose(&self.app.baton)
@@ -282,6 +292,7 @@ impl Reality {
                 .remove(crate::metrics::TRUTH)
                 .unwrap_or_default(),
             baton_held_m: self.held.stats(),
+            coverage: crate::metrics::coverage(&self.answered),
             transport: None,
         }
     }
