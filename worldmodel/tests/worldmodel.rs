@@ -13,6 +13,9 @@ use worldmodel::{
 
 const TOL: f64 = 1e-9;
 
+#[path = "worldmodel/corners.rs"]
+mod corners;
+
 fn youbot_world() -> World {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/youbot_world.toml");
     World::from_model(load_model_file(&path).unwrap())
@@ -144,14 +147,14 @@ mod paper_world {
             0.0,
             FRAC_PI_2,
         );
-        // Planar placement: x, y, yaw from the cycle (yaw of the Sensor, as a position
-        // observation gives no rotation), z from the floor.
+        // Planar placement: x, y from the cycle; a position observation gives no rotation,
+        // so yaw (and z) from the prior: none, so 0 (issue 19: no invented yaw).
         assert_pose(
             &world.pose("youbot", "Origin", "Baton").unwrap(),
             2.0,
             3.5,
             0.0,
-            FRAC_PI_2,
+            0.0,
         );
         assert_pose(
             &world.pose("youbot", "Origin", "youBot").unwrap(),
@@ -433,13 +436,13 @@ mod grasp_and_handover {
             )
             .unwrap();
 
-        // Stage 1: on the floor.
+        // Stage 1: on the floor (no prior: yaw 0, a position gives none).
         assert_pose(
             &world.pose("youbot", "Origin", "Baton").unwrap(),
             2.0,
             3.5,
             0.0,
-            FRAC_PI_2,
+            0.0,
         );
 
         // Stage 2: A grasps (the application swaps the placement) and lifts the baton so the
@@ -468,7 +471,8 @@ mod grasp_and_handover {
         );
 
         // Stage 3: B closes, A opens. Gripper B (0.5, 0, 0.3) on youBot B is at (2, 4.0, 0.3)
-        // yaw -90°; the baton (2, 3.3, 0.1) is 0.7 m ahead of it and 0.2 m below.
+        // yaw -90°; the baton (2, 3.3, 0.1) is 0.7 m ahead of it and 0.2 m below, unturned
+        // in it (no prior; the laser gives no rotation), so yaw -90° in Origin.
         world.add_relation("Gripper B", "Baton", full()).unwrap();
         world.remove_relation("Gripper A", "Baton").unwrap();
         assert!(estimate_set(&world, "youbot").contains(&("Gripper B".into(), "Baton".into())));
@@ -482,14 +486,14 @@ mod grasp_and_handover {
             0.7,
             0.0,
             -0.2,
-            FRAC_PI_2 * 2.0,
+            0.0,
         );
         assert_pose(
             &world.pose("youbot", "Origin", "Baton").unwrap(),
             2.0,
             3.3,
             0.1,
-            FRAC_PI_2,
+            -FRAC_PI_2,
         );
     }
 }
@@ -779,6 +783,9 @@ mod properties {
         RemoveRelation(usize, usize),
         AddObservation(usize, usize, u8),
         RemoveObservation(u8),
+        /// A Static (`true`: its transform from the ground truth) or Dynamic (omni base)
+        /// Connection.
+        AddConnection(usize, usize, bool),
     }
 
     fn op() -> impl Strategy<Value = Op> {
@@ -787,6 +794,8 @@ mod properties {
             (0..12usize, 0..12usize).prop_map(|(a, b)| Op::RemoveRelation(a, b)),
             (0..12usize, 0..12usize, 0..4u8).prop_map(|(a, b, k)| Op::AddObservation(a, b, k)),
             (0..4u8).prop_map(Op::RemoveObservation),
+            (0..12usize, 0..12usize, any::<bool>())
+                .prop_map(|(a, b, s)| Op::AddConnection(a, b, s)),
         ]
     }
 
@@ -845,6 +854,18 @@ mod properties {
             Op::RemoveObservation(k) => {
                 let _ = world.remove_observation(&sensor(k));
             }
+            Op::AddConnection(a, b, fixed) => {
+                let kind = if fixed {
+                    RelationKind::Static {
+                        transform: Pose::translation(0.1 * a as f64, -0.1 * b as f64, 0.0),
+                    }
+                } else {
+                    RelationKind::Dynamic {
+                        motion: worldmodel::MotionModel::OmniBase,
+                    }
+                };
+                let _ = world.add_relation(FRAMES[a], FRAMES[b], kind);
+            }
         }
     }
 
@@ -883,8 +904,8 @@ mod properties {
 
     /// World poses of the 12 frames, consistent with the fixed transforms of
     /// `two_gripper_world` and the degrees of freedom of its relations (planar start
-    /// positions and bases, the baton upright on the floor, turned like the Sensor since a
-    /// position observation carries no rotation).
+    /// positions and bases, the baton upright on the floor, unturned: a position observation
+    /// carries no rotation, so its Placement keeps the identity of having no prior).
     fn truth_strategy() -> impl Strategy<Value = Vec<Pose>> {
         let planar = || (-5.0..5.0f64, -5.0..5.0f64, -3.0..3.0f64);
         (
@@ -901,8 +922,7 @@ mod properties {
                 let youbot = start * planar_pose(r.0, r.1, r.2);
                 let marker = youbot * Pose::translation(0.0, 0.0, 0.3);
                 let sensor = youbot * Pose::translation(0.3, 0.0, 0.1);
-                let baton =
-                    Pose::from_parts(nalgebra::Translation3::new(bx, by, 0.0), sensor.rotation);
+                let baton = Pose::translation(bx, by, 0.0);
                 let gripper_a = youbot * Pose::translation(0.5, 0.0, 0.2);
                 let start_b = planar_pose(sb.0, sb.1, sb.2);
                 let youbot_b = start_b * planar_pose(rb.0, rb.1, rb.2);
@@ -1001,22 +1021,51 @@ mod properties {
             feed(&mut world, 0.0);
             for (i, op) in ops.iter().enumerate() {
                 let t = 0.01 * (i + 1) as f64;
+                // Planar placements and omni bases only where the ground truth is planar: on
+                // a truth off their manifold two valid cycles (or equally short query paths)
+                // would project differently, and neither answer is wrong.
+                let planar_truth = |x: usize, y: usize| {
+                    let r = rel(x, y);
+                    let (roll, pitch, _) = r.rotation.euler_angles();
+                    r.translation.vector.z.abs() < 1e-12
+                        && roll.abs() < 1e-12
+                        && pitch.abs() < 1e-12
+                };
                 match *op {
-                    Op::AddPlacement(x, y, _) => {
-                        let _ = world.add_relation(FRAMES[x], FRAMES[y], full());
-                    }
-                    Op::AddObservation(x, y, k) => {
-                        // Full poses only: a position observation leaves the rotation of its
-                        // frame open (the cycle estimators fill in a convention), so two valid
-                        // cycles through different position observations need not agree.
-                        let name = format!("extra_{x}_{y}_{k}");
-                        let _ = world.observe(
-                            &name,
-                            ObservationKind::Pose,
+                    Op::AddPlacement(x, y, planar) => {
+                        let dof = if planar && planar_truth(x, y) {
+                            PlacementDof::Planar
+                        } else {
+                            PlacementDof::Full
+                        };
+                        let _ = world.add_relation(
                             FRAMES[x],
                             FRAMES[y],
-                            vec![0.01; 6],
-                            &["youbot"],
+                            RelationKind::Placement { dof, prior: None },
+                        );
+                    }
+                    Op::AddConnection(x, y, false) if !planar_truth(x, y) => {}
+                    Op::AddObservation(x, y, k) => {
+                        // Pose or position (k odd), its data from the ground truth below. A
+                        // position only of the Baton: elsewhere it would leave a frame's
+                        // rotation to whichever path a query or shortcut takes (ARCHITECTURE.md:
+                        // a shortcut carries its path's rotation), and two valid answers differ.
+                        let name = format!("extra_{x}_{y}_{k}");
+                        let (kind, noise) = if k % 2 == 0 || y != 6 {
+                            (ObservationKind::Pose, vec![0.01; 6])
+                        } else {
+                            (ObservationKind::Position, vec![0.01; 3])
+                        };
+                        let _ =
+                            world.observe(&name, kind, FRAMES[x], FRAMES[y], noise, &["youbot"]);
+                    }
+                    Op::AddConnection(x, y, true) => {
+                        // A Static Connection from the ground truth.
+                        let transform = rel(x, y);
+                        let _ = world.add_relation(
+                            FRAMES[x],
+                            FRAMES[y],
+                            RelationKind::Static { transform },
                         );
                     }
                     _ => apply(&mut world, op, t),
@@ -1043,9 +1092,22 @@ mod properties {
                 }
                 for a in FRAMES {
                     for b in FRAMES {
+                        // The Baton's rotation no sensor gives: each path to it may carry
+                        // another (only its position is data; seen from it, the inverse's).
+                        let agree = |p: &Pose, q: &Pose| match (a, b) {
+                            ("Baton", _) => {
+                                (p.inverse().translation.vector - q.inverse().translation.vector)
+                                    .norm()
+                                    < 1e-9
+                            }
+                            (_, "Baton") => {
+                                (p.translation.vector - q.translation.vector).norm() < 1e-9
+                            }
+                            _ => close(p, q),
+                        };
                         match (world.pose(system, a, b), fresh.pose(system, a, b)) {
                             (Ok(p), Ok(q)) => prop_assert!(
-                                close(&p, &q),
+                                agree(&p, &q),
                                 "{} {}->{}: {} vs {}",
                                 system,
                                 a,
@@ -1098,6 +1160,12 @@ mod properties {
                     Op::AddPlacement(x, y, _) => {
                         let _ = world.add_relation(FRAMES[x], FRAMES[y], full());
                     }
+                    Op::AddConnection(x, y, true) => {
+                        let _ = world.add_relation(FRAMES[x], FRAMES[y], RelationKind::Static { transform: rel(x, y) });
+                    }
+                    // A Dynamic Connection's estimate is projected on its motion model's
+                    // manifold, which the random ground truth does not respect.
+                    Op::AddConnection(_, _, false) => {}
                     Op::AddObservation(x, y, k) => {
                         let name = format!("extra_{x}_{y}_{k}");
                         if world.observe(&name, ObservationKind::Pose, FRAMES[x], FRAMES[y], vec![0.01; 6], &["youbot"]).is_ok() {
@@ -1110,9 +1178,20 @@ mod properties {
             let pose = |x: usize, y: usize| world.pose("youbot", FRAMES[x], FRAMES[y]);
             if let (Ok(ab), Ok(ba)) = (pose(a, b), pose(b, a)) {
                 prop_assert!(close(&(ab * ba), &Pose::identity()));
-                prop_assert!(close(&ab, &rel(a, b)), "pose({a},{b}) differs from the ground truth");
+                // No sensor gives the Baton's rotation (a position observation): each
+                // estimate at it takes the rotation from its relation's prior (identity
+                // without one), so only the Baton's position is the truth's; seen from the
+                // Baton (a == 6) that is the other frame's origin's inverse.
+                let truth = rel(a, b);
+                if a == 6 || b == 6 {
+                    let (p, q) = if a == 6 { (ab.inverse(), truth.inverse()) } else { (ab, truth) };
+                    prop_assert!((p.translation.vector - q.translation.vector).norm() < 1e-9);
+                } else {
+                    prop_assert!(close(&ab, &truth), "pose({a},{b}) differs from the ground truth");
+                }
             }
-            if let (Ok(ab), Ok(bc), Ok(ac)) = (pose(a, b), pose(b, c), pose(a, c)) {
+            // Through the Baton, two estimates each with their own rotation need not compose.
+            if let (false, Ok(ab), Ok(bc), Ok(ac)) = ([a, b, c].contains(&6), pose(a, b), pose(b, c), pose(a, c)) {
                 prop_assert!(close(&(ab * bc), &ac), "pose(a,c) != pose(a,b)·pose(b,c)");
             }
         }
@@ -1165,7 +1244,7 @@ mod stale_data {
                 world.push_sample("youbot", s).unwrap();
             }
             let baton = |world: &World| world.pose("youbot", "Origin", "Baton").unwrap();
-            assert_pose(&baton(&world), 2.0, 3.5, 0.0, FRAC_PI_2);
+            assert_pose(&baton(&world), 2.0, 3.5, 0.0, 0.0);
             // 0.6 s later the youBot has driven 0.5 m towards the baton (odometry and Vicon
             // say so), the laser said nothing: its reading is 0.6 s old. Composed with the
             // new pose it would put the baton 0.5 m too far, at (2, 4); the baton is a
@@ -1173,7 +1252,7 @@ mod stale_data {
             for s in [odometry(0.6, 1.5), vicon(0.6, 3.5)] {
                 world.push_sample("youbot", s).unwrap();
             }
-            assert_pose(&baton(&world), 2.0, 3.5, 0.0, FRAC_PI_2);
+            assert_pose(&baton(&world), 2.0, 3.5, 0.0, 0.0);
             // At 1.2 s odometry is silent (0.6 s old): the youBot in its Start Position (a
             // Dynamic Connection) is unavailable, naming odometry; the Start Position (a
             // Placement through Vicon and odometry) keeps (2, 1).
@@ -1207,7 +1286,7 @@ mod stale_data {
             let start = world.pose("youbot", "Origin", "Start Position").unwrap();
             assert_pose(&start, 2.0, 1.0, 0.0, FRAC_PI_2);
             // The fresh scan (0.7 m ahead of the youBot at (2, 2.5)): the baton where it stands.
-            assert_pose(&baton(&world), 2.0, 3.5, 0.0, FRAC_PI_2);
+            assert_pose(&baton(&world), 2.0, 3.5, 0.0, 0.0);
         }
         // A non-positive limit is refused when the file is read.
         let bad = edited.replace("max_age_secs = 0.5", "max_age_secs = -1.0");
@@ -1539,7 +1618,8 @@ mod algorithm1_exact {
             "{text}"
         );
         assert!(world.explain("observer").unwrap().unresolved.is_empty());
-        // The youBot's laser closes a cycle: the measurement wins over the prior.
+        // The youBot's laser closes a cycle: the measurement wins over the prior's position;
+        // the yaw stays the prior's (a position gives none).
         let info = world.view("youbot").unwrap().estimates(world.model());
         assert!(!info.iter().find(|e| e.to == "Baton").unwrap().prior);
         assert_pose(
@@ -1547,7 +1627,7 @@ mod algorithm1_exact {
             2.0,
             3.5,
             0.0,
-            FRAC_PI_2,
+            0.5,
         );
         // Removing the laser falls back to the prior, adding it back restores the cycle.
         world.remove_observation("laser").unwrap();

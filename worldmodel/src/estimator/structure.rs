@@ -1203,6 +1203,10 @@ impl Structure {
                 to: model.frame_name(e.to).to_string(),
             });
         }
+        let pose = match relation {
+            Some(r) => Self::without_invented_rotation(e, r, pose),
+            None => pose,
+        };
         match relation {
             // Placements are constant until moved: their estimate has no velocity.
             Some(r) if matches!(r.kind, RelationKind::Placement { .. }) => {
@@ -1210,6 +1214,37 @@ impl Structure {
             }
             Some(r) => Ok((r.project(&pose), twist)),
             None => Ok((pose, twist)),
+        }
+    }
+
+    /// A composed `from_from_to` with one end reached only through a position observation
+    /// (paper §4.3: such an observation "does not give the full transformation"): the
+    /// translation is the data's, the rotation the relation's prior's (a Placement), the
+    /// identity without one, as the UKF keeps it. With the `from` end position-only the
+    /// data give `to_from_from`'s translation, so the rotation is set on that side.
+    fn without_invented_rotation(
+        e: &Estimate,
+        relation: &crate::LogicalRelation,
+        pose: Pose,
+    ) -> Pose {
+        let (to_open, from_open) = (
+            e.position_only.contains(&e.to),
+            e.position_only.contains(&e.from),
+        );
+        if to_open == from_open {
+            return pose;
+        }
+        let rotation = match &relation.kind {
+            RelationKind::Placement {
+                prior: Some(prior), ..
+            } => prior.rotation,
+            _ => nalgebra::UnitQuaternion::identity(),
+        };
+        if to_open {
+            Pose::from_parts(pose.translation, rotation)
+        } else {
+            let to_from_from = pose.inverse();
+            Pose::from_parts(to_from_from.translation, rotation.inverse()).inverse()
         }
     }
 

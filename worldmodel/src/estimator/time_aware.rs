@@ -1188,7 +1188,8 @@ impl TimeAwareEstimator {
                     self.placed.push((*rid, now));
                 }
             }
-            Change::RelationRemoved(rid, _) => self.placed.retain(|(r, _)| r != rid),
+            // A removed Placement's time is kept while a past epoch holds it (`prune`): a
+            // query inside its epoch still uses no data from before it.
             _ => {}
         }
         if let Change::ObservationRemoved(oid, _) = change {
@@ -1202,6 +1203,10 @@ impl TimeAwareEstimator {
         self.consistent.clear();
         self.snapshot_stale = true;
         self.prune();
+        let past = &self.past;
+        self.placed.retain(|(rid, _)| {
+            model.relation(*rid).is_some() || past.iter().any(|e| e.model.relation(*rid).is_some())
+        });
         if self.past.is_empty() {
             self.forget_dead_held();
         }

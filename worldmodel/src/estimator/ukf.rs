@@ -24,11 +24,18 @@
 //!   improbable innovation (a prior far from the truth), or a posterior mean that does not
 //!   explain the measurement (a wide prior carried through angles), is re-linearised about
 //!   the posterior mean (iterated update, [`UkfParameters::max_iterations`]).
-//! - **Partitioning**: state relations that share an observation's path share a filter;
-//!   the others are independent filters. A topology change re-derives the partition and
-//!   rebuilds only the filters whose relations or observations changed: surviving variables
-//!   keep their mean and covariance (cross-covariances within their old filter), new ones
-//!   start from the relation's prior.
+//! - **Partitioning**: state relations that share an observation's path share a filter, and
+//!   so do all state relations of a logical loop (paper §4.3); the others are independent
+//!   filters. A topology change re-derives the partition and rebuilds only the filters
+//!   whose relations or observations changed: surviving variables keep their mean and
+//!   covariance (cross-covariances within their old filter), new ones start from the
+//!   relation's prior, except a new Placement that closes a loop with known relations: it
+//!   starts at the loop's composition (`loops.rs`).
+//! - **Staleness**: a sensor-given relation whose sensor's newest sample is older than its
+//!   observation's `max_age_secs` at the view's time is refused
+//!   ([`crate::Error::StaleSensor`], as the time-aware estimator refuses to extrapolate);
+//!   a state relation is not refused: its filter predicts it by its motion model (a
+//!   Dynamic Connection by its velocity state, a Placement held) and its covariance grows.
 //! - **Time**: a sample is applied at its own time stamp (its filter predicts to it); one
 //!   older than its filter's time (a delayed Vicon pose after a newer laser sample) is
 //!   applied at the filter's time with its expected value taken at its own stamp: each sigma
@@ -45,6 +52,7 @@
 
 mod explain;
 mod layout;
+mod loops;
 pub(crate) mod measure;
 mod query;
 mod unscented;
@@ -494,6 +502,17 @@ impl UkfEstimator {
                 }
             }
         }
+        // A new Placement closing a loop starts from the loop's composition.
+        self.close_loops(
+            model,
+            &mut loops::Building {
+                vars: &mut vars,
+                known: sources.iter().map(Option::is_some).collect(),
+                mean: &mut mean,
+                covariance: &mut covariance,
+                time_secs,
+            },
+        );
         let id = self.next_block_id;
         self.next_block_id += 1;
         let dynamic = vars.iter().any(|v| v.model.is_dynamic());

@@ -7,8 +7,11 @@
 //! - every other logical relation without a Fixed Position gives state variables;
 //! - every other observation of the view is a measurement whose expected value is composed
 //!   along the shortest path of logical relations between its frames;
-//! - state relations that share an observation's path share a filter (union-find); the rest
-//!   are independent filters.
+//! - state relations that share an observation's path share a filter (union-find), and so
+//!   do all state relations of a logical loop (paper §4.3: "all elements of each circle
+//!   existing in the world model are in the same partition"; the loops are the biconnected
+//!   components of the logical graph, a function of the model alone, so the partition does
+//!   not depend on the order of changes); the rest are independent filters.
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
@@ -57,6 +60,16 @@ pub(crate) struct Layout {
 /// The fewest-relations path from `a` to `b` over the logical graph (breadth first, in the
 /// model's order of relations at each frame: deterministic).
 pub(crate) fn logical_path(model: &Model, a: FrameId, b: FrameId) -> Option<RelationPath> {
+    logical_path_over(model, a, b, |_| true)
+}
+
+/// [`logical_path`] over the relations `allowed` accepts only.
+pub(crate) fn logical_path_over(
+    model: &Model,
+    a: FrameId,
+    b: FrameId,
+    allowed: impl Fn(RelationId) -> bool,
+) -> Option<RelationPath> {
     if a == b {
         return Some(Vec::new());
     }
@@ -67,6 +80,9 @@ pub(crate) fn logical_path(model: &Model, a: FrameId, b: FrameId) -> Option<Rela
             let Some(r) = model.relation(rid) else {
                 continue;
             };
+            if !allowed(rid) {
+                continue;
+            }
             let next = r.other(f);
             if next == a || came.contains_key(&next) {
                 continue;
@@ -89,6 +105,91 @@ pub(crate) fn logical_path(model: &Model, a: FrameId, b: FrameId) -> Option<Rela
         }
     }
     None
+}
+
+/// The logical loops of the model: the relations of each biconnected component of the
+/// logical graph with more than one relation (two relations lie on a common simple cycle
+/// exactly when they are in one such component). Tarjan's edge-stack algorithm, iterative.
+pub(crate) fn loops(model: &Model) -> Vec<Vec<RelationId>> {
+    let mut disc: HashMap<FrameId, usize> = HashMap::new();
+    let mut low: HashMap<FrameId, usize> = HashMap::new();
+    let mut edges: Vec<RelationId> = Vec::new();
+    let mut out = Vec::new();
+    let roots: Vec<FrameId> = model.relations().map(|(_, r)| r.from).collect();
+    for root in roots {
+        if disc.contains_key(&root) {
+            continue;
+        }
+        let mut time = disc.len();
+        disc.insert(root, time);
+        low.insert(root, time);
+        time += 1;
+        // (frame, the tree relation it was reached by, next index into its relations)
+        let mut stack: Vec<(FrameId, Option<RelationId>, usize)> = vec![(root, None, 0)];
+        while let Some(top) = stack.last_mut() {
+            let (f, via, i) = *top;
+            let at = model.relations_at(f);
+            if let Some(&rid) = at.get(i) {
+                top.2 += 1;
+                if Some(rid) == via {
+                    continue;
+                }
+                let Some(r) = model.relation(rid) else {
+                    continue;
+                };
+                let next = r.other(f);
+                let disc_f = disc.get(&f).copied().unwrap_or(0);
+                match disc.get(&next).copied() {
+                    None => {
+                        edges.push(rid);
+                        disc.insert(next, time);
+                        low.insert(next, time);
+                        time += 1;
+                        stack.push((next, Some(rid), 0));
+                    }
+                    // A back edge to an ancestor (seen again from the ancestor: skipped).
+                    Some(d) if d < disc_f => {
+                        edges.push(rid);
+                        if let Some(l) = low.get_mut(&f) {
+                            *l = (*l).min(d);
+                        }
+                    }
+                    Some(_) => {}
+                }
+            } else {
+                stack.pop();
+                let Some(&(parent, ..)) = stack.last() else {
+                    continue;
+                };
+                let low_f = low.get(&f).copied().unwrap_or(0);
+                if let Some(l) = low.get_mut(&parent) {
+                    *l = (*l).min(low_f);
+                }
+                if low_f >= disc.get(&parent).copied().unwrap_or(0) {
+                    let mut component = Vec::new();
+                    while let Some(e) = edges.pop() {
+                        component.push(e);
+                        if Some(e) == via {
+                            break;
+                        }
+                    }
+                    if component.len() > 1 {
+                        component.sort_unstable();
+                        out.push(component);
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+fn union(parent: &mut HashMap<RelationId, RelationId>, a: RelationId, b: RelationId) {
+    let (a, b) = (find(parent, a), find(parent, b));
+    if a != b {
+        let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+        parent.insert(hi, lo);
+    }
 }
 
 fn find(parent: &mut HashMap<RelationId, RelationId>, x: RelationId) -> RelationId {
@@ -199,13 +300,19 @@ impl Layout {
                 continue;
             }
             for pair in deps.windows(2) {
-                let (a, b) = (find(&mut parent, pair[0]), find(&mut parent, pair[1]));
-                if a != b {
-                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
-                    parent.insert(hi, lo);
-                }
+                union(&mut parent, pair[0], pair[1]);
             }
             measured.push((oid, path, deps));
+        }
+        // Every state relation of a logical loop in one filter.
+        for component in loops(model) {
+            let members: Vec<RelationId> = component
+                .into_iter()
+                .filter(|r| parent.contains_key(r))
+                .collect();
+            for pair in members.windows(2) {
+                union(&mut parent, pair[0], pair[1]);
+            }
         }
         // Blocks in the order of their smallest relation id (state is sorted by id).
         let mut block_of_root: HashMap<RelationId, usize> = HashMap::new();

@@ -14,10 +14,15 @@ use crate::{
 pub(crate) enum StateModel {
     /// `q` then `v` of a motion model.
     Motion(MotionModel),
-    /// `x, y, yaw` at the prior's height.
+    /// `x, y, yaw` at the prior's height, roll and pitch (as
+    /// [`crate::LogicalRelation::project`]: rotation `R_z(yaw)·R_y(pitch)·R_x(roll)`).
     Planar {
         /// z of the prior.
         z: f64,
+        /// Roll of the prior (ZYX Euler angles).
+        roll: f64,
+        /// Pitch of the prior (ZYX Euler angles).
+        pitch: f64,
     },
     /// `x, y, z` and a rotation vector `r`: rotation `reference · Exp(r)`.
     Full {
@@ -42,7 +47,15 @@ impl StateModel {
             } => {
                 let p = prior.unwrap_or_else(Pose::identity);
                 let t = p.translation.vector;
-                Some((StateModel::Planar { z: t.z }, vec![t.x, t.y, yaw_of(&p)]))
+                let (roll, pitch, _) = p.rotation.euler_angles();
+                Some((
+                    StateModel::Planar {
+                        z: t.z,
+                        roll,
+                        pitch,
+                    },
+                    vec![t.x, t.y, yaw_of(&p)],
+                ))
             }
             RelationKind::Placement {
                 dof: PlacementDof::Full,
@@ -84,10 +97,17 @@ impl StateModel {
             StateModel::Motion(motion) => {
                 motion.transform(&x[..motion.position_dim().min(x.len())])
             }
-            StateModel::Planar { z } => {
-                let mut p = planar_pose(at(0), at(1), at(2));
-                p.translation.vector.z = *z;
-                p
+            StateModel::Planar { z, roll, pitch } => {
+                if *roll == 0.0 && *pitch == 0.0 {
+                    let mut p = planar_pose(at(0), at(1), at(2));
+                    p.translation.vector.z = *z;
+                    p
+                } else {
+                    Pose::from_parts(
+                        nalgebra::Translation3::new(at(0), at(1), *z),
+                        UnitQuaternion::from_euler_angles(*roll, *pitch, at(2)),
+                    )
+                }
             }
             StateModel::Full { reference } => Pose::from_parts(
                 Vector3::new(at(0), at(1), at(2)).into(),
@@ -161,6 +181,11 @@ impl History {
             .partition_point(|s| s.stamp_secs < to_secs)
             .max(lo);
         self.samples.range(lo..hi).map(|s| s.stamp_secs)
+    }
+
+    /// The newest sample's time stamp.
+    pub(crate) fn newest_secs(&self) -> Option<f64> {
+        self.samples.back().map(|s| s.stamp_secs)
     }
 
     /// Undoes one [`Self::push`].

@@ -117,6 +117,7 @@ impl UkfEstimator {
         }
         if let Some(oid) = self.layout.stand_in.get(&rid) {
             let now = self.newest_secs.unwrap_or(0.0);
+            self.check_fresh(model, *oid, now)?;
             return self
                 .sensor_given(model, rid, now)
                 .ok_or_else(|| Error::NoData {
@@ -153,6 +154,36 @@ impl UkfEstimator {
             })?;
         let x = &g.mean.as_slice()[v.offset..v.offset + v.dim];
         Ok((v.model.pose(x), v.model.twist(x)))
+    }
+
+    /// [`Error::StaleSensor`] when the newest sample of the sensor `oid` that gives a
+    /// sensor-given relation is older than its `max_age_secs` at `t_secs` (the relation is
+    /// not extrapolated that far, as the time-aware estimator refuses).
+    fn check_fresh(&self, model: &Model, oid: crate::ObservationId, t_secs: f64) -> Result<()> {
+        let Some(o) = model.observation(oid) else {
+            return Ok(());
+        };
+        let Some(max_age_secs) = o.max_age_secs else {
+            return Ok(());
+        };
+        let last = self
+            .sensors
+            .get(oid.0 as usize)
+            .and_then(Option::as_ref)
+            .and_then(super::measure::History::newest_secs);
+        match last {
+            Some(last_sample_secs) if t_secs - last_sample_secs > max_age_secs => {
+                Err(Error::StaleSensor {
+                    sensor: o.sensor.clone(),
+                    system: self.system.clone(),
+                    last_sample_secs,
+                    t_secs,
+                    age_secs: t_secs - last_sample_secs,
+                    max_age_secs,
+                })
+            }
+            _ => Ok(()),
+        }
     }
 
     pub(super) fn compose_path(
