@@ -34,8 +34,9 @@
 //! - **Staleness**: a sensor-given relation whose sensor's newest sample is older than its
 //!   observation's `max_age_secs` at the view's time is refused
 //!   ([`crate::Error::StaleSensor`], as the time-aware estimator refuses to extrapolate);
-//!   a state relation is not refused: its filter predicts it by its motion model (a
-//!   Dynamic Connection by its velocity state, a Placement held) and its covariance grows.
+//!   so is a Dynamic Connection of a filter's state once every observation on whose path it
+//!   lies has a `max_age_secs` and is older than that (its velocity state alone would carry
+//!   it on without bound); a Placement is held (its filter keeps it, covariance growing).
 //! - **Time**: a sample is applied at its own time stamp (its filter predicts to it); one
 //!   older than its filter's time (a delayed Vicon pose after a newer laser sample) is
 //!   applied at the filter's time with its expected value taken at its own stamp: each sigma

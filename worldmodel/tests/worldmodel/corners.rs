@@ -609,3 +609,92 @@ mod cross_estimator {
         }
     }
 }
+
+/// Case (2) for a Dynamic Connection the UKF estimates (a base seen by Vicon through its
+/// marker, so not sensor-given): its filter would carry it on by its velocity state
+/// forever; past the Vicon's `max_age_secs` (0.5 s) it is refused like the others do.
+#[test]
+fn ukf_refuses_a_dynamic_state_whose_every_sensor_is_stale() {
+    let mut world = world_with(
+        EstimatorKind::Ukf,
+        &["Origin", "Base", "Marker", "Beacon", "Tag"],
+    );
+    world
+        .add_relation(
+            "Origin",
+            "Base",
+            RelationKind::Dynamic {
+                motion: MotionModel::OmniBase,
+            },
+        )
+        .unwrap();
+    world
+        .add_relation("Base", "Marker", fixed(Pose::translation(0.0, 0.0, 0.3)))
+        .unwrap();
+    world
+        .add_relation("Origin", "Beacon", fixed(Pose::identity()))
+        .unwrap();
+    world.add_relation("Origin", "Tag", full()).unwrap();
+    let (origin, marker) = (
+        world.model().frame("Origin").unwrap(),
+        world.model().frame("Marker").unwrap(),
+    );
+    world
+        .add_observation(Observation {
+            sensor: "vicon".to_string(),
+            from: origin,
+            to: marker,
+            kind: ObservationKind::Pose,
+            noise_std: vec![0.001; 6],
+            systems: vec!["robot".to_string()],
+            max_age_secs: Some(0.5),
+        })
+        .unwrap();
+    world
+        .observe(
+            "uwb",
+            ObservationKind::Pose,
+            "Beacon",
+            "Tag",
+            vec![0.01; 6],
+            &["robot"],
+        )
+        .unwrap();
+    let uwb = |t: f64| {
+        Sample::new(
+            t,
+            "uwb",
+            Measurement::Pose(Pose::translation(1.0, 0.0, 0.0)),
+        )
+    };
+    for k in 0..=3 {
+        let t = k as f64 * 0.1;
+        let vicon = Sample::new(
+            t,
+            "vicon",
+            Measurement::Pose(Pose::translation(t, 0.0, 0.3)),
+        );
+        world.push_samples("robot", &[vicon, uwb(t)]).unwrap();
+    }
+    world.push_sample("robot", uwb(0.7)).unwrap();
+    // 0.4 s old: answered (the velocity state carries it on).
+    assert!(world.pose("robot", "Origin", "Base").is_ok());
+    world.push_sample("robot", uwb(1.2)).unwrap();
+    match world.pose("robot", "Origin", "Base") {
+        Err(Error::StaleSensor {
+            sensor,
+            last_sample_secs,
+            age_secs,
+            max_age_secs,
+            ..
+        }) => {
+            assert_eq!(sensor, "vicon");
+            assert!((last_sample_secs - 0.3).abs() < 1e-12);
+            assert!((age_secs - 0.9).abs() < 1e-9, "{age_secs}");
+            assert_eq!(max_age_secs, 0.5);
+        }
+        other => panic!("{other:?}"),
+    }
+    // The Tag, a Placement on fresh data, is answered.
+    assert!(world.pose("robot", "Origin", "Tag").is_ok());
+}

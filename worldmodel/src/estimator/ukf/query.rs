@@ -93,6 +93,7 @@ impl UkfEstimator {
         for &(rid, _) in &path {
             if let Some(&bi) = self.layout.block_of.get(&rid) {
                 let block = self.usable_block(model, rid)?;
+                self.check_state_fresh(model, block, rid)?;
                 if let std::collections::hash_map::Entry::Vacant(e) = beliefs.entry(bi) {
                     e.insert(self.belief_now(model, block)?);
                 }
@@ -183,6 +184,56 @@ impl UkfEstimator {
                 })
             }
             _ => Ok(()),
+        }
+    }
+
+    /// [`Error::StaleSensor`] for a Dynamic Connection of the filter's state when every
+    /// observation on whose path it lies has a `max_age_secs` and is older than that at the
+    /// view's time (named: the freshest of them): predicted by its velocity state alone it
+    /// would be extrapolated further than any of its sensors allows. A Placement is held.
+    fn check_state_fresh(&self, model: &Model, block: &Block, rid: RelationId) -> Result<()> {
+        let dynamic = model
+            .relation(rid)
+            .is_some_and(|r| matches!(r.kind, crate::RelationKind::Dynamic { .. }));
+        let Some(now) = self.newest_secs else {
+            return Ok(());
+        };
+        if !dynamic {
+            return Ok(());
+        }
+        // The freshest observation through it: (age, its limit, sensor, last stamp).
+        let mut freshest: Option<(f64, f64, &str, f64)> = None;
+        for (oid, path) in &block.spec.observations {
+            if !path.iter().any(|(r, _)| *r == rid) {
+                continue;
+            }
+            let Some(o) = model.observation(*oid) else {
+                continue;
+            };
+            let Some(max_age_secs) = o.max_age_secs else {
+                return Ok(());
+            };
+            let Some(last) = self.latest_stamp.get(oid.0 as usize).copied().flatten() else {
+                continue;
+            };
+            let age = now - last;
+            if age <= max_age_secs {
+                return Ok(());
+            }
+            if freshest.is_none_or(|(a, ..)| age < a) {
+                freshest = Some((age, max_age_secs, o.sensor.as_str(), last));
+            }
+        }
+        match freshest {
+            Some((age_secs, max_age_secs, sensor, last_sample_secs)) => Err(Error::StaleSensor {
+                sensor: sensor.to_string(),
+                system: self.system.clone(),
+                last_sample_secs,
+                t_secs: now,
+                age_secs,
+                max_age_secs,
+            }),
+            None => Ok(()),
         }
     }
 
