@@ -12,7 +12,8 @@
 //!   alone (Alg. 1 line 10): the gseq is the shortest such path, not the shortest path.
 //! - A position observation constrains position only: the frame it observes must be an end
 //!   of any path that uses it (an estimate built that way carries the same mark), so no path
-//!   passes through a frame whose rotation nobody measured.
+//!   passes through a frame whose rotation nobody measured; an estimate of one relation so
+//!   built takes its rotation from the relation's prior, not from the path (issue 19).
 //! - A State observation is usable only while its Dynamic Connection `from → to` exists.
 //! - A Placement with a prior that no cycle resolves gets the prior as its estimate (marked
 //!   as a prior; it is used by queries, never inside another cycle).

@@ -126,6 +126,49 @@ fn ukf_loop_closing_placement_starts_from_the_composed_estimate() {
     check(&world);
 }
 
+/// Case (1) with a grasp prior of its own: the planar Gripper→Baton has prior x = 1.1 m,
+/// σ 1 cm. Composed from the loop, x_c = 1.0 with the baton's variance σ_c²; the two fuse
+/// as two independent Gaussians: x = (x_c/σ_c² + 1.1/σ_p²) / (1/σ_c² + 1/σ_p²),
+/// σ² = 1 / (1/σ_c² + 1/σ_p²), and the baton on the floor, fully correlated with it
+/// through the loop, moves by the same amount.
+#[test]
+fn ukf_loop_closing_placement_fuses_its_own_prior_with_the_composition() {
+    let mut world = grasp_case(false);
+    let (o, cov) = world
+        .pose_with_covariance("robot", "Origin", "Baton")
+        .unwrap();
+    let (x_c, var_c) = (o.translation.vector.x - 1.0, cov[(0, 0)]);
+    let var_p = 0.01f64 * 0.01;
+    let kind = RelationKind::Placement {
+        dof: PlacementDof::Planar,
+        prior: Some(planar_pose(1.1, 0.0, 0.0)),
+    };
+    let noise = worldmodel::RelationNoise {
+        prior_std: vec![0.01, 0.01, 0.05],
+        ..worldmodel::RelationNoise::default_for(&kind)
+    };
+    world
+        .add_relation_with_noise("Gripper", "Baton", kind, noise)
+        .unwrap();
+    let var = 1.0 / (1.0 / var_c + 1.0 / var_p);
+    let x = var * (x_c / var_c + 1.1 / var_p);
+    let (g, cov_g) = world
+        .pose_with_covariance("robot", "Gripper", "Baton")
+        .unwrap();
+    assert!(
+        (g.translation.vector.x - x).abs() < 1e-6,
+        "{} vs {x}",
+        g.translation.vector.x
+    );
+    assert!(
+        (cov_g[(0, 0)] - var).abs() < 1e-3 * var,
+        "{} vs {var}",
+        cov_g[(0, 0)]
+    );
+    let o = world.pose("robot", "Origin", "Baton").unwrap();
+    assert!((o.translation.vector.x - (1.0 + x)).abs() < 1e-6, "{o}");
+}
+
 #[test]
 fn ukf_loop_relations_share_one_filter_whatever_the_order_they_were_added() {
     for gripper_first in [false, true] {
