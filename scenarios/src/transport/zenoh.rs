@@ -332,11 +332,12 @@ mod tests {
 
     /// Opens a peer of `run_id` connected to `endpoint`. Opening returns once the peer is
     /// connected and has the listener's declarations (Zenoh's start conditions), or after
-    /// the bound: declare on the listener first, then connect.
+    /// the delay (Zenoh sometimes misses the start conditions and waits it out, so it is
+    /// a few seconds, not the bound): declare on the listener first, then connect.
     fn connected(run_id: &str, endpoint: &str) -> ZenohTransport {
         let mut options = ZenohOptions::new(run_id);
         options.connect = vec![endpoint.to_owned()];
-        options.scouting_delay_ms = Some(BOUND.as_millis() as u64);
+        options.scouting_delay_ms = Some(3000);
         let transport = ZenohTransport::open(&options).unwrap();
         assert_eq!(transport.peer_count(), 1, "not connected to {endpoint}");
         transport
