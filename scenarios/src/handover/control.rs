@@ -165,10 +165,10 @@ impl Robot {
         }
         self.followed = Some(now);
         self.settled_since = None;
-        if task.phase == super::machine::Phase::Cruise {
-            if let Some(lane) = self.plan.as_ref().and_then(|l| l.get(self.index)) {
-                self.lane = Some((lane.heading, lane.start));
-            }
+        if task.phase == super::machine::Phase::Cruise
+            && let Some(lane) = self.plan.as_ref().and_then(|l| l.get(self.index))
+        {
+            self.lane = Some((lane.heading, lane.start));
         }
     }
 

@@ -285,11 +285,7 @@ impl Machine {
             .iter()
             .find_map(|&i| report(i).and_then(|rep| rep.missing.clone()));
         match self.phase {
-            Phase::Start => {
-                if missing.is_none() {
-                    self.enter(Phase::Approach, t);
-                }
-            }
+            Phase::Start if missing.is_none() => self.enter(Phase::Approach, t),
             Phase::Approach if event(g) == Some(Event::AtPickup) => self.enter(Phase::Reach, t),
             Phase::Reach if event(g) == Some(Event::AtPregrasp) => self.enter(Phase::Insert, t),
             Phase::Insert if event(g) == Some(Event::Closing) => self.enter(Phase::Close, t),
@@ -332,10 +328,8 @@ impl Machine {
                     }
                 }
             }
-            Phase::Align => {
-                if [g, r].iter().all(|&i| event(i) == Some(Event::Aligned)) {
-                    self.enter(Phase::Cruise, t);
-                }
+            Phase::Align if [g, r].iter().all(|&i| event(i) == Some(Event::Aligned)) => {
+                self.enter(Phase::Cruise, t);
             }
             Phase::Cruise | Phase::Depart => {
                 // The gap of the arm mounts as the receiver's view has it; while the view
