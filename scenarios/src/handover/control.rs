@@ -38,6 +38,15 @@ pub(super) struct Lane {
     pub(super) heading: f64,
 }
 
+/// The system a robot's view is: the first system that receives its laser in the model.
+pub(super) fn system_of_laser(model: &Model, laser: &str) -> Option<String> {
+    model
+        .observation_of(laser)
+        .ok()
+        .and_then(|id| model.observation(id))
+        .and_then(|o| o.systems.first().cloned())
+}
+
 /// One robot as the application drives it.
 #[derive(Debug)]
 pub struct Robot {
@@ -105,17 +114,12 @@ impl Robot {
             .position(|r| r.name.as_deref().unwrap_or(&r.system) == spec.name)
             .with_context(|| format!("no simulated robot `{}`", spec.name))?;
         let arm = &sim_config.youbot.arm;
-        let system = model
-            .observation_of(&spec.laser)
-            .ok()
-            .and_then(|id| model.observation(id))
-            .and_then(|o| o.systems.first().cloned())
-            .with_context(|| {
-                format!(
-                    "robot `{}`: no system receives its laser `{}` in the model",
-                    spec.name, spec.laser
-                )
-            })?;
+        let system = system_of_laser(model, &spec.laser).with_context(|| {
+            format!(
+                "robot `{}`: no system receives its laser `{}` in the model",
+                spec.name, spec.laser
+            )
+        })?;
         let chain = ArmChain::from_model(model, &spec.base, &spec.gripper)?;
         let track_max_age_secs = model
             .observation_of(&spec.laser)

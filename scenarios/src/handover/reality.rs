@@ -70,12 +70,7 @@ impl Reality {
                 let index = sim
                     .robot_index(&spec.name)
                     .ok_or_else(|| anyhow::anyhow!("no simulated robot `{}`", spec.name))?;
-                let system = scenario
-                    .model
-                    .observation_of(&spec.laser)
-                    .ok()
-                    .and_then(|id| scenario.model.observation(id))
-                    .and_then(|o| o.systems.first().cloned())
+                let system = super::control::system_of_laser(&scenario.model, &spec.laser)
                     .unwrap_or_default();
                 Ok((system, index))
             })
