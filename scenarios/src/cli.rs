@@ -68,6 +68,31 @@ pub struct DistributedArgs {
     /// Probability that a sample on a system's sample topic is lost (seeded).
     #[arg(long, value_name = "P", default_value_t = 0.0, value_parser = parse_probability)]
     pub loss: f64,
+
+    /// Extra delay of every sample on a system's sample topic, simulated s.
+    #[arg(long, value_name = "SECS", default_value_t = 0.0, value_parser = parse_non_negative)]
+    pub delay: f64,
+
+    /// Jitter on that delay: each sample waits up to this much more (uniform, seeded, in
+    /// order), simulated s.
+    #[arg(long, value_name = "SECS", default_value_t = 0.0, value_parser = parse_non_negative)]
+    pub jitter: f64,
+
+    /// The sim stops a system's bases when its commands have been missing this long
+    /// (a driver's watchdog), simulated s.
+    #[arg(long, value_name = "SECS", default_value_t = 0.5, value_parser = parse_positive)]
+    pub watchdog: f64,
+
+    /// `handover --distributed` only: kill a system's process when the simulated time
+    /// passes SECS (free-running), e.g. `system:youbot_b@12.0`.
+    #[cfg(feature = "zenoh")]
+    #[arg(long, value_name = "ROLE@SECS")]
+    pub kill: Option<crate::handover::launch::Kill>,
+
+    /// With `--kill`: start the killed process again this many wall-clock seconds later.
+    #[cfg(feature = "zenoh")]
+    #[arg(long, value_name = "SECS", requires = "kill", value_parser = parse_non_negative)]
+    pub restart_after: Option<f64>,
 }
 
 impl DistributedArgs {
@@ -79,6 +104,10 @@ impl DistributedArgs {
             peer_timeout_secs: self.peer_timeout,
             parent_pid,
             loss: self.loss,
+            delay_secs: self.delay,
+            jitter_secs: self.jitter,
+            watchdog_secs: self.watchdog,
+            clock_file: None,
         }
     }
 }
@@ -132,6 +161,16 @@ pub struct NodeArgs {
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
 
+    /// Write the role's outcome in the wire encoding (lossless; for a parent that gathers
+    /// the roles' figures).
+    #[arg(long, value_name = "PATH", hide = true)]
+    pub outcome: Option<PathBuf>,
+
+    /// The sim writes its simulated time there at each control tick (for a parent that
+    /// times a fault).
+    #[arg(long, value_name = "PATH", hide = true)]
+    pub clock_file: Option<PathBuf>,
+
     /// Lock-step, speed, timeouts, faults.
     #[command(flatten)]
     pub distributed: DistributedArgs,
@@ -151,6 +190,14 @@ fn parse_positive(text: &str) -> Result<f64, String> {
 }
 
 /// A probability in [0, 1].
+fn parse_non_negative(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        Ok(_) => Err(format!("`{text}`: must be finite and non-negative")),
+        Err(e) => Err(format!("`{text}`: {e}")),
+    }
+}
+
 fn parse_probability(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
         Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),

@@ -25,7 +25,7 @@ pub use handover::distributed::{
     NodeSettings, Role as NodeRole, run_application, run_sim, run_system,
 };
 #[cfg(feature = "zenoh")]
-pub use handover::launch::{DistributedRun, NodeOutcome, NodeRun, run_distributed, run_node};
+pub use handover::launch::{DistributedRun, Kill, NodeOutcome, NodeRun, run_distributed, run_node};
 pub use handover::{
     Actuation, BATON_HELD, BATON_HELD_BY_OTHER, Command as RobotCommand, Commands, Decision, Event,
     HandoverConfig, HandoverRun, Machine, ModelChange, Phase, Progress, Reality, Report, RobotSpec,

@@ -133,10 +133,15 @@ fn distributed(args: &HandoverArgs, seed: u64) -> anyhow::Result<RunMetrics> {
     } else {
         duration / settings.speed + 60.0
     };
+    let kill = args.distributed_args.kill.clone().map(|k| scenarios::Kill {
+        restart_after_secs: args.distributed_args.restart_after,
+        ..k
+    });
     let run = scenarios::DistributedRun {
         settings,
         program: None,
         wall_timeout: std::time::Duration::from_secs_f64(wall),
+        kill,
     };
     scenarios::run_distributed(&args.options(Some(seed)), &run)
 }
@@ -168,9 +173,16 @@ fn node(args: &scenarios::NodeArgs) -> anyhow::Result<bool> {
         connect: args.connect.clone(),
         run_id: args.run_id.clone(),
         multicast: args.multicast,
-        settings: args.distributed.settings(args.parent_pid),
+        settings: scenarios::NodeSettings {
+            clock_file: args.clock_file.clone(),
+            ..args.distributed.settings(args.parent_pid)
+        },
         json: args.json.clone(),
+        outcome: args.outcome.clone(),
     };
+    if args.distributed.kill.is_some() {
+        anyhow::bail!("--kill is an option of `handover --distributed`, not of one node");
+    }
     scenarios::run_node(&run)
 }
 

@@ -70,8 +70,9 @@ pub struct RunMetrics {
     #[serde(default)]
     pub coverage: CoverageByView,
     /// A distributed run's transport figures per role (`sim`, `application`,
-    /// `system:NAME`); absent for a run in one process.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// `system:NAME`); `null` for a run in one process (always written: the wire encoding
+    /// that carries a role's outcome to its parent has no optional fields).
+    #[serde(default)]
     pub transport: Option<BTreeMap<String, TransportFigures>>,
 }
 
@@ -116,6 +117,21 @@ pub struct TransportFigures {
     /// The same, 99th percentile, ms.
     #[serde(default)]
     pub latency_p99_ms: f64,
+    /// Physics steps whose deliveries never arrived (free-running: a gap in the sequence).
+    #[serde(default)]
+    pub missed_steps: u64,
+    /// Times the sim stopped a system's bases because its commands were missing
+    /// (`watchdog_secs`).
+    #[serde(default)]
+    pub watchdog_stops: u64,
+    /// Times the role was killed and started again (`--kill ... --restart-after`); its
+    /// other figures are those of its last life.
+    #[serde(default)]
+    pub restarts: u64,
+    /// Snapshots of the common model fetched from the application (a system that missed a
+    /// change, or started late).
+    #[serde(default)]
+    pub snapshots: u64,
 }
 
 impl RunMetrics {

@@ -41,6 +41,7 @@ fn lockstep() -> DistributedRun {
         settings: lockstep_settings(),
         program: Some(PathBuf::from(env!("CARGO_BIN_EXE_scenarios"))),
         wall_timeout: Duration::from_secs(600),
+        kill: None,
     }
 }
 
@@ -96,13 +97,13 @@ fn over_memory_hub(options: &HandoverOptions) -> RunMetrics {
     })
 }
 
-/// The roles split over a transport change nothing: ten seeds through the grasp (the first
-/// topology change, at about 10 s) and one whole run, each role in its own thread with its
-/// own world model over the in-process transport (every message encoded and decoded), equal
-/// the single-process runs field by field, to the bit.
+/// The roles split over a transport change nothing: three seeds through the grasp (the
+/// first topology change, at about 10 s) and one whole run, each role in its own thread with
+/// its own world model over the in-process transport (every message encoded and decoded),
+/// equal the single-process runs field by field, to the bit (ten seeds over processes below).
 #[test]
 fn lockstep_roles_over_the_memory_hub_equal_the_single_process_run() {
-    for (seed, duration) in (1..=10)
+    for (seed, duration) in (1..=3)
         .map(|s| (s, Some(14.0)))
         .chain([(20_261_213, None)])
     {
@@ -112,65 +113,16 @@ fn lockstep_roles_over_the_memory_hub_equal_the_single_process_run() {
     }
 }
 
-/// Two runs' metrics equal in every decision and ground-truth figure, and in every error
-/// statistic to 1e-12 relative: over Zenoh between processes the statistics have been seen
-/// to differ in the last bit (2 of 26 on seed 20261213; the same roles over the in-process
-/// transport are bit-identical, above). Open: the cause.
-#[cfg(feature = "zenoh")]
-fn assert_close(seed: u64, one: &RunMetrics, split: &RunMetrics) {
-    let (a, b) = (one.without_wall_clock(), split.without_wall_clock());
-    assert_eq!(
-        (
-            a.success,
-            &a.failure_reason,
-            a.handover_success,
-            a.baton_on_floor_at_end
-        ),
-        (
-            b.success,
-            &b.failure_reason,
-            b.handover_success,
-            b.baton_on_floor_at_end
-        ),
-        "seed {seed}"
-    );
-    assert_eq!(
-        a.sim_secs.to_bits(),
-        b.sim_secs.to_bits(),
-        "seed {seed}: sim_secs"
-    );
-    assert_eq!(
-        a.odometry_drift_m, b.odometry_drift_m,
-        "seed {seed}: drift (truth only)"
-    );
-    for (x, y) in [(&a.errors, &b.errors), (&a.baton_held_m, &b.baton_held_m)] {
-        assert_eq!(x.len(), y.len(), "seed {seed}");
-        for (view, frames) in x {
-            for (frame, s) in frames {
-                let t = &y[view][frame];
-                assert_eq!(s.samples, t.samples, "seed {seed}: {view} {frame}");
-                for (p, q) in [(s.mean_m, t.mean_m), (s.max_m, t.max_m)] {
-                    assert!(
-                        (p - q).abs() <= 1e-12 * p.abs().max(1e-3),
-                        "seed {seed}: {view} {frame}: {p} vs {q}"
-                    );
-                }
-            }
-        }
-    }
-}
-
 /// The split over processes changes nothing: a whole lock-step distributed handover equals
 /// the single-process run of the same seed, and carries every role's transport figures.
 #[cfg(feature = "zenoh")]
 #[test]
-#[ignore = "open: at start-up a role's first messages can be lost before Zenoh's routes settle (seed 1 through the grasp diverged); run with --ignored"]
 fn a_lockstep_distributed_handover_equals_the_single_process_run() {
     let seed = 20_261_213;
     let one = run_handover(&options(seed, None), &mut Recorder::disabled()).unwrap();
     let split = run_distributed(&options(seed, None), &lockstep()).unwrap();
     assert!(one.success, "{one:?}");
-    assert_close(seed, &one, &split);
+    assert_same(seed, &one, &split);
     let transport = split.transport.as_ref().unwrap();
     // sim, application, youbot_a, youbot_b.
     assert_eq!(transport.len(), 4, "{transport:?}");
@@ -180,16 +132,18 @@ fn a_lockstep_distributed_handover_equals_the_single_process_run() {
     }
 }
 
-/// Two more seeds over processes, each through the grasp (at about 10 s).
+/// Ten seeds over processes, each through the grasp (the first topology change, at about
+/// 10 s), field by field to the bit: the start-up handshake loses no message, and the
+/// roles' outcomes reach the launcher in the wire encoding (JSON's decimal floats need not
+/// parse back to the same bits).
 #[cfg(feature = "zenoh")]
 #[test]
-#[ignore = "open: at start-up a role's first messages can be lost before Zenoh's routes settle (seed 1 through the grasp diverged); run with --ignored"]
 fn lockstep_process_runs_equal_their_single_process_runs_through_the_grasp() {
-    for seed in 1..=2 {
+    for seed in 1..=10 {
         let duration = Some(14.0);
         let one = run_handover(&options(seed, duration), &mut Recorder::disabled()).unwrap();
         let split = run_distributed(&options(seed, duration), &lockstep()).unwrap();
-        assert_close(seed, &one, &split);
+        assert_same(seed, &one, &split);
     }
 }
 
@@ -273,4 +227,58 @@ fn a_node_whose_parent_dies_exits_by_itself() {
     }
     let _ = std::fs::remove_dir_all(&dir);
     assert!(gone, "node {pid} outlived its parent by 30 s");
+}
+
+/// A system killed mid-run and restarted recovers: the restarted process rebuilds its model
+/// from the application's snapshot (the grasp's changes, made before it started) and the
+/// samples that follow, and the run goes on to its end with every role exiting by itself.
+/// While it is gone the sim's watchdog stops its robot's base.
+#[cfg(feature = "zenoh")]
+#[test]
+fn a_killed_and_restarted_system_recovers_from_the_snapshot() {
+    let options = options(20_261_213, Some(16.0));
+    let run = DistributedRun {
+        settings: NodeSettings {
+            lockstep: false,
+            speed: 2.0,
+            ..NodeSettings::default()
+        },
+        program: Some(PathBuf::from(env!("CARGO_BIN_EXE_scenarios"))),
+        wall_timeout: Duration::from_secs(120),
+        kill: Some(scenarios::Kill {
+            role: scenarios::NodeRole::System("youbot_b".into()),
+            at_secs: 12.0,
+            restart_after_secs: Some(0.5),
+        }),
+    };
+    let metrics = run_distributed(&options, &run).unwrap();
+    let transport = metrics.transport.as_ref().unwrap();
+    let b = &transport["system:youbot_b"];
+    assert_eq!(b.restarts, 1, "{b:?}");
+    // The grasp (about 10 s) changed the model before the restart: the new process fetched
+    // it, and took samples after it.
+    assert!(b.snapshots >= 1, "{b:?}");
+    assert!(b.samples > 0, "{b:?}");
+    assert!(
+        transport["sim"].watchdog_stops >= 1,
+        "{:?}",
+        transport["sim"]
+    );
+    assert!(
+        (metrics.sim_secs - 16.0).abs() < 0.01,
+        "{}",
+        metrics.sim_secs
+    );
+}
+
+/// Lock-step cannot lose a role: the kill is refused before anything starts.
+#[cfg(feature = "zenoh")]
+#[test]
+fn a_kill_in_lockstep_is_refused() {
+    let run = DistributedRun {
+        kill: Some("system:youbot_b@3".parse().unwrap()),
+        ..lockstep()
+    };
+    let error = run_distributed(&options(1, Some(5.0)), &run).unwrap_err();
+    assert!(error.to_string().contains("free-running"), "{error}");
 }

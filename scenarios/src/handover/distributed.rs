@@ -9,7 +9,7 @@
 //!
 //! | key | from → to | message |
 //! |---|---|---|
-//! | `hello/<role>` | every role → sim | [`Hello`], until the run starts |
+//! | `hello/<role>` | every role → every role | [`Hello`], until the run starts |
 //! | `sim/step/<system>` | sim → system | [`StepMsg`]: one physics step's samples and scans |
 //! | `system/<system>/reports` | system → application | [`ReportsMsg`] at a control tick |
 //! | `system/<system>/commands` | system → sim | [`CommandsMsg`] at a control tick |
@@ -37,11 +37,19 @@ use crate::offline::LogWriter;
 use crate::transport::{Received, Transport};
 use crate::{HandoverOptions, RunMetrics, TransportFigures};
 
-/// A role announces itself until the run starts.
+/// A role announces itself until the run starts, with the roles it has heard.
+///
+/// Hearing a peer's hello proves the route from that peer: the peer declared its
+/// subscriptions before it announced, and a hello reaches only a peer whose own subscription
+/// it has learnt. So a role that has heard every other role can reach each of them, and the
+/// sim starts the run only when every role has said so: no message of the run is lost to a
+/// route still being set up.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Hello {
     /// `sim`, `application`, `system:NAME`, `recorder`.
     pub role: String,
+    /// The roles it has heard a hello from, sorted.
+    pub heard: Vec<String>,
 }
 
 /// One physics step's deliveries to one system.
@@ -183,6 +191,18 @@ pub struct NodeSettings {
     /// Probability that a sample on a system's sample topic is lost (seeded by the run's
     /// seed and the system).
     pub loss: f64,
+    /// Extra delay of every sample on a system's sample topic, simulated s.
+    pub delay_secs: f64,
+    /// Jitter on that delay: each sample waits `delay + jitter · u` more, `u` uniform in
+    /// [0, 1) (seeded), in order (a link does not reorder), simulated s.
+    pub jitter_secs: f64,
+    /// The sim stops a system's bases when that system's commands have been missing this
+    /// long (free-running: a robot's driver watchdog; a killed system's robot stands),
+    /// simulated s.
+    pub watchdog_secs: f64,
+    /// The sim writes its simulated time there at each control tick (for the parent of a
+    /// distributed run: when to kill a role).
+    pub clock_file: Option<std::path::PathBuf>,
 }
 
 impl Default for NodeSettings {
@@ -193,6 +213,10 @@ impl Default for NodeSettings {
             peer_timeout_secs: 10.0,
             parent_pid: None,
             loss: 0.0,
+            delay_secs: 0.0,
+            jitter_secs: 0.0,
+            watchdog_secs: 0.5,
+            clock_file: None,
         }
     }
 }
@@ -317,43 +341,33 @@ pub fn run_sim(
     let (scenario, duration) = load(options)?;
     let systems = scenario.model.systems().to_vec();
     let mut reality = Reality::new(&scenario, duration)?;
-    transport.subscribe("hello/*")?;
     transport.subscribe("system/*/commands")?;
     transport.subscribe("system/*/estimates")?;
     transport.subscribe("app/decision")?;
+    transport.subscribe("hello/*")?;
     let mut mail = Mailbox::new(transport, settings.clone());
-    // Every role announces itself; then the routes have settled.
-    let mut expected: Vec<String> = systems.iter().map(|s| format!("system:{s}")).collect();
-    expected.push("application".into());
+    // The run starts once every role has heard every other: then every route stands.
+    let mut handshake = Handshake::new("sim", &scenario);
     let deadline = Instant::now() + Duration::from_secs_f64(settings.peer_timeout_secs);
-    while !expected.is_empty() {
-        let keys: Vec<String> = mail
-            .queues
-            .keys()
-            .filter(|k| k.starts_with("hello/"))
-            .cloned()
-            .collect();
-        for key in keys {
-            while let Some(hello) = mail.take::<Hello>(&key) {
-                expected.retain(|r| *r != hello.role);
-            }
-        }
-        if expected.is_empty() {
+    loop {
+        handshake.exchange(&mut mail)?;
+        if handshake.all_heard_all() {
             break;
         }
         if Instant::now() >= deadline {
-            bail!("the roles {expected:?} did not announce themselves");
+            bail!(
+                "sim: the start-up handshake did not complete within {} s: {}",
+                settings.peer_timeout_secs,
+                handshake.missing()
+            );
         }
-        mail.pump(Duration::from_millis(20), None)?;
-    }
-    // The last declarations of the mesh reach their peers.
-    let settle = Instant::now() + Duration::from_millis(200);
-    while Instant::now() < settle {
         mail.pump(Duration::from_millis(20), None)?;
     }
     let mut log = LogWriter::disabled();
     let started = Instant::now();
     let mut commands_of: BTreeMap<String, Commands> = BTreeMap::new();
+    let mut commanded_at: BTreeMap<String, f64> = BTreeMap::new();
+    let mut stopped: std::collections::BTreeSet<String> = std::collections::BTreeSet::new();
     while !reality.is_done() {
         let control = reality.step_physics();
         let step = reality.steps();
@@ -414,9 +428,19 @@ pub fn run_sim(
                         mail.take::<CommandsMsg>(&format!("system/{system}/commands"))
                     {
                         commands_of.insert(system.clone(), c.commands);
+                        commanded_at.insert(system.clone(), t);
                     }
                     if let Some(c) = commands_of.get_mut(system) {
                         reality.apply(c)?;
+                    }
+                    // The driver's watchdog: a silent controller's base stops (once).
+                    let since = commanded_at.get(system).copied().unwrap_or(0.0);
+                    if t - since > settings.watchdog_secs && !stopped.contains(system) {
+                        reality.stop_robots_of(system)?;
+                        stopped.insert(system.clone());
+                        mail.figures.watchdog_stops += 1;
+                    } else if t - since <= settings.watchdog_secs {
+                        stopped.remove(system);
                     }
                     let mut last = None;
                     while let Some(e) =
@@ -432,6 +456,10 @@ pub fn run_sim(
             }
         }
         reality.observe_outcome();
+        if control && let Some(path) = &settings.clock_file {
+            // Best effort: the parent reads it only to time a fault.
+            let _ = std::fs::write(path, format!("{t}"));
+        }
         if !settings.lockstep {
             // Pace simulated time to the wall clock, taking in messages meanwhile.
             let due = Duration::from_secs_f64(t / settings.speed.max(1e-9));
@@ -455,30 +483,121 @@ pub fn run_sim(
     Ok((reality.metrics(wall.elapsed().as_secs_f64()), figures))
 }
 
-/// Announces `role` until `started` says the run is under way.
+/// Every role of a run of `scenario`: `sim`, `application`, one `system:NAME` per system.
+fn roles_of(scenario: &Scenario) -> Vec<String> {
+    let mut roles = vec!["sim".to_string(), "application".to_string()];
+    roles.extend(
+        scenario
+            .model
+            .systems()
+            .iter()
+            .map(|s| format!("system:{s}")),
+    );
+    roles
+}
+
+/// One role's side of the start-up handshake: it announces itself with the roles it has
+/// heard, and learns what each of the others has heard.
+struct Handshake {
+    role: String,
+    roles: Vec<String>,
+    heard: BTreeMap<String, Vec<String>>,
+    next_hello: Instant,
+}
+
+impl Handshake {
+    fn new(role: &str, scenario: &Scenario) -> Self {
+        Self {
+            role: role.to_string(),
+            roles: roles_of(scenario),
+            heard: BTreeMap::new(),
+            next_hello: Instant::now(),
+        }
+    }
+
+    /// Takes in the hellos received, and announces this role when due (every 100 ms).
+    fn exchange(&mut self, mail: &mut Mailbox<'_>) -> anyhow::Result<()> {
+        let keys: Vec<String> = mail
+            .queues
+            .keys()
+            .filter(|k| k.starts_with("hello/"))
+            .cloned()
+            .collect();
+        for key in keys {
+            while let Some(hello) = mail.take::<Hello>(&key) {
+                if hello.role != self.role {
+                    self.heard.insert(hello.role, hello.heard);
+                }
+            }
+        }
+        if Instant::now() >= self.next_hello {
+            let hello = Hello {
+                role: self.role.clone(),
+                heard: self.heard.keys().cloned().collect(),
+            };
+            mail.put(&format!("hello/{}", self.role.replace(':', "_")), &hello)?;
+            self.next_hello = Instant::now() + Duration::from_millis(100);
+        }
+        Ok(())
+    }
+
+    /// Every role has heard every other role (this one included).
+    fn all_heard_all(&self) -> bool {
+        self.roles.iter().filter(|r| **r != self.role).all(|r| {
+            self.heard.get(r).is_some_and(|theirs| {
+                self.roles
+                    .iter()
+                    .all(|other| other == r || theirs.contains(other))
+            })
+        })
+    }
+
+    /// What the handshake still waits for, in words.
+    fn missing(&self) -> String {
+        let mut missing = Vec::new();
+        for r in self.roles.iter().filter(|r| **r != self.role) {
+            match self.heard.get(r) {
+                None => missing.push(format!("{r} unheard")),
+                Some(theirs) => {
+                    let lacking: Vec<&str> = self
+                        .roles
+                        .iter()
+                        .filter(|o| *o != r && !theirs.contains(o))
+                        .map(String::as_str)
+                        .collect();
+                    if !lacking.is_empty() {
+                        missing.push(format!("{r} has not heard {lacking:?}"));
+                    }
+                }
+            }
+        }
+        missing.join("; ")
+    }
+}
+
+/// Takes part in the handshake as `role` until `started` says the run is under way.
 fn announce(
     mail: &mut Mailbox<'_>,
     role: &str,
+    scenario: &Scenario,
     started: impl Fn(&Mailbox<'_>) -> bool,
 ) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs_f64(mail.settings.peer_timeout_secs);
-    let mut next = Instant::now();
-    while !started(mail) {
-        if Instant::now() >= next {
-            mail.put(
-                &format!("hello/{}", role.replace(':', "_")),
-                &Hello {
-                    role: role.to_string(),
-                },
-            )?;
-            next = Instant::now() + Duration::from_millis(100);
+    let mut handshake = Handshake::new(role, scenario);
+    loop {
+        handshake.exchange(mail)?;
+        if started(mail) {
+            return Ok(());
         }
         if Instant::now() >= deadline {
-            bail!("{role}: the simulation did not start");
+            bail!(
+                "{role}: the simulation did not start within {} s (handshake: {})",
+                mail.settings.peer_timeout_secs,
+                handshake.missing()
+            );
         }
         mail.pump(Duration::from_millis(20), None)?;
     }
-    Ok(())
 }
 
 fn has(mail: &Mailbox<'_>, key: &str) -> bool {
@@ -511,23 +630,19 @@ pub fn run_system(
     transport.subscribe(&step_key)?;
     transport.subscribe("app/decision")?;
     transport.subscribe("sim/end")?;
+    // Declared last: a peer that has heard this role knows every subscription above.
+    transport.subscribe("hello/*")?;
     let mut mail = Mailbox::new(transport, settings.clone());
     let role = format!("system:{system}");
-    announce(&mut mail, &role, |m| has(m, &step_key))?;
+    announce(&mut mail, &role, &scenario, |m| has(m, &step_key))?;
     let mut next_seq = 0u64;
     let mut last_heard = Instant::now();
     let started = Instant::now();
     let mut latencies_ms = Vec::new();
     let mut samples = 0u64;
     let mut dropped = 0u64;
-    // The lossy link: its own seeded generator (the run's seed and the system's name).
-    let mut loss_rng = {
-        use rand::SeedableRng as _;
-        let salt = system
-            .bytes()
-            .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
-        rand::rngs::StdRng::seed_from_u64(scenario.sim_config.seed ^ salt)
-    };
+    let mut last_step: Option<u64> = None;
+    let mut link = Link::new(settings, scenario.sim_config.seed, system);
     loop {
         if has(&mail, "sim/end") {
             break;
@@ -545,13 +660,31 @@ pub fn run_system(
             continue;
         };
         last_heard = Instant::now();
+        // The steps come in order; a gap is a lost message (lock-step: the run is broken).
+        let expected = last_step.map_or(1, |s| s + 1);
+        if step.step < expected {
+            continue; // a duplicate
+        }
+        if step.step > expected && (settings.lockstep || last_step.is_some()) {
+            if settings.lockstep {
+                bail!(
+                    "{role}: the simulation's steps {expected}..{} never arrived",
+                    step.step - 1
+                );
+            }
+            mail.figures.missed_steps += step.step - expected;
+        }
+        last_step = Some(step.step);
         #[allow(clippy::cast_precision_loss)] // latencies of at most hours
         latencies_ms.push(unix_ns().saturating_sub(step.sent_unix_ns) as f64 * 1e-6);
         for sample in step.samples {
-            if settings.loss > 0.0 && rand::Rng::random::<f64>(&mut loss_rng) < settings.loss {
+            if !link.pass() {
                 dropped += 1;
                 continue;
             }
+            link.send(step.t_secs, sample);
+        }
+        while let Some(sample) = link.due(step.t_secs) {
             samples += 1;
             node.ingest(&mut world, sample)?;
         }
@@ -603,6 +736,61 @@ pub fn run_system(
     Ok(figures)
 }
 
+/// A system's sample topic as the fault injection makes it: seeded loss, and extra delay
+/// with jitter that keeps the order (in simulated time, so a lock-step run stays
+/// deterministic).
+struct Link {
+    loss: f64,
+    delay_secs: f64,
+    jitter_secs: f64,
+    rng: rand::rngs::StdRng,
+    queue: VecDeque<(f64, Sample)>,
+}
+
+impl Link {
+    /// The link to `system` in a run of `seed`: its own generator (the seed and the name).
+    fn new(settings: &NodeSettings, seed: u64, system: &str) -> Self {
+        use rand::SeedableRng as _;
+        let salt = system
+            .bytes()
+            .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)));
+        Self {
+            loss: settings.loss,
+            delay_secs: settings.delay_secs,
+            jitter_secs: settings.jitter_secs,
+            rng: rand::rngs::StdRng::seed_from_u64(seed ^ salt),
+            queue: VecDeque::new(),
+        }
+    }
+
+    /// Whether the next sample gets through.
+    fn pass(&mut self) -> bool {
+        self.loss <= 0.0 || rand::Rng::random::<f64>(&mut self.rng) >= self.loss
+    }
+
+    /// A sample that reached the system at `t`: it is due after the extra delay, and never
+    /// before the one sent before it.
+    fn send(&mut self, t: f64, sample: Sample) {
+        let mut due = t + self.delay_secs;
+        if self.jitter_secs > 0.0 {
+            due += self.jitter_secs * rand::Rng::random::<f64>(&mut self.rng);
+        }
+        if let Some((last, _)) = self.queue.back() {
+            due = due.max(*last);
+        }
+        self.queue.push_back((due, sample));
+    }
+
+    /// The next sample due at `t`.
+    fn due(&mut self, t: f64) -> Option<Sample> {
+        if self.queue.front().is_some_and(|(due, _)| *due <= t) {
+            self.queue.pop_front().map(|(_, s)| s)
+        } else {
+            None
+        }
+    }
+}
+
 /// The `q` quantile of sorted values (nearest rank; 0 for none).
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
@@ -633,6 +821,7 @@ fn apply_decision(
             .get("app/snapshot", timeout)?
             .context("missed a topology change, and the application answers no snapshot")?;
         let snapshot: SnapshotMsg = crate::transport::decode(&bytes)?;
+        mail.figures.snapshots += 1;
         for (seq, _, change) in &snapshot.changes {
             if *seq >= *next_seq && *seq < d.first_seq {
                 change.apply(world)?;
@@ -672,9 +861,11 @@ pub fn run_application(
     transport.subscribe("system/*/reports")?;
     transport.subscribe("sim/end")?;
     transport.declare_queryable("app/snapshot")?;
+    // Declared last: a peer that has heard this role knows every declaration above.
+    transport.subscribe("hello/*")?;
     let mut mail = Mailbox::new(transport, settings.clone());
     let first = format!("system/{}/reports", systems.first().context("no system")?);
-    announce(&mut mail, "application", |m| {
+    announce(&mut mail, "application", &scenario, |m| {
         has(m, &first) || has(m, "sim/end")
     })?;
     let mut machine = Machine::default();
@@ -755,5 +946,118 @@ pub fn run_application(
                 progress: machine.progress(),
             },
         )?;
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, reason = "tests")]
+mod tests {
+    use super::*;
+    use worldmodel::Measurement;
+
+    fn sample(stamp: f64) -> Sample {
+        Sample::new(stamp, "odometry", Measurement::Distance(stamp))
+    }
+
+    fn link(loss: f64, delay: f64, jitter: f64) -> Link {
+        let settings = NodeSettings {
+            loss,
+            delay_secs: delay,
+            jitter_secs: jitter,
+            ..NodeSettings::default()
+        };
+        Link::new(&settings, 7, "youbot_b")
+    }
+
+    #[test]
+    fn a_delayed_link_keeps_the_order_and_the_delay() {
+        let mut link = link(0.0, 0.1, 0.05);
+        // Sent at 0.00, 0.01, ..., 0.09: each due between t + 0.1 and t + 0.15, in order.
+        for k in 0..10 {
+            let t = f64::from(k) * 0.01;
+            assert!(link.pass());
+            link.send(t, sample(t));
+        }
+        assert!(link.due(0.099).is_none(), "nothing before the delay");
+        let mut got = Vec::new();
+        let mut t = 0.0;
+        while got.len() < 10 {
+            t += 0.001;
+            assert!(t < 0.25, "every sample due by 0.09 + 0.15");
+            while let Some(s) = link.due(t) {
+                assert!(t >= s.stamp_secs + 0.1 - 1e-12, "{t} for {}", s.stamp_secs);
+                got.push(s.stamp_secs);
+            }
+        }
+        let sorted = {
+            let mut g = got.clone();
+            g.sort_by(f64::total_cmp);
+            g
+        };
+        assert_eq!(got, sorted, "a link does not reorder");
+    }
+
+    #[test]
+    fn a_lossy_link_loses_about_its_share() {
+        let mut link = link(0.05, 0.0, 0.0);
+        let lost = (0..20_000).filter(|_| !link.pass()).count();
+        // Binomial(20000, 0.05): mean 1000, standard deviation 30.8; 4 sigma either side.
+        assert!((877..=1123).contains(&lost), "{lost}");
+        let mut none = self::link(0.0, 0.0, 0.0);
+        assert!((0..1000).all(|_| none.pass()));
+    }
+
+    fn handshake(role: &str) -> Handshake {
+        Handshake {
+            role: role.into(),
+            roles: vec![
+                "sim".into(),
+                "application".into(),
+                "system:a".into(),
+                "system:b".into(),
+            ],
+            heard: BTreeMap::new(),
+            next_hello: Instant::now(),
+        }
+    }
+
+    #[test]
+    fn the_run_starts_only_when_every_role_heard_every_other() {
+        let mut h = handshake("sim");
+        let all = |except: &str| -> Vec<String> {
+            ["sim", "application", "system:a", "system:b"]
+                .iter()
+                .filter(|r| **r != except)
+                .map(|r| (*r).to_string())
+                .collect()
+        };
+        assert!(!h.all_heard_all());
+        h.heard.insert("application".into(), all("application"));
+        h.heard.insert("system:a".into(), all("system:a"));
+        assert!(!h.all_heard_all(), "system:b unheard");
+        assert!(h.missing().contains("system:b unheard"), "{}", h.missing());
+        // system:b heard everyone but the sim: the sim's steps may not reach it yet.
+        h.heard.insert(
+            "system:b".into(),
+            vec!["application".into(), "system:a".into()],
+        );
+        assert!(!h.all_heard_all());
+        assert!(
+            h.missing().contains("system:b has not heard [\"sim\"]"),
+            "{}",
+            h.missing()
+        );
+        h.heard.insert("system:b".into(), all("system:b"));
+        assert!(h.all_heard_all());
+    }
+
+    #[test]
+    fn roles_parse_and_print_back() {
+        for text in ["sim", "application", "system:youbot_b"] {
+            assert_eq!(text.parse::<Role>().unwrap().to_string(), text);
+        }
+        for bad in ["", "system:", "recorder", "System:a"] {
+            assert!(bad.parse::<Role>().is_err(), "{bad}");
+        }
     }
 }

@@ -44,8 +44,11 @@ pub struct NodeRun {
     pub multicast: bool,
     /// Lock-step, speed, timeouts, faults.
     pub settings: NodeSettings,
-    /// Where the role writes its [`NodeOutcome`].
+    /// Where the role writes its [`NodeOutcome`] as JSON.
     pub json: Option<PathBuf>,
+    /// Where the role writes its [`NodeOutcome`] in the wire encoding (lossless: a parent
+    /// reads it back bit for bit, where JSON's decimal floats need not parse back exactly).
+    pub outcome: Option<PathBuf>,
 }
 
 /// Runs one role until the run ends (or a peer falls silent, or the parent dies); `Ok(true)`
@@ -91,14 +94,18 @@ pub fn run_node(run: &NodeRun) -> anyhow::Result<bool> {
         ),
     };
     let success = metrics.as_ref().is_none_or(|m| m.success);
+    let outcome = NodeOutcome {
+        role,
+        metrics,
+        transport: figures,
+    };
     if let Some(path) = &run.json {
-        let outcome = NodeOutcome {
-            role,
-            metrics,
-            transport: figures,
-        };
         let text = serde_json::to_string_pretty(&outcome)?;
         std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &run.outcome {
+        let bytes = crate::transport::encode(&outcome)?;
+        std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(success)
 }
@@ -126,6 +133,47 @@ impl Drop for RunDir {
     }
 }
 
+/// A role killed mid-run (a fault of a distributed run), and restarted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Kill {
+    /// The role killed (a system: the sim and the application hold the run).
+    pub role: Role,
+    /// When, simulated s (as the sim's clock says).
+    pub at_secs: f64,
+    /// Restarted this long after, wall-clock s; `None`: never.
+    pub restart_after_secs: Option<f64>,
+}
+
+impl std::str::FromStr for Kill {
+    type Err = String;
+
+    /// `system:NAME@SECS`.
+    fn from_str(text: &str) -> Result<Self, String> {
+        let (role, at) = text
+            .rsplit_once('@')
+            .ok_or_else(|| format!("`{text}`: expected ROLE@SECS, e.g. system:youbot_b@12.0"))?;
+        let role: Role = role.parse()?;
+        if !matches!(role, Role::System(_)) {
+            return Err(format!(
+                "`{text}`: only a system can be killed (the sim and the application hold the run)"
+            ));
+        }
+        let at_secs: f64 = at
+            .parse()
+            .map_err(|e| format!("`{text}`: the time `{at}` is not a number ({e})"))?;
+        if !at_secs.is_finite() || at_secs < 0.0 {
+            return Err(format!(
+                "`{text}`: the time must be finite and non-negative"
+            ));
+        }
+        Ok(Self {
+            role,
+            at_secs,
+            restart_after_secs: None,
+        })
+    }
+}
+
 /// A distributed run's settings beyond the scenario's.
 #[derive(Debug, Clone)]
 pub struct DistributedRun {
@@ -135,6 +183,8 @@ pub struct DistributedRun {
     pub program: Option<PathBuf>,
     /// At most this long for the whole run, wall clock.
     pub wall_timeout: Duration,
+    /// A role to kill mid-run (free-running only), and when to restart it.
+    pub kill: Option<Kill>,
 }
 
 /// Runs one handover with every role its own child process on unix sockets of a fresh
@@ -165,14 +215,25 @@ pub fn run_distributed(
             .iter()
             .map(|s| Role::System(s.clone())),
     );
-    let socket = |i: usize| {
+    if run.kill.is_some() && run.settings.lockstep {
+        bail!("--kill needs a free-running run: in lock-step the sim waits for the killed role");
+    }
+    if let Some(kill) = &run.kill
+        && !roles.contains(&kill.role)
+    {
+        bail!("--kill {}: the model has no such role", kill.role);
+    }
+    let socket = |name: &str| {
         format!(
             "unixsock-stream/{}",
-            dir.path(&format!("{i}.sock")).display()
+            dir.path(&format!("{name}.sock")).display()
         )
     };
-    let mut children = Children::new();
-    for (i, role) in roles.iter().enumerate() {
+    let clock = dir.path("clock");
+    // One role's command line; `connect`: the roles it connects to (a full mesh: each
+    // connects to every role started before it; a restarted one to every other).
+    let command_of = |i: usize, listen: &str, connect: &[usize]| {
+        let role = &roles[i];
         let mut command = Command::new(&program);
         command
             .arg("node")
@@ -183,7 +244,7 @@ pub fn run_distributed(
             .arg("--run-id")
             .arg(&run_id)
             .arg("--listen")
-            .arg(socket(i))
+            .arg(socket(listen))
             .arg("--parent-pid")
             .arg(std::process::id().to_string())
             .arg("--peer-timeout")
@@ -192,11 +253,19 @@ pub fn run_distributed(
             .arg(run.settings.speed.to_string())
             .arg("--loss")
             .arg(run.settings.loss.to_string())
-            .arg("--json")
-            .arg(dir.path(&format!("{i}.json")));
-        // A full mesh: each role connects to every role started before it.
-        for j in 0..i {
-            command.arg("--connect").arg(socket(j));
+            .arg("--delay")
+            .arg(run.settings.delay_secs.to_string())
+            .arg("--jitter")
+            .arg(run.settings.jitter_secs.to_string())
+            .arg("--watchdog")
+            .arg(run.settings.watchdog_secs.to_string())
+            .arg("--outcome")
+            .arg(dir.path(&format!("{i}.outcome")));
+        for j in connect {
+            command.arg("--connect").arg(socket(&j.to_string()));
+        }
+        if *role == Role::Sim {
+            command.arg("--clock-file").arg(&clock);
         }
         if let Some(seed) = options.seed {
             command.arg("--seed").arg(seed.to_string());
@@ -210,9 +279,52 @@ pub fn run_distributed(
         if run.settings.lockstep {
             command.arg("--lockstep");
         }
-        children.spawn(&role.to_string(), &mut command)?;
+        command
+    };
+    let mut children = Children::new();
+    for (i, role) in roles.iter().enumerate() {
+        let before: Vec<usize> = (0..i).collect();
+        children.spawn(
+            &role.to_string(),
+            &mut command_of(i, &i.to_string(), &before),
+        )?;
     }
-    let exits = children.wait_all(run.wall_timeout)?;
+    let deadline = std::time::Instant::now() + run.wall_timeout;
+    let mut exits = Vec::new();
+    let mut restarts = 0u64;
+    if let Some(kill) = &run.kill {
+        let name = kill.role.to_string();
+        let index = roles
+            .iter()
+            .position(|r| *r == kill.role)
+            .unwrap_or_default();
+        // Wait for the sim's clock to pass the time (or the run to end first).
+        let killed = loop {
+            exits.extend(children.try_reap()?);
+            if children.running().iter().all(|(n, _)| *n != name) {
+                break false;
+            }
+            let now: Option<f64> = std::fs::read_to_string(&clock)
+                .ok()
+                .and_then(|t| t.trim().parse().ok());
+            if now.is_some_and(|t| t >= kill.at_secs) {
+                children.kill(&name)?;
+                break true;
+            }
+            if std::time::Instant::now() >= deadline {
+                break false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        if killed && let Some(after) = kill.restart_after_secs {
+            std::thread::sleep(Duration::from_secs_f64(after));
+            let others: Vec<usize> = (0..roles.len()).filter(|j| *j != index).collect();
+            children.spawn(&name, &mut command_of(index, &format!("{index}r"), &others))?;
+            restarts += 1;
+        }
+    }
+    let left = deadline.saturating_duration_since(std::time::Instant::now());
+    exits.extend(children.wait_all(left)?);
     let mut failed: Vec<String> = Vec::new();
     for exit in &exits {
         // The sim exits 1 for a failed handover: that is a result, not a failure to run.
@@ -235,7 +347,16 @@ pub fn run_distributed(
             failed.join(", ")
         );
     }
-    gather(&dir.0, roles.len())
+    let mut metrics = gather(&dir.0, roles.len())?;
+    if let Some(kill) = &run.kill
+        && let Some(figures) = metrics
+            .transport
+            .as_mut()
+            .and_then(|t| t.get_mut(&kill.role.to_string()))
+    {
+        figures.restarts = restarts;
+    }
+    Ok(metrics)
 }
 
 /// The sim's metrics with every role's transport figures, from the roles' outcome files.
@@ -243,10 +364,10 @@ fn gather(dir: &Path, roles: usize) -> anyhow::Result<RunMetrics> {
     let mut metrics = None;
     let mut transport = BTreeMap::new();
     for i in 0..roles {
-        let path = dir.join(format!("{i}.json"));
-        let text = std::fs::read_to_string(&path)
+        let path = dir.join(format!("{i}.outcome"));
+        let bytes = std::fs::read(&path)
             .with_context(|| format!("a role wrote no outcome ({})", path.display()))?;
-        let outcome: NodeOutcome = serde_json::from_str(&text)
+        let outcome: NodeOutcome = crate::transport::decode(&bytes)
             .with_context(|| format!("a role's outcome is malformed ({})", path.display()))?;
         if outcome.metrics.is_some() {
             metrics = outcome.metrics;
@@ -256,4 +377,30 @@ fn gather(dir: &Path, roles: usize) -> anyhow::Result<RunMetrics> {
     let mut metrics = metrics.context("the sim reported no metrics")?;
     metrics.transport = Some(transport);
     Ok(metrics)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, reason = "tests")]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_kill_names_a_system_and_a_time() {
+        let kill: Kill = "system:youbot_b@12.5".parse().unwrap();
+        assert_eq!(kill.role, Role::System("youbot_b".into()));
+        assert_eq!(kill.at_secs, 12.5);
+        assert_eq!(kill.restart_after_secs, None);
+        for (bad, says) in [
+            ("system:youbot_b", "ROLE@SECS"),
+            ("sim@3", "only a system"),
+            ("application@3", "only a system"),
+            ("system:youbot_b@soon", "not a number"),
+            ("system:youbot_b@-1", "non-negative"),
+            ("system:youbot_b@NaN", "finite"),
+            ("robot@1", "unknown role"),
+        ] {
+            let error = bad.parse::<Kill>().unwrap_err();
+            assert!(error.contains(says), "{bad}: {error}");
+        }
+    }
 }

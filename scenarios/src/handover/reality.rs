@@ -159,6 +159,23 @@ impl Reality {
             .context("the simulation refused a command")
     }
 
+    /// Stops the bases of `system`'s robots (the arms and grippers hold their targets): what
+    /// a robot's driver does when its controller falls silent.
+    ///
+    /// # Errors
+    /// The simulation refuses the command (it knows the robot: it cannot).
+    pub fn stop_robots_of(&mut self, system: &str) -> anyhow::Result<()> {
+        use anyhow::Context as _;
+        for (owner, index) in &self.robot_systems {
+            if owner == system {
+                self.sim
+                    .set_base_twist(*index, 0.0, 0.0, 0.0)
+                    .context("the simulation refused to stop a base")?;
+            }
+        }
+        Ok(())
+    }
+
     /// Takes the application's progress.
     pub fn set_progress(&mut self, progress: Progress) {
         self.progress = progress;
