@@ -11,14 +11,12 @@
     reason = "bench"
 )]
 
-use std::path::PathBuf;
-
 use criterion::{Criterion, criterion_group, criterion_main};
 use scenarios::{HandoverOptions, HandoverRun, Recorder};
 
 fn options() -> HandoverOptions {
     HandoverOptions {
-        scenario: PathBuf::from(scenarios::DEFAULT_HANDOVER_SCENARIO),
+        scenario: scenarios::find_file(std::path::Path::new(scenarios::DEFAULT_HANDOVER_SCENARIO)),
         seed: None,
         duration_secs: None,
         estimator: None,

@@ -1,7 +1,7 @@
 //! The command line: `scenarios <COMMAND> [OPTIONS]`, one subcommand per application.
 //!
-//! Later applications (multilateration, replay) add a variant to [`Command`] and reuse
-//! [`RecordingArgs`] for `--save` / `--spawn`.
+//! Every application flattens the shared run options of [`crate::run_options`] (`RunArgs`
+//! for a live run); an application adds a variant to [`Command`] and its own options.
 
 use std::path::{Path, PathBuf};
 
@@ -10,20 +10,17 @@ use clap::{Args, Parser, Subcommand};
 use crate::{Recorder, recording_id};
 use worldmodel::EstimatorKind;
 
-/// The scenario file shipped with the workspace, used when `--scenario` is not given.
-pub const DEFAULT_HANDOVER_SCENARIO: &str =
-    concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/handover.toml");
+/// The scenario file shipped with the workspace, used when `--scenario` is not given
+/// (relative to the workspace; found by [`crate::find_file`]).
+pub const DEFAULT_HANDOVER_SCENARIO: &str = "assets/handover.toml";
 
-/// The workspace root, against which a relative `--scenario` path is tried when it does not
-/// exist relative to the current directory.
-const WORKSPACE_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-
-/// The largest `--runs`.
-const MAX_RUNS: u64 = 1_000_000;
-
-/// Applications on the world model, headless by default, with optional Rerun recording.
+/// Applications on the world model (the handover, the multilateration, replay and
+/// calibration of sensor logs), headless by default, with optional Rerun recording.
+///
+/// Exit status: 0 every run succeeded, 1 a run failed (or could not run), 2 refused input.
+/// `RUST_LOG=scenarios=debug` traces the applications' steps on stderr.
 #[derive(Debug, Parser)]
-#[command(name = "scenarios", version, about)]
+#[command(name = "scenarios", version)]
 pub struct Cli {
     /// The application to run.
     #[command(subcommand)]
@@ -46,6 +43,8 @@ pub enum Command {
     /// Runs one role of a distributed handover (sim, application, system:NAME) over Zenoh.
     #[cfg(feature = "zenoh")]
     Node(NodeArgs),
+    /// Joins the --jsonl files of the shards of a sweep (--shard I/K) and recomputes its report.
+    Merge(crate::MergeArgs),
 }
 
 /// How the roles of a distributed run go (`handover --distributed`, `node`).
@@ -117,7 +116,7 @@ pub struct NodeArgs {
     pub seed: Option<u64>,
 
     /// Simulated duration in seconds; default: the scenario file's duration.
-    #[arg(long, value_name = "SECS", value_parser = parse_duration_secs)]
+    #[arg(long, value_name = "SECS", value_parser = crate::run_options::parse_duration_secs)]
     pub duration: Option<f64>,
 
     /// Run every view on this estimator instead of the scenario file's choice.
@@ -161,48 +160,18 @@ fn parse_probability(text: &str) -> Result<f64, String> {
 /// Options of `scenarios handover`.
 #[derive(Debug, Args)]
 pub struct HandoverArgs {
-    /// Scenario file (TOML); relative paths are taken from the current directory, else from
-    /// the workspace root. Default: the shipped assets/handover.toml.
-    #[arg(long, value_name = "PATH.toml")]
-    pub scenario: Option<PathBuf>,
-
-    /// Random seed; default: the scenario file's seed.
-    #[arg(long, value_name = "N")]
-    pub seed: Option<u64>,
-
-    /// Run this many times with seeds seed, seed+1, ..., seed+N-1.
-    #[arg(long, value_name = "N", default_value_t = 1,
-          value_parser = clap::value_parser!(u64).range(1..=MAX_RUNS))]
-    pub runs: u64,
-
-    /// Simulated duration in seconds; default: the scenario file's duration.
-    #[arg(long, value_name = "SECS", value_parser = parse_duration_secs)]
-    pub duration: Option<f64>,
-
-    /// Write the metrics as JSON to this file.
-    #[arg(long, value_name = "PATH")]
-    pub json: Option<PathBuf>,
-
-    /// Write a sensor log (CSV, see the README) of the run to this file (with --runs N > 1:
-    /// one file per run, PATH with `-run<i>` before the extension).
-    #[arg(long, value_name = "PATH.csv")]
-    pub record_log: Option<PathBuf>,
-
-    /// Run every view on this estimator instead of the scenario file's choice.
-    #[arg(long, value_name = "cycle|time-aware|ukf", value_parser = parse_estimator)]
-    pub estimator: Option<EstimatorKind>,
-
-    /// Where the recording goes.
+    /// `--scenario --seed --runs --shard --duration --estimator --json --jsonl --save --spawn
+    /// --record-log`.
     #[command(flatten)]
-    pub recording: RecordingArgs,
+    pub run: crate::RunArgs,
 
     /// Run every role (sim, application, each system) as its own process over Zenoh on
     /// unix sockets of a fresh directory (needs the `zenoh` feature).
-    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log"])]
+    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log"], help_heading = "Distributed run")]
     pub distributed: bool,
 
     /// How a distributed run goes.
-    #[command(flatten)]
+    #[command(flatten, next_help_heading = "Distributed run")]
     pub distributed_args: DistributedArgs,
 }
 
@@ -235,26 +204,6 @@ pub struct HandoverOptions {
     pub duration_secs: Option<f64>,
     /// Every view on this estimator, or `None` for the scenario file's choice.
     pub estimator: Option<EstimatorKind>,
-}
-
-impl HandoverArgs {
-    /// The scenario file to run: `--scenario` resolved as documented, or the shipped default.
-    pub fn scenario_path(&self) -> PathBuf {
-        match &self.scenario {
-            Some(path) => resolve_scenario_path(path, Path::new(WORKSPACE_DIR)),
-            None => PathBuf::from(DEFAULT_HANDOVER_SCENARIO),
-        }
-    }
-
-    /// The options of one run with `seed` (`None`: the scenario's own).
-    pub fn options(&self, seed: Option<u64>) -> HandoverOptions {
-        HandoverOptions {
-            scenario: self.scenario_path(),
-            seed,
-            duration_secs: self.duration,
-            estimator: self.estimator,
-        }
-    }
 }
 
 impl RecordingArgs {
@@ -310,34 +259,6 @@ pub fn scenario_name(path: &Path) -> String {
         .unwrap_or_else(|| "scenario".to_owned())
 }
 
-/// `path` if absolute or existing relative to the current directory, else `path` under
-/// `workspace` if that exists, else `path` unchanged (so the error names what was typed).
-pub(crate) fn resolve_scenario_path(path: &Path, workspace: &Path) -> PathBuf {
-    if path.is_absolute() || path.exists() {
-        return path.to_path_buf();
-    }
-    let in_workspace = workspace.join(path);
-    if in_workspace.exists() {
-        in_workspace
-    } else {
-        path.to_path_buf()
-    }
-}
-
-/// Parses a positive, finite number of seconds.
-fn parse_duration_secs(text: &str) -> Result<f64, String> {
-    let secs: f64 = text
-        .parse()
-        .map_err(|err| format!("`{text}` is not a number of seconds: {err}"))?;
-    if secs.is_finite() && secs > 0.0 {
-        Ok(secs)
-    } else {
-        Err(format!(
-            "the duration must be positive and finite, not {text}"
-        ))
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests")]
 mod tests {
@@ -352,78 +273,117 @@ mod tests {
         let Command::Handover(args) = parse(&["handover"]).unwrap().command else {
             panic!("not handover")
         };
-        assert_eq!(args.seed, None);
-        assert_eq!(args.runs, 1);
-        assert_eq!(args.duration, None);
-        assert!(args.json.is_none());
-        assert!(args.recording.save.is_none());
-        assert!(!args.recording.spawn);
-        assert!(args.scenario_path().ends_with("assets/handover.toml"));
-        assert_eq!(
-            args.options(None),
-            HandoverOptions {
-                scenario: PathBuf::from(DEFAULT_HANDOVER_SCENARIO),
-                seed: None,
-                duration_secs: None,
-                estimator: None,
-            }
+        let run = &args.run;
+        assert_eq!(run.sweep.seed, None);
+        assert_eq!(run.sweep.runs, 1);
+        assert_eq!(run.sweep.duration, None);
+        assert_eq!(run.sweep.shard, None);
+        assert!(run.output.json.is_none() && run.sweep.jsonl.is_none());
+        assert!(run.output.recording.save.is_none());
+        assert!(!run.output.recording.spawn);
+        assert!(!args.distributed);
+        // Found in the workspace the test runs in, not at a path fixed when compiling.
+        let path = run.scenario.path(DEFAULT_HANDOVER_SCENARIO);
+        assert!(
+            path.ends_with("assets/handover.toml") && path.is_file(),
+            "{path:?}"
         );
     }
 
     #[test]
-    fn handover_all_options() {
-        let Command::Handover(args) = parse(&[
-            "handover",
+    fn every_application_takes_the_same_run_options() {
+        let options = [
             "--scenario",
             "my.toml",
             "--seed",
             "7",
             "--runs",
             "3",
+            "--shard",
+            "1/2",
             "--duration",
             "12.5",
             "--json",
             "m.json",
+            "--jsonl",
+            "m.jsonl",
             "--save",
             "r.rrd",
             "--estimator",
             "ukf",
+            "--record-log",
+            "l.csv",
+        ];
+        for application in ["handover", "multilateration"] {
+            let cli = parse(&[&[application][..], &options[..]].concat()).unwrap();
+            let run = match cli.command {
+                Command::Handover(args) => args.run,
+                Command::Multilateration(args) => args.run,
+                _ => panic!("{application}"),
+            };
+            assert_eq!(run.scenario.scenario.as_deref(), Some(Path::new("my.toml")));
+            assert_eq!((run.sweep.seed, run.sweep.runs), (Some(7), 3));
+            assert_eq!(
+                run.sweep.shard,
+                Some(crate::run_options::Shard { index: 1, count: 2 })
+            );
+            assert_eq!(run.sweep.duration, Some(12.5));
+            assert_eq!(run.estimator.estimator, Some(EstimatorKind::Ukf));
+            assert_eq!(run.output.json.as_deref(), Some(Path::new("m.json")));
+            assert_eq!(run.sweep.jsonl.as_deref(), Some(Path::new("m.jsonl")));
+            assert_eq!(
+                run.output.recording.save.as_deref(),
+                Some(Path::new("r.rrd"))
+            );
+            assert_eq!(run.record_log.as_deref(), Some(Path::new("l.csv")));
+            // Shard 1 of 2 of seeds 7, 8, 9: the seed with k = 1.
+            assert_eq!(run.sweep.seeds(7), [8]);
+        }
+        // replay shares --scenario, --estimator, --json, --save.
+        let cli = parse(&[
+            "replay",
+            "--log",
+            "a.csv",
+            "--log",
+            "b.csv",
+            "--scenario",
+            "m.toml",
+            "--estimator",
+            "cycle",
+            "--json",
+            "r.json",
+            "--save",
+            "r.rrd",
         ])
-        .unwrap()
-        .command
-        else {
-            panic!("not handover")
+        .unwrap();
+        let Command::Replay(args) = cli.command else {
+            panic!("not replay")
         };
-        assert_eq!(args.options(None).estimator, Some(EstimatorKind::Ukf));
-        assert_eq!(args.scenario.as_deref(), Some(Path::new("my.toml")));
-        assert_eq!(args.seed, Some(7));
-        assert_eq!(args.runs, 3);
-        assert_eq!(args.duration, Some(12.5));
-        assert_eq!(args.json.as_deref(), Some(Path::new("m.json")));
-        assert_eq!(args.recording.save.as_deref(), Some(Path::new("r.rrd")));
-        assert_eq!(args.options(Some(8)).seed, Some(8));
+        assert_eq!(args.log.len(), 2);
+        assert_eq!(args.estimator.estimator, Some(EstimatorKind::Cycle));
+        assert_eq!(args.output.json.as_deref(), Some(Path::new("r.json")));
     }
 
     #[test]
     fn rejects_bad_values() {
-        assert!(parse(&["handover", "--runs", "0"]).is_err());
-        assert!(parse(&["handover", "--duration", "-1"]).is_err());
-        assert!(parse(&["handover", "--duration", "inf"]).is_err());
-        assert!(parse(&["handover", "--duration", "abc"]).is_err());
-        assert!(parse(&["handover", "--save", "a.rrd", "--spawn"]).is_err());
-        assert!(parse(&["handover", "--estimator", "kalman"]).is_err());
+        for application in ["handover", "multilateration"] {
+            for bad in [
+                &["--runs", "0"][..],
+                &["--duration", "-1"],
+                &["--duration", "inf"],
+                &["--duration", "abc"],
+                &["--save", "a.rrd", "--spawn"],
+                &["--estimator", "kalman"],
+                &["--shard", "2/2"],
+            ] {
+                assert!(
+                    parse(&[&[application][..], bad].concat()).is_err(),
+                    "{application} {bad:?}"
+                );
+            }
+        }
+        assert!(parse(&["replay"]).is_err(), "replay needs --log");
         assert!(parse(&[]).is_err());
-    }
-
-    #[test]
-    fn relative_scenario_falls_back_to_workspace() {
-        let workspace = Path::new(WORKSPACE_DIR);
-        // Exists under the workspace, not (normally) under the test's current directory,
-        // which is the crate directory.
-        let resolved = resolve_scenario_path(Path::new("scenarios/Cargo.toml"), workspace);
-        assert!(resolved.exists());
-        let missing = resolve_scenario_path(Path::new("no/such/file.toml"), workspace);
-        assert_eq!(missing, Path::new("no/such/file.toml"));
     }
 
     #[test]

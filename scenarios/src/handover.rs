@@ -21,6 +21,7 @@ mod protocol;
 mod reality;
 mod record;
 mod roles;
+mod sweep;
 mod system;
 
 use std::time::Instant;
@@ -33,6 +34,7 @@ pub use config::{HandoverConfig, RobotSpec};
 pub use machine::{Decision, Machine, Phase, Progress};
 pub use protocol::{Event, ModelChange, Report, Task};
 pub use reality::Reality;
+pub use sweep::{HandoverApp, HandoverSummary, MultiRunMetrics};
 pub use system::{ScanResult, SystemNode};
 
 use crate::offline::{LogWriter, snapshot};
@@ -151,8 +153,10 @@ pub fn run_handover_logged(
     let wall = Instant::now();
     let mut run = HandoverRun::new(options, recorder)?;
     run.log = LogWriter::maybe_create(log)?;
+    run.log.scenario(&options.scenario)?;
     while !run.is_done() {
         run.step(recorder)?;
+        crate::progress::sim_time_at(run.time_secs());
     }
     recorder.flush();
     run.log.finish()?;

@@ -11,9 +11,6 @@ use worldmodel::{EstimatorKind, Lint, Query, World};
 
 use crate::{HandoverConfig, MultilaterationConfig};
 
-/// The workspace root, against which a relative `--scenario` is tried.
-const WORKSPACE_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-
 /// Options of `scenarios lint`.
 #[derive(Debug, Args)]
 pub struct LintArgs {
@@ -198,7 +195,7 @@ pub fn print_lint_warnings(path: &Path, estimator: Option<EstimatorKind>) {
 /// without warnings, an error (exit status 2) when a query the application declares it needs
 /// cannot be answered at all.
 pub fn run_lint_command(args: &LintArgs) -> anyhow::Result<bool> {
-    let path = crate::cli::resolve_scenario_path(&args.scenario, Path::new(WORKSPACE_DIR));
+    let path = crate::find_file(&args.scenario);
     let file = path.display().to_string();
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {file}"))?;
     let lint = lint_scenario(&text, &file, args.estimator)?;
@@ -245,7 +242,7 @@ mod tests {
     use super::*;
 
     fn shipped(name: &str) -> (String, String) {
-        let path = Path::new(WORKSPACE_DIR).join("assets").join(name);
+        let path = crate::find_file(&Path::new("assets").join(name));
         (std::fs::read_to_string(&path).unwrap(), name.to_string())
     }
 

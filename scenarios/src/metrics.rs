@@ -12,8 +12,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ErrorStats {
     /// Mean of the position errors, metres.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub mean_m: f64,
     /// Largest position error, metres.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub max_m: f64,
     /// How many errors were averaged.
     pub samples: u64,
@@ -185,42 +187,6 @@ pub fn real_time_factor(sim_secs: f64, wall_secs: f64) -> f64 {
         sim_secs / wall_secs
     } else {
         f64::INFINITY
-    }
-}
-
-/// The metrics of `--runs N`: the first run's scenario and seed, how many runs, the share
-/// that succeeded, and every run's metrics.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MultiRunMetrics {
-    /// The scenario's name (of the first run).
-    pub scenario: String,
-    /// The seed of the first run; run `i` used `seed + i`.
-    pub seed: u64,
-    /// How many runs.
-    pub runs: usize,
-    /// Successful runs divided by runs, in `[0, 1]`.
-    pub success_rate: f64,
-    /// The metrics of each run, in seed order.
-    pub run_metrics: Vec<RunMetrics>,
-}
-
-impl MultiRunMetrics {
-    /// Summarises `runs` (in seed order); `None` when there are none.
-    pub fn from_runs(runs: Vec<RunMetrics>) -> Option<Self> {
-        let first = runs.first()?;
-        let successes = runs.iter().filter(|run| run.success).count();
-        Some(Self {
-            scenario: first.scenario.clone(),
-            seed: first.seed,
-            runs: runs.len(),
-            success_rate: successes as f64 / runs.len() as f64,
-            run_metrics: runs,
-        })
-    }
-
-    /// Whether every run succeeded.
-    pub fn all_succeeded(&self) -> bool {
-        self.run_metrics.iter().all(|run| run.success)
     }
 }
 
@@ -456,32 +422,51 @@ mod tests {
 
     #[test]
     fn multi_run_success_rate_and_first_seed() {
-        let multi = MultiRunMetrics::from_runs(vec![
-            run(3, true),
-            run(4, false),
-            run(5, true),
-            run(6, true),
-        ])
-        .unwrap();
-        assert_eq!(multi.runs, 4);
-        assert_eq!(multi.seed, 3);
+        use crate::batch::{Application as _, RunError};
+        let runs = vec![run(3, true), run(4, false), run(5, true), run(6, true)];
+        let error = RunError {
+            seed: Some(7),
+            log: None,
+            error: "boom".to_string(),
+        };
+        let multi = crate::MultiRunMetrics::new(
+            "handover".to_string(),
+            Some(3),
+            runs,
+            vec![error],
+            crate::HandoverApp::success,
+            |runs| crate::HandoverApp::summary(runs, 0.0),
+        );
+        // 3 of 5: the run that could not run counts as not succeeded.
+        assert_eq!(multi.runs, 5);
+        assert_eq!(multi.seed, Some(3));
         assert_eq!(multi.scenario, "handover");
-        assert_eq!(multi.success_rate, 0.75);
+        assert_eq!(multi.success_rate, 0.6);
         assert!(!multi.all_succeeded());
         let json = serde_json::to_value(&multi).unwrap();
-        let mut keys: Vec<&str> = json
+        let keys: Vec<&str> = json
             .as_object()
             .unwrap()
             .keys()
             .map(String::as_str)
             .collect();
-        keys.sort_unstable();
-        assert_eq!(
-            keys,
-            ["run_metrics", "runs", "scenario", "seed", "success_rate"]
-        );
+        let mut expected = [
+            "scenario",
+            "seed",
+            "runs",
+            "success_rate",
+            "failure_reasons",
+            "errors",
+            "run_metrics",
+        ];
+        expected.sort_unstable();
+        assert_eq!(keys, expected);
         assert_eq!(json["run_metrics"].as_array().unwrap().len(), 4);
-        assert!(MultiRunMetrics::from_runs(Vec::new()).is_none());
+        assert_eq!(json["errors"][0]["seed"], 7);
+        assert_eq!(
+            json["failure_reasons"],
+            serde_json::json!({"cruise: timeout": 1})
+        );
     }
 
     #[test]

@@ -21,19 +21,20 @@ use anyhow::Context as _;
 use nalgebra::{Matrix3, Vector3};
 use worldmodel::{Error as ModelError, FrameId, Measurement, ObservationKind, Pose, World, yaw_of};
 
-pub use command::{MultilaterationArgs, run_multilateration_command};
+pub use command::{
+    MultiRunMultilaterationMetrics, MultilaterationApp, MultilaterationArgs,
+    MultilaterationSummary, run_multilateration_command,
+};
 pub use config::{MotionSegment, MultilaterationConfig};
 pub use metrics::{
-    CHECKPOINT_SECS, Checkpoint, MultiRunMultilaterationMetrics, MultilaterationMetrics,
-    NEES_CONFIDENCE, NEES_DOF, NEES_SKIP_SECS, NeesStats, average_nees_bounds, median,
+    CHECKPOINT_SECS, Checkpoint, MultilaterationMetrics, NEES_CONFIDENCE, NEES_DOF, NEES_SKIP_SECS,
+    NeesStats, average_nees_bounds, median,
 };
 pub use record::{ELLIPSE_95_SIGMA, MultilaterationRecording, covariance_ellipse};
 
-/// The scenario file shipped with the workspace, used when `--scenario` is not given.
-pub const DEFAULT_MULTILATERATION_SCENARIO: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../assets/multilateration.toml"
-);
+/// The scenario file shipped with the workspace, used when `--scenario` is not given
+/// (relative to the workspace; found by [`crate::find_file`]).
+pub const DEFAULT_MULTILATERATION_SCENARIO: &str = "assets/multilateration.toml";
 
 /// Fewest distance observations that fix a planar position (two leave a mirror image).
 pub const MIN_SENDERS: usize = 3;
@@ -48,17 +49,34 @@ pub struct MultilaterationOptions {
     pub seed: Option<u64>,
     /// The simulated duration in seconds, or `None` for the scenario file's.
     pub duration_secs: Option<f64>,
+    /// Every view on this estimator, or `None` for the scenario file's choice.
+    pub estimator: Option<worldmodel::EstimatorKind>,
 }
 
 impl MultilaterationOptions {
     /// The options of the shipped scenario with `seed` and `duration_secs`.
     pub fn shipped(seed: Option<u64>, duration_secs: Option<f64>) -> Self {
         Self {
-            scenario: PathBuf::from(DEFAULT_MULTILATERATION_SCENARIO),
+            scenario: crate::find_file(std::path::Path::new(DEFAULT_MULTILATERATION_SCENARIO)),
             seed,
             duration_secs,
+            estimator: None,
         }
     }
+}
+
+/// A world model of `model`, every view on `estimator` when given.
+pub(crate) fn world_of(
+    model: &worldmodel::Model,
+    estimator: Option<worldmodel::EstimatorKind>,
+) -> anyhow::Result<World> {
+    let mut world = World::from_model(model.clone());
+    if let Some(kind) = estimator {
+        for system in world.model().systems().to_vec() {
+            world.set_estimator(&system, kind)?;
+        }
+    }
+    Ok(world)
 }
 
 /// Everything one run needs, loaded from one scenario file.
@@ -303,6 +321,7 @@ pub fn run_multilateration_logged(
     log: Option<&std::path::Path>,
 ) -> anyhow::Result<MultilaterationMetrics> {
     let mut log = crate::offline::LogWriter::maybe_create(log)?;
+    log.scenario(&options.scenario)?;
     let wall = Instant::now();
     let file = options.scenario.display().to_string();
     let Scenario {
@@ -313,7 +332,7 @@ pub fn run_multilateration_logged(
     } = load(options)?;
     let duration_secs = options.duration_secs.unwrap_or(app.duration_secs);
     let mut sim = sim::World::new(&sim_config)?;
-    let mut world = World::from_model(model);
+    let mut world = world_of(&model, options.estimator)?;
     let frames = resolve(&world, &app, &file)?;
     let robot = sim.robot_index(&app.system).with_context(|| {
         format!(
@@ -377,13 +396,12 @@ pub fn run_multilateration_logged(
 
     let [vx, vy, wz] = app.twist_at(0.0);
     sim.set_base_twist(robot, vx, vy, wz)?;
-    // MULTILATERATION_TRACE=1 prints the start placement's error and spread at every step.
-    let trace = std::env::var_os("MULTILATERATION_TRACE").is_some();
     let mut step: u64 = 0;
     while sim.time_secs() < duration_secs - 1e-9 {
         let out = sim.step();
         step += 1;
         let t = sim.time_secs();
+        crate::progress::sim_time_at(t);
         if let Some(p) = sim.truth_pose(&app.base) {
             truth_history.push(t, p);
         }
@@ -461,9 +479,12 @@ pub fn run_multilateration_logged(
         };
         nees_series.push(step_nees.unwrap_or(f64::NAN));
         nees_t_secs.push(t);
-        if trace && let (Some((_, Some(b))), Some(o)) = (&estimate_start, &true_odom) {
+        // The start placement's error and spread at every step (RUST_LOG=scenarios=debug).
+        if tracing::enabled!(tracing::Level::DEBUG)
+            && let (Some((_, Some(b))), Some(o)) = (&estimate_start, &true_odom)
+        {
             let p = o.translation.vector;
-            eprintln!(
+            tracing::debug!(
                 "{t:6.2} s  start error [{:+.4} {:+.4} {:+.4}]  std [{:.4} {:.4} {:.4}]  NEES {:.2}  drift {drift:.4}",
                 b.mean.x - p.x,
                 b.mean.y - p.y,

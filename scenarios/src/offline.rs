@@ -11,7 +11,7 @@ pub use calibrate::{
     CalibrateArgs, CalibrationReport, calibrate_log, calibration_data, run_calibrate_command,
     write_calibrated_model,
 };
-pub use command::{ReplayArgs, run_replay_command};
+pub use command::{ReplayArgs, ReplaySummary, run_replay_command};
 pub(crate) use log::snapshot;
 pub use log::{
     LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors, LogRecord, LogWriter, SensorLog,

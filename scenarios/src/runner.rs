@@ -1,43 +1,31 @@
 //! Monte Carlo runs: the same experiment over many seeds, in parallel on all cores.
 
-use std::io::IsTerminal as _;
-
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rayon::prelude::*;
 
 /// Runs `f` once per seed on rayon's thread pool (all cores, or `RAYON_NUM_THREADS`) and
 /// returns the results in the order of `seeds` — the same as running them one after the
 /// other, since each run depends on its seed only.
 ///
-/// A progress bar labelled `label` is drawn on stderr when stdout is a terminal and there is
-/// more than one seed; none when piped.
+/// A progress bar labelled `label` is drawn on stderr when stderr is a terminal, there is
+/// more than one seed and the runs take longer than about a second (`progress::Progress`).
 ///
 /// ```
 /// let squares = scenarios::run_seeds(&[3, 1, 2], "squares", |seed| seed * seed);
 /// assert_eq!(squares, [9, 1, 4]);
 /// ```
 pub fn run_seeds<R: Send>(seeds: &[u64], label: &str, f: impl Fn(u64) -> R + Sync) -> Vec<R> {
-    let bar = if seeds.len() > 1 && std::io::stdout().is_terminal() {
-        ProgressBar::with_draw_target(Some(seeds.len() as u64), ProgressDrawTarget::stderr())
-    } else {
-        ProgressBar::hidden()
-    };
-    if let Ok(style) = ProgressStyle::with_template(
-        "{prefix} {bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}",
-    ) {
-        bar.set_style(style);
-    }
-    bar.set_prefix(label.to_owned());
-    let results = seeds
+    let bar = (seeds.len() > 1)
+        .then(|| crate::progress::Progress::new(label, seeds.len() as u64, "runs"));
+    seeds
         .par_iter()
         .map(|&seed| {
             let result = f(seed);
-            bar.inc(1);
+            if let Some(bar) = &bar {
+                bar.inc(1);
+            }
             result
         })
-        .collect();
-    bar.finish_and_clear();
-    results
+        .collect()
 }
 
 #[cfg(test)]

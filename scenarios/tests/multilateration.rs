@@ -9,8 +9,8 @@
 use std::path::PathBuf;
 
 use scenarios::{
-    MultiRunMultilaterationMetrics, MultilaterationMetrics, MultilaterationOptions,
-    MultilaterationRecording, median, run_multilateration,
+    MultilaterationMetrics, MultilaterationOptions, MultilaterationRecording,
+    MultilaterationSummary, median, run_multilateration,
 };
 
 fn asset(name: &str) -> PathBuf {
@@ -28,6 +28,7 @@ fn run_file(
         scenario: path,
         seed,
         duration_secs,
+        estimator: None,
     };
     run_multilateration(&options, &mut MultilaterationRecording::disabled()).unwrap()
 }
@@ -134,7 +135,7 @@ fn median_over_seeds_converges_within_5_cm_at_2_s_and_1_cm_at_10_s() {
 fn start_placement_is_consistent_over_50_seeds() {
     let seeds: Vec<u64> = (1..=50).collect();
     let runs = scenarios::run_seeds(&seeds, "nees", run);
-    let multi = MultiRunMultilaterationMetrics::from_runs(runs, 0.0).unwrap();
+    let multi = MultilaterationSummary::from_runs(&runs, 0.0).unwrap();
     let nees = &multi.nees;
     assert!(
         (nees.lower - 2.36).abs() < 0.01 && (nees.upper - 3.72).abs() < 0.01,
@@ -227,6 +228,7 @@ fn malformed_application_names_file_line_and_column() {
         scenario: path.clone(),
         seed: None,
         duration_secs: Some(1.0),
+        estimator: None,
     };
     let err = run_multilateration(&options, &mut MultilaterationRecording::disabled())
         .unwrap_err()
@@ -263,6 +265,7 @@ fn fewer_than_three_senders_are_refused_naming_the_view() {
         scenario: path,
         seed: None,
         duration_secs: Some(1.0),
+        estimator: None,
     };
     let result = run_multilateration(&options, &mut MultilaterationRecording::disabled());
     let err = result.unwrap_err().to_string();
@@ -286,6 +289,7 @@ fn multilateration_recording_holds_truth_estimates_ranges_and_ellipses() {
         scenario: asset("multilateration.toml"),
         seed: Some(3),
         duration_secs: Some(2.0),
+        estimator: None,
     };
     let m = run_multilateration(&options, &mut recording).unwrap();
     recording.finish().unwrap();

@@ -332,6 +332,7 @@ fn a_sender_moved_by_20_cm_is_recovered_within_1_cm() {
             scenario: path,
             seed: Some(1),
             duration_secs: Some(2.5),
+            estimator: None,
         },
         &mut MultilaterationRecording::disabled(),
     )

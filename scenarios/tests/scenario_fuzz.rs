@@ -238,6 +238,7 @@ fn run(app: App, path: &Path, sim_secs: f64) -> anyhow::Result<Outcome> {
                 scenario: path.to_path_buf(),
                 seed: None,
                 duration_secs: Some(sim_secs),
+                estimator: None,
             };
             scenarios::run_multilateration(&options, &mut MultilaterationRecording::disabled())?;
         }

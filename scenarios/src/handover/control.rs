@@ -704,12 +704,12 @@ pub(super) fn grip(world: &World, robot: &mut Robot, app: &HandoverConfig) -> Gr
         .last_fingers_m
         .is_some_and(|last| (0..2).all(|i| (last[i] - now[i]).abs() < FINGER_STOPPED_M));
     robot.last_fingers_m = Some(now);
-    if std::env::var_os("HANDOVER_TRACE").is_some() {
-        eprintln!(
-            "fingers of {}: {:.4} {:.4} stopped {stopped}",
-            robot.spec.name, now[0], now[1]
-        );
-    }
+    tracing::debug!(
+        "fingers of {}: {:.4} {:.4} stopped {stopped}",
+        robot.spec.name,
+        now[0],
+        now[1]
+    );
     classify_fingers(now, stopped, app.baton_diameter_m, app.gripper_closed_m)
 }
 

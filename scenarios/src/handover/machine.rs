@@ -169,9 +169,7 @@ pub struct Decision {
 
 impl Machine {
     fn enter(&mut self, phase: Phase, t: f64) {
-        if std::env::var_os("HANDOVER_TRACE").is_some() {
-            eprintln!("{t:7.3} s  {} -> {}", self.phase.name(), phase.name());
-        }
+        tracing::debug!("{t:7.3} s  {} -> {}", self.phase.name(), phase.name());
         self.phase = phase;
         self.entered_secs = t;
         self.missing_since = None;
@@ -182,9 +180,7 @@ impl Machine {
 
     fn fail(&mut self, t: f64, cause: &str) {
         let reason = format!("{}: {cause}", self.phase.name());
-        if std::env::var_os("HANDOVER_TRACE").is_some() {
-            eprintln!("{t:7.3} s  FAILED {reason}");
-        }
+        tracing::debug!("{t:7.3} s  FAILED {reason}");
         self.failure = Some(reason);
         self.enter(Phase::Failed, t);
     }

@@ -232,12 +232,10 @@ impl Reality {
             self.outcome.lifted = true;
         }
         if self.outcome.lifted && !self.outcome.floor_after_pickup && self.sim.baton_on_floor() {
-            if std::env::var_os("HANDOVER_TRACE").is_some() {
-                eprintln!(
-                    "{:7.3} s  the baton touches the floor",
-                    self.sim.time_secs()
-                );
-            }
+            tracing::debug!(
+                "{:7.3} s  the baton touches the floor",
+                self.sim.time_secs()
+            );
             self.outcome.floor_after_pickup = true;
         }
     }
@@ -256,9 +254,7 @@ impl Reality {
             on_floor_at_end: sim.baton_on_floor(),
             apart: robots_apart(sim, app),
         };
-        if std::env::var_os("HANDOVER_TRACE").is_some() {
-            eprintln!("{verdict:?}");
-        }
+        tracing::debug!("{verdict:?}");
         let failure_reason = progress.failure.clone().or_else(|| {
             (!progress.finished(app, sim_secs) && progress.failure.is_none()).then(|| {
                 format!(

@@ -1,215 +1,244 @@
-//! `scenarios multilateration`: its options and what it runs (one run or `--runs N` seeds).
+//! `scenarios multilateration`: its options (the shared run options) and the application as
+//! a batch [`Application`]: one run or `--runs N` seeds, with the NEES test over them.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context as _;
 use clap::Args;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
 
 use super::{
-    DEFAULT_MULTILATERATION_SCENARIO, MultiRunMultilaterationMetrics, MultilaterationMetrics,
-    MultilaterationOptions, MultilaterationRecording, run_multilateration_logged,
+    Checkpoint, MultilaterationMetrics, MultilaterationOptions, MultilaterationRecording,
+    NeesStats, median, run_multilateration_logged,
 };
-use crate::RecordingArgs;
+use crate::RunArgs;
+use crate::batch::{Application, BatchReport, Checked, OneRun, with_zero_keys, without_keys};
 
-/// The workspace root, against which a relative `--scenario` is tried.
-const WORKSPACE_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-
-/// The largest `--runs`.
-const MAX_RUNS: u64 = 1_000_000;
-
-/// Options of `scenarios multilateration` (the handover's conventions).
+/// Options of `scenarios multilateration`: the shared run options.
 #[derive(Debug, Args)]
 pub struct MultilaterationArgs {
-    /// Scenario file (TOML); relative paths are taken from the current directory, else from
-    /// the workspace root. Default: the shipped assets/multilateration.toml.
-    #[arg(long, value_name = "PATH.toml")]
-    pub scenario: Option<PathBuf>,
-
-    /// Random seed; default: the scenario file's seed.
-    #[arg(long, value_name = "N")]
-    pub seed: Option<u64>,
-
-    /// Run this many times with seeds seed, seed+1, ..., seed+N-1 (in parallel), and test
-    /// the consistency of the estimate over them (NEES).
-    #[arg(long, value_name = "N", default_value_t = 1,
-          value_parser = clap::value_parser!(u64).range(1..=MAX_RUNS))]
-    pub runs: u64,
-
-    /// Simulated duration in seconds; default: the scenario file's duration.
-    #[arg(long, value_name = "SECS", value_parser = parse_duration_secs)]
-    pub duration: Option<f64>,
-
-    /// Write the metrics as JSON to this file.
-    #[arg(long, value_name = "PATH")]
-    pub json: Option<PathBuf>,
-
-    /// Write a sensor log (CSV, see the README) of the run to this file (with --runs N > 1:
-    /// one file per run, PATH with `-run<i>` before the extension).
-    #[arg(long, value_name = "PATH.csv")]
-    pub record_log: Option<PathBuf>,
-
-    /// Where the recording goes.
+    /// `--scenario --seed --runs --shard --duration --estimator --json --jsonl --save --spawn
+    /// --record-log`; with `--runs` the NEES test over the seeds.
     #[command(flatten)]
-    pub recording: RecordingArgs,
+    pub run: RunArgs,
 }
 
-impl MultilaterationArgs {
-    /// The scenario file to run: `--scenario` resolved as documented, or the shipped default.
-    pub fn scenario_path(&self) -> PathBuf {
-        match &self.scenario {
-            Some(path) => crate::cli::resolve_scenario_path(path, Path::new(WORKSPACE_DIR)),
-            None => PathBuf::from(DEFAULT_MULTILATERATION_SCENARIO),
-        }
-    }
-
-    /// The options of one run with `seed` (`None`: the scenario's own).
-    pub fn options(&self, seed: Option<u64>) -> MultilaterationOptions {
-        MultilaterationOptions {
-            scenario: self.scenario_path(),
-            seed,
-            duration_secs: self.duration,
-        }
-    }
-}
-
-/// Runs `scenarios multilateration`: prints one line per run (and a summary for `--runs`),
-/// writes `--json`; `Ok(true)` when every run met its goal (start-position error at
-/// `goal_secs` within `goal_start_error_m`).
+/// Runs `scenarios multilateration`; `Ok(true)` when every run met its goal (start-position
+/// error at `goal_secs` within `goal_start_error_m`).
 pub fn run_multilateration_command(args: &MultilaterationArgs) -> anyhow::Result<bool> {
-    let scenario = args.scenario_path();
-    let name = crate::scenario_name(&scenario);
-    crate::print_lint_warnings(&scenario, None);
-    // Without --seed the first run takes the scenario's seed and the others follow it.
-    let first_seed = match args.seed {
-        Some(seed) => seed,
-        None => sim::SimConfig::from_file(&scenario)?.seed,
-    };
-    let seeds: Vec<u64> = (0..args.runs).map(|i| first_seed.wrapping_add(i)).collect();
-    let wall = std::time::Instant::now();
-    let results = crate::run_seeds(&seeds, "multilateration", |seed| {
-        let run_index = seed.wrapping_sub(first_seed);
-        let mut recording = MultilaterationRecording::from_args(
-            &args.recording,
-            &name,
-            seed,
-            run_index,
-            args.runs,
-        )?;
-        let log = args
-            .record_log
-            .as_deref()
-            .map(|p| crate::save_path_for_run(p, run_index, args.runs));
-        let metrics =
-            run_multilateration_logged(&args.options(Some(seed)), &mut recording, log.as_deref())
-                .with_context(|| {
-                format!(
-                    "the multilateration of {} failed to run",
-                    scenario.display()
-                )
-            })?;
-        recording.finish().context("cannot finish the recording")?;
-        Ok::<_, anyhow::Error>(metrics)
-    });
-    let wall_secs = wall.elapsed().as_secs_f64();
-    let runs = results.into_iter().collect::<anyhow::Result<Vec<_>>>()?;
-    if runs.len() == 1 {
-        for run in &runs {
-            println!("{}", summary_line(run));
-        }
-    }
-    let all_succeeded = runs.iter().all(|run| run.success);
-    if runs.len() > 1 {
-        let multi =
-            MultiRunMultilaterationMetrics::from_runs(runs, wall_secs).context("no runs")?;
-        println!("{}", multi_summary(&multi));
-        if let Some(path) = &args.json {
-            write_json(path, &multi)?;
-        }
-    } else if let (Some(path), Some(metrics)) = (&args.json, runs.first()) {
-        write_json(path, metrics)?;
-    }
-    Ok(all_succeeded)
+    crate::run_batch(&MultilaterationApp, &args.run)
 }
 
-/// One line per run: goal, errors at the checkpoints, drift, timing.
-fn summary_line(m: &MultilaterationMetrics) -> String {
-    let checkpoints: Vec<String> = m
-        .checkpoints
-        .iter()
-        .map(|c| format!("{:.1} s {:.4} m", c.t_secs, c.start_position_error_m))
-        .collect();
-    format!(
-        "{} seed {}: {} (start-position error {:.4} m at {} s), checkpoints [{}], end: start {:.4} m / {:.4} rad, robot {:.4} m, odometry drift {:.4} m, NEES mean {:.2}, estimator step {:.1} us median, {:.1} s simulated in {:.2} s",
-        m.scenario,
-        m.seed,
-        if m.success { "converged" } else { "FAILED" },
-        m.goal_start_position_error_m,
-        m.goal_secs,
-        checkpoints.join(", "),
-        m.start_position_error_m,
-        m.start_yaw_error_rad,
-        m.robot_position_error_m,
-        m.odometry_drift_m,
-        m.nees_mean,
-        m.estimator_step_median_us,
-        m.sim_secs,
-        m.wall_secs,
-    )
+/// The multilateration as a batch of runs.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MultilaterationApp;
+
+/// The wall-clock fields of [`MultilaterationMetrics`], left out of a `--jsonl` record.
+const WALL_CLOCK: [&str; 3] = ["wall_secs", "real_time_factor", "estimator_step_median_us"];
+
+/// What `--json` adds over the runs of the multilateration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MultilaterationSummary {
+    /// Wall-clock time of all runs together, seconds.
+    pub wall_secs: f64,
+    /// Per checkpoint time, the median over the runs of each error.
+    pub checkpoints: Vec<Checkpoint>,
+    /// Median over the runs of the final odometry drift, metres.
+    pub odometry_drift_m: f64,
+    /// Median over the runs of the per-run median estimator step time, microseconds.
+    pub estimator_step_median_us: f64,
+    /// The NEES test's share of steps inside the interval (= `nees.fraction_in_bounds`).
+    pub nees_fraction_in_bounds: f64,
+    /// The NEES test.
+    pub nees: NeesStats,
 }
 
-/// The summary of `--runs N`: medians at the checkpoints and the NEES test.
-fn multi_summary(m: &MultiRunMultilaterationMetrics) -> String {
-    let checkpoints: Vec<String> = m
-        .checkpoints
-        .iter()
-        .map(|c| {
-            format!(
-                "{:.1} s: start {:.4} m, robot {:.4} m, yaw {:.4} rad",
-                c.t_secs, c.start_position_error_m, c.robot_position_error_m, c.start_yaw_error_rad
-            )
+/// `--json` of the multilateration: one run or many.
+pub type MultiRunMultilaterationMetrics =
+    BatchReport<MultilaterationMetrics, MultilaterationSummary>;
+
+impl MultilaterationSummary {
+    /// Summarises `runs` (in seed order) that took `wall_secs` together; `None` when empty.
+    pub fn from_runs(runs: &[MultilaterationMetrics], wall_secs: f64) -> Option<Self> {
+        let first = runs.first()?;
+        let nees = NeesStats::from_runs(runs)?;
+        let checkpoints = (0..first.checkpoints.len())
+            .map(|i| {
+                let at = |f: fn(&Checkpoint) -> f64| {
+                    median(runs.iter().filter_map(|r| r.checkpoints.get(i)).map(f))
+                };
+                Checkpoint {
+                    t_secs: at(|c| c.t_secs),
+                    start_position_error_m: at(|c| c.start_position_error_m),
+                    robot_position_error_m: at(|c| c.robot_position_error_m),
+                    start_yaw_error_rad: at(|c| c.start_yaw_error_rad),
+                }
+            })
+            .collect();
+        Some(Self {
+            wall_secs,
+            checkpoints,
+            odometry_drift_m: median(runs.iter().map(|r| r.odometry_drift_m)),
+            estimator_step_median_us: median(runs.iter().map(|r| r.estimator_step_median_us)),
+            nees_fraction_in_bounds: nees.fraction_in_bounds,
+            nees,
         })
-        .collect();
-    format!(
-        "{} runs of {} from seed {}: {:.0} % converged; medians {}; odometry drift {:.4} m; \
-         NEES average in [{:.2}, {:.2}] for {:.1} % of {} steps after {} s ({:.1} % below, {:.1} % above, mean {:.2}); \
-         estimator step {:.1} us median; {:.2} s wall",
-        m.runs,
-        m.scenario,
-        m.seed,
-        100.0 * m.success_rate,
-        checkpoints.join("; "),
-        m.odometry_drift_m,
-        m.nees.lower,
-        m.nees.upper,
-        100.0 * m.nees.fraction_in_bounds,
-        m.nees.steps,
-        super::NEES_SKIP_SECS,
-        100.0 * m.nees.fraction_below,
-        100.0 * m.nees.fraction_above,
-        m.nees.mean,
-        m.estimator_step_median_us,
-        m.wall_secs,
-    )
+    }
 }
 
-/// Writes `value` as pretty JSON with a final newline.
-fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
-    let mut text = serde_json::to_string_pretty(value).context("cannot serialise the metrics")?;
-    text.push('\n');
-    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+/// The NEES series a `--jsonl` record keeps (they are left out of `--json`), `null` for NaN.
+#[derive(Serialize, Deserialize)]
+struct NeesSeries {
+    nees: Vec<Option<f64>>,
+    nees_t_secs: Vec<f64>,
 }
 
-/// Parses a positive, finite number of seconds.
-fn parse_duration_secs(text: &str) -> Result<f64, String> {
-    let secs: f64 = text
-        .parse()
-        .map_err(|err| format!("`{text}` is not a number of seconds: {err}"))?;
-    if secs.is_finite() && secs > 0.0 {
-        Ok(secs)
-    } else {
-        Err(format!(
-            "the duration must be positive and finite, not {text}"
-        ))
+impl Application for MultilaterationApp {
+    type Metrics = MultilaterationMetrics;
+    type Summary = MultilaterationSummary;
+    const NAME: &'static str = "multilateration";
+    const DEFAULT_SCENARIO: &'static str = "assets/multilateration.toml";
+
+    fn check(&self, scenario: &Path, args: &RunArgs) -> anyhow::Result<Checked> {
+        let options = MultilaterationOptions {
+            scenario: scenario.to_path_buf(),
+            seed: None,
+            duration_secs: args.sweep.duration,
+            estimator: args.estimator.estimator,
+        };
+        let loaded = super::load(&options)?;
+        super::world_of(&loaded.model, options.estimator)?;
+        Ok(Checked {
+            seed: loaded.sim_config.seed,
+            duration_secs: args.sweep.duration.unwrap_or(loaded.app.duration_secs),
+        })
+    }
+
+    fn run(&self, run: &OneRun<'_>) -> anyhow::Result<MultilaterationMetrics> {
+        let mut recording = MultilaterationRecording::from_args(
+            &run.recording,
+            run.name,
+            run.seed,
+            run.run_index,
+            run.runs,
+        )?;
+        let options = MultilaterationOptions {
+            scenario: run.scenario.to_path_buf(),
+            seed: Some(run.seed),
+            duration_secs: run.duration_secs,
+            estimator: run.estimator,
+        };
+        let metrics =
+            run_multilateration_logged(&options, &mut recording, run.record_log.as_deref())?;
+        recording.finish().context("cannot finish the recording")?;
+        Ok(metrics)
+    }
+
+    fn success(metrics: &MultilaterationMetrics) -> bool {
+        metrics.success
+    }
+
+    fn line(m: &MultilaterationMetrics) -> String {
+        let checkpoints: Vec<String> = m
+            .checkpoints
+            .iter()
+            .map(|c| format!("{:.1} s {:.4} m", c.t_secs, c.start_position_error_m))
+            .collect();
+        format!(
+            "{} seed {}: {} (start-position error {:.4} m at {} s), checkpoints [{}], end: start {:.4} m / {:.4} rad, robot {:.4} m, odometry drift {:.4} m, NEES mean {:.2}, estimator step {:.1} us median, {:.1} s simulated in {:.2} s",
+            m.scenario,
+            m.seed,
+            if m.success { "converged" } else { "FAILED" },
+            m.goal_start_position_error_m,
+            m.goal_secs,
+            checkpoints.join(", "),
+            m.start_position_error_m,
+            m.start_yaw_error_rad,
+            m.robot_position_error_m,
+            m.odometry_drift_m,
+            m.nees_mean,
+            m.estimator_step_median_us,
+            m.sim_secs,
+            m.wall_secs,
+        )
+    }
+
+    fn summary(runs: &[MultilaterationMetrics], wall_secs: f64) -> Option<MultilaterationSummary> {
+        MultilaterationSummary::from_runs(runs, wall_secs)
+    }
+
+    fn summary_line(report: &MultiRunMultilaterationMetrics) -> String {
+        let Some(m) = &report.summary else {
+            return report.outcome();
+        };
+        let checkpoints: Vec<String> = m
+            .checkpoints
+            .iter()
+            .map(|c| {
+                format!(
+                    "{:.1} s: start {:.4} m, robot {:.4} m, yaw {:.4} rad",
+                    c.t_secs,
+                    c.start_position_error_m,
+                    c.robot_position_error_m,
+                    c.start_yaw_error_rad
+                )
+            })
+            .collect();
+        format!(
+            "{}; {} from seed {}: medians {}; odometry drift {:.4} m; \
+             NEES average in [{:.2}, {:.2}] for {:.1} % of {} steps after {} s ({:.1} % below, {:.1} % above, mean {:.2}); \
+             estimator step {:.1} us median; {:.2} s wall",
+            report.outcome(),
+            report.scenario,
+            report.seed.unwrap_or_default(),
+            checkpoints.join("; "),
+            m.odometry_drift_m,
+            m.nees.lower,
+            m.nees.upper,
+            100.0 * m.nees.fraction_in_bounds,
+            m.nees.steps,
+            super::NEES_SKIP_SECS,
+            100.0 * m.nees.fraction_below,
+            100.0 * m.nees.fraction_above,
+            m.nees.mean,
+            m.estimator_step_median_us,
+            m.wall_secs,
+        )
+    }
+
+    fn record(metrics: &MultilaterationMetrics) -> anyhow::Result<Value> {
+        let mut value = without_keys(
+            serde_json::to_value(metrics).context("cannot serialise the metrics")?,
+            &WALL_CLOCK,
+        );
+        let series = NeesSeries {
+            nees: metrics
+                .nees
+                .iter()
+                .map(|v| v.is_finite().then_some(*v))
+                .collect(),
+            nees_t_secs: metrics.nees_t_secs.clone(),
+        };
+        if let (Value::Object(map), Value::Object(extra)) =
+            (&mut value, serde_json::to_value(series)?)
+        {
+            map.extend(extra);
+        }
+        Ok(value)
+    }
+
+    fn from_record(record: Value) -> anyhow::Result<MultilaterationMetrics> {
+        let series: NeesSeries = serde_json::from_value(record.clone())?;
+        let mut metrics: MultilaterationMetrics =
+            serde_json::from_value(with_zero_keys(record, &WALL_CLOCK))?;
+        metrics.nees = series
+            .nees
+            .into_iter()
+            .map(|v| v.unwrap_or(f64::NAN))
+            .collect();
+        metrics.nees_t_secs = series.nees_t_secs;
+        Ok(metrics)
     }
 }
 
@@ -233,20 +262,27 @@ mod tests {
             "10",
             "--json",
             "m.json",
+            "--estimator",
+            "time-aware",
         ])
         .unwrap();
         let Command::Multilateration(args) = cli.command else {
             panic!("not multilateration")
         };
+        let run = &args.run;
         assert_eq!(
-            (args.seed, args.runs, args.duration),
+            (run.sweep.seed, run.sweep.runs, run.sweep.duration),
             (Some(3), 50, Some(10.0))
         );
+        assert_eq!(
+            run.estimator.estimator,
+            Some(worldmodel::EstimatorKind::TimeAware)
+        );
         assert!(
-            args.scenario_path()
+            run.scenario
+                .path(<super::MultilaterationApp as crate::Application>::DEFAULT_SCENARIO)
                 .ends_with("assets/multilateration.toml")
         );
-        assert_eq!(args.options(Some(4)).seed, Some(4));
         assert!(Cli::try_parse_from(["scenarios", "multilateration", "--runs", "0"]).is_err());
     }
 }

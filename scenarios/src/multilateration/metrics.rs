@@ -25,12 +25,16 @@ pub const NEES_CONFIDENCE: f64 = 0.95;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
     /// Simulated time of the application step at or after the checkpoint, seconds.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub t_secs: f64,
     /// Distance of the estimated start position from the true odometry frame, metres.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub start_position_error_m: f64,
     /// Distance of the estimated base position from the true one, metres.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub robot_position_error_m: f64,
     /// Absolute yaw difference between the estimated start and the true odometry frame, rad.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub start_yaw_error_rad: f64,
 }
 
@@ -44,30 +48,41 @@ pub struct MultilaterationMetrics {
     /// Whether the start-position error at the goal time was within the goal.
     pub success: bool,
     /// The goal time, seconds (`[application] goal_secs`).
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub goal_secs: f64,
     /// The start-position error at the goal time, metres (`NaN`/`null` if no estimate).
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub goal_start_position_error_m: f64,
     /// Simulated time, seconds.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub sim_secs: f64,
     /// Wall-clock time of the run, seconds.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub wall_secs: f64,
     /// `sim_secs / wall_secs`.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub real_time_factor: f64,
     /// At the end: distance of the estimated start position from the true odometry frame, m.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub start_position_error_m: f64,
     /// At the end: distance of the true odometry frame from the true start pose, metres.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub odometry_drift_m: f64,
     /// At the end: distance of the estimated base position from the true one, metres.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub robot_position_error_m: f64,
     /// At the end: absolute yaw error of the estimated start, rad.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub start_yaw_error_rad: f64,
     /// The errors at 0.5, 1, 2, 5 and 10 s (those within the duration).
     pub checkpoints: Vec<Checkpoint>,
     /// Median wall-clock time the estimator took per application step (all samples that
     /// arrived during it), microseconds.
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub estimator_step_median_us: f64,
     /// Mean NEES of the start placement over the application steps after the first second
     /// (expected: 3 for a consistent filter).
+    #[serde(deserialize_with = "crate::batch::f64_or_nan")]
     pub nees_mean: f64,
     /// The NEES of the start placement at each application step (`NaN` while no estimate
     /// with covariance exists); aggregated over seeds by [`NeesStats::from_runs`].
@@ -165,68 +180,6 @@ impl NeesStats {
             } else {
                 sum / tested as f64
             },
-        })
-    }
-}
-
-/// The metrics of `--runs N`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MultiRunMultilaterationMetrics {
-    /// The scenario's name.
-    pub scenario: String,
-    /// The seed of the first run; run `i` used `seed + i`.
-    pub seed: u64,
-    /// How many runs.
-    pub runs: usize,
-    /// Share of the runs that met the goal.
-    pub success_rate: f64,
-    /// Wall-clock time of all runs together, seconds.
-    pub wall_secs: f64,
-    /// Per checkpoint time, the median over the runs of each error.
-    pub checkpoints: Vec<Checkpoint>,
-    /// Median over the runs of the final odometry drift, metres.
-    pub odometry_drift_m: f64,
-    /// Median over the runs of the per-run median estimator step time, microseconds.
-    pub estimator_step_median_us: f64,
-    /// The NEES test's share of steps inside the interval (= `nees.fraction_in_bounds`).
-    pub nees_fraction_in_bounds: f64,
-    /// The NEES test.
-    pub nees: NeesStats,
-    /// Every run's metrics, in seed order.
-    pub run_metrics: Vec<MultilaterationMetrics>,
-}
-
-impl MultiRunMultilaterationMetrics {
-    /// Summarises `runs` (in seed order) that took `wall_secs` together; `None` when empty.
-    pub fn from_runs(runs: Vec<MultilaterationMetrics>, wall_secs: f64) -> Option<Self> {
-        let first = runs.first()?;
-        let nees = NeesStats::from_runs(&runs)?;
-        let count = first.checkpoints.len();
-        let checkpoints = (0..count)
-            .map(|i| {
-                let at = |f: fn(&Checkpoint) -> f64| {
-                    median(runs.iter().filter_map(|r| r.checkpoints.get(i)).map(f))
-                };
-                Checkpoint {
-                    t_secs: at(|c| c.t_secs),
-                    start_position_error_m: at(|c| c.start_position_error_m),
-                    robot_position_error_m: at(|c| c.robot_position_error_m),
-                    start_yaw_error_rad: at(|c| c.start_yaw_error_rad),
-                }
-            })
-            .collect();
-        Some(Self {
-            scenario: first.scenario.clone(),
-            seed: first.seed,
-            runs: runs.len(),
-            success_rate: runs.iter().filter(|r| r.success).count() as f64 / runs.len() as f64,
-            wall_secs,
-            checkpoints,
-            odometry_drift_m: median(runs.iter().map(|r| r.odometry_drift_m)),
-            estimator_step_median_us: median(runs.iter().map(|r| r.estimator_step_median_us)),
-            nees_fraction_in_bounds: nees.fraction_in_bounds,
-            nees,
-            run_metrics: runs,
         })
     }
 }

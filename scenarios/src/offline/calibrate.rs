@@ -11,17 +11,15 @@ use worldmodel::{
     Calibration, CalibrationOptions, Model, ParameterSpec, Pose, RelationKind, Sample, TruthPose,
 };
 
-use super::command::{read_log, read_model, resolve, write_json};
+use super::command::{model_path, read_log, read_model};
 use super::log::{LogRecord, SensorLog};
+use crate::batch::write_json;
+use crate::run_options::ScenarioArgs;
 
 /// Options of `scenarios calibrate`.
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {
-    /// The model file (TOML); only its `[model]` table is read.
-    #[arg(long, value_name = "MODEL.toml")]
-    pub scenario: PathBuf,
-
-    /// The sensor log (CSV, see the README).
+    /// The sensor log (CSV, see the README), found as --scenario is.
     #[arg(long, value_name = "LOG.csv")]
     pub log: PathBuf,
 
@@ -43,6 +41,11 @@ pub struct CalibrateArgs {
     /// Write the scenario file with the calibrated values to this path (the rest unchanged).
     #[arg(long, value_name = "PATH.toml")]
     pub write_model: Option<PathBuf>,
+
+    /// `--scenario`: the model file (only its `[model]` table is read); default: the one the
+    /// log names (`# scenario: PATH`, written by `--record-log`).
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
 }
 
 /// The figures of `calibrate --json`.
@@ -223,10 +226,15 @@ fn summary(report: &CalibrationReport) -> String {
 
 /// Runs `scenarios calibrate`; `Ok(false)` when a parameter was not observable.
 pub fn run_calibrate_command(args: &CalibrateArgs) -> anyhow::Result<bool> {
-    let scenario = resolve(&args.scenario);
+    let log_path = crate::find_file(&args.log);
+    let scenario = model_path(&args.scenario, &log_path)?;
     let (text, model) = read_model(&scenario)?;
-    let log = read_log(&args.log, &model)?;
-    let report = calibrate_log(&model, &log, &args.params, !args.no_truth)?;
+    let log = read_log(&log_path, &model)?;
+    let report = {
+        // The least squares run inside worldmodel: the bar shows the time it takes.
+        let _spinner = crate::progress::Spinner::new("calibrate");
+        calibrate_log(&model, &log, &args.params, !args.no_truth)?
+    };
     println!("{}", summary(&report));
     for w in &report.calibration.warnings {
         eprintln!("warning: {w}");

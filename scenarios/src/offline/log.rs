@@ -16,6 +16,10 @@ use worldmodel::{
 pub const LOG_HEADER: &str =
     "# scenarios sensor log v1: t_secs,record,... (see README, Sensor logs)";
 
+/// The comment after the header that names the scenario file a log was recorded with;
+/// `replay` and `calibrate` read the model from it when `--scenario` is not given.
+pub const SCENARIO_COMMENT: &str = "# scenario: ";
+
 /// What one row of a log says.
 #[derive(Clone, Debug, PartialEq)]
 pub enum LogRecord {
@@ -682,6 +686,16 @@ impl LogWriter {
     /// A writer to `path` if given, else a disabled one.
     pub fn maybe_create(path: Option<&Path>) -> anyhow::Result<Self> {
         path.map_or_else(|| Ok(Self::disabled()), Self::create)
+    }
+
+    /// Names the scenario file the log is recorded with (a [`SCENARIO_COMMENT`] line; the
+    /// path made absolute when it can be).
+    pub fn scenario(&mut self, path: &Path) -> anyhow::Result<()> {
+        if !self.is_enabled() {
+            return Ok(());
+        }
+        let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        self.raw(&format!("{SCENARIO_COMMENT}{}", path.display()))
     }
 
     /// Whether it writes.

@@ -65,6 +65,10 @@ pub struct ReplayMetrics {
     pub wall_secs: f64,
     /// `samples / wall_secs`.
     pub samples_per_sec: f64,
+    /// Whether every replayed view answered at least one frame of the log's truth rows and
+    /// every error is finite (a log without truth rows: true).
+    #[serde(default)]
+    pub success: bool,
 }
 
 /// Gives `samples` to `system`'s view at once; if some arrived late and out of order, one by
@@ -261,8 +265,11 @@ pub fn replay_recorded(
     let mut last_recorded_secs = f64::NEG_INFINITY;
 
     let entries = &log.entries;
+    let mut truth_frames = std::collections::BTreeSet::new();
+    let bar = crate::progress::Progress::new("replay", entries.len() as u64, "rows");
     let mut i = 0;
     while i < entries.len() {
+        bar.set_position(i as u64);
         let entry = &entries[i];
         let t = entry.t_secs;
         let is_truth = matches!(entry.record, LogRecord::Truth { .. });
@@ -325,6 +332,7 @@ pub fn replay_recorded(
             }
             LogRecord::Truth { from, to, pose } => {
                 i += 1;
+                truth_frames.insert(to.clone());
                 let (a, b) = (world.model().frame(from)?, world.model().frame(to)?);
                 if recorder.is_enabled() {
                     recorder.set_time_secs(t);
@@ -382,6 +390,21 @@ pub fn replay_recorded(
     }
     recorder.flush();
     let wall_secs = wall.elapsed().as_secs_f64();
+    let errors = errors.stats();
+    // A view answers a frame of the truth rows when it has an estimate there (a view need not
+    // answer every frame: the other robot's start position, say).
+    let answered = |view: &String| {
+        truth_frames.iter().any(|frame| {
+            errors
+                .get(view)
+                .is_some_and(|frames| frames.contains_key(frame))
+        })
+    };
+    let finite = errors
+        .values()
+        .flat_map(|frames| frames.values())
+        .all(|s| s.mean_m.is_finite() && s.max_m.is_finite());
+    let success = finite && (truth_frames.is_empty() || views.iter().all(answered));
     Ok(ReplayMetrics {
         log: log.file.clone(),
         estimators,
@@ -390,7 +413,7 @@ pub fn replay_recorded(
         stale_samples: stale,
         t_first_secs: entries.first().map_or(f64::NAN, |e| e.t_secs),
         t_last_secs: entries.last().map_or(f64::NAN, |e| e.t_secs),
-        errors: errors.stats(),
+        errors,
         checkpoints,
         wall_secs,
         samples_per_sec: if wall_secs > 0.0 {
@@ -398,5 +421,6 @@ pub fn replay_recorded(
         } else {
             f64::INFINITY
         },
+        success,
     })
 }
