@@ -18,6 +18,23 @@ pub(crate) fn at_key(text: &str, file: &str, key: &str) -> String {
     }
 }
 
+/// The `[application]` table of a scenario file as `T`; a malformed table is refused at its
+/// `file:line:column`.
+pub(crate) fn application_table<T: serde::de::DeserializeOwned>(
+    text: &str,
+    file: &str,
+) -> anyhow::Result<T> {
+    #[derive(serde::Deserialize)]
+    struct Document<T> {
+        application: T,
+    }
+    let document: Document<T> = toml::from_str(text).map_err(|e| {
+        let (line, column) = worldmodel::line_column(text, e.span().map_or(0, |s| s.start));
+        anyhow::anyhow!("{file}:{line}:{column}: {}", e.message().trim())
+    })?;
+    Ok(document.application)
+}
+
 /// A value of `[application]` checked at load: `Err` names the key and its position.
 pub(crate) struct Checker<'a> {
     pub(crate) text: &'a str,

@@ -107,13 +107,7 @@ impl Scenario {
     /// # Errors
     /// The model refuses the estimator.
     pub fn world(&self, estimator: Option<worldmodel::EstimatorKind>) -> anyhow::Result<World> {
-        let mut world = World::from_model(self.model.clone());
-        if let Some(kind) = estimator {
-            for system in world.model().systems().to_vec() {
-                world.set_estimator(&system, kind)?;
-            }
-        }
-        Ok(world)
+        crate::runner::world_with(&self.model, estimator)
     }
 
     /// The scenario's robot index of the giver and of the receiver.

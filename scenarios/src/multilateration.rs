@@ -65,20 +65,6 @@ impl MultilaterationOptions {
     }
 }
 
-/// A world model of `model`, every view on `estimator` when given.
-pub(crate) fn world_of(
-    model: &worldmodel::Model,
-    estimator: Option<worldmodel::EstimatorKind>,
-) -> anyhow::Result<World> {
-    let mut world = World::from_model(model.clone());
-    if let Some(kind) = estimator {
-        for system in world.model().systems().to_vec() {
-            world.set_estimator(&system, kind)?;
-        }
-    }
-    Ok(world)
-}
-
 /// Everything one run needs, loaded from one scenario file.
 struct Scenario {
     name: String,
@@ -332,7 +318,7 @@ pub fn run_multilateration_logged(
     } = load(options)?;
     let duration_secs = options.duration_secs.unwrap_or(app.duration_secs);
     let mut sim = sim::World::new(&sim_config)?;
-    let mut world = world_of(&model, options.estimator)?;
+    let mut world = crate::runner::world_with(&model, options.estimator)?;
     let frames = resolve(&world, &app, &file)?;
     let robot = sim.robot_index(&app.system).with_context(|| {
         format!(

@@ -20,11 +20,11 @@ pub(crate) const MAX_RUNS: u64 = 1_000_000;
 
 /// `--scenario`: the scenario (or model) file.
 #[derive(Debug, Clone, Default, Args)]
+#[command(next_help_heading = "Run options")]
 pub struct ScenarioArgs {
-    /// Scenario file (TOML). A relative path is taken from the current directory, else from
-    /// the workspace (the nearest directory above the current one, or above the executable,
-    /// with the workspace's Cargo.toml and assets/). Default: the application's shipped
-    /// assets/<application>.toml.
+    /// Scenario file (TOML), relative to the current directory, else to the workspace above
+    /// it or above the executable. Default: assets/<application>.toml (handover,
+    /// multilateration); the file the log names (replay, calibrate).
     #[arg(long, value_name = "PATH.toml")]
     pub scenario: Option<PathBuf>,
 }
@@ -39,6 +39,7 @@ impl ScenarioArgs {
 
 /// `--estimator`.
 #[derive(Debug, Clone, Copy, Default, Args)]
+#[command(next_help_heading = "Run options")]
 pub struct EstimatorArgs {
     /// Run every view on this estimator instead of the scenario file's choice.
     #[arg(long, value_name = "cycle|time-aware|ukf", value_parser = crate::cli::parse_estimator)]
@@ -48,6 +49,7 @@ pub struct EstimatorArgs {
 /// `--seed --runs --shard --duration --jsonl`: which seeds run, for how long, and the
 /// line-per-run record of a sweep.
 #[derive(Debug, Clone, Args)]
+#[command(next_help_heading = "Run options")]
 pub struct SweepArgs {
     /// Random seed of the first run; default: the scenario file's seed.
     #[arg(long, value_name = "N")]
@@ -97,6 +99,7 @@ impl SweepArgs {
 
 /// `--json --save --spawn`: where the figures and the recording go.
 #[derive(Debug, Clone, Default, Args)]
+#[command(next_help_heading = "Run options")]
 pub struct OutputArgs {
     /// Write the figures as JSON to this file: `scenario`, `seed`, `runs`, `success_rate`,
     /// the application's summary, `errors` (runs that could not run) and `run_metrics`

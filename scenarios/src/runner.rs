@@ -28,6 +28,24 @@ pub fn run_seeds<R: Send>(seeds: &[u64], label: &str, f: impl Fn(u64) -> R + Syn
         .collect()
 }
 
+/// A world model of `model`, every view on `estimator` when given (`--estimator`), else
+/// on the model file's choice.
+///
+/// # Errors
+/// The model refuses the estimator for a system.
+pub(crate) fn world_with(
+    model: &worldmodel::Model,
+    estimator: Option<worldmodel::EstimatorKind>,
+) -> anyhow::Result<worldmodel::World> {
+    let mut world = worldmodel::World::from_model(model.clone());
+    if let Some(kind) = estimator {
+        for system in world.model().systems().to_vec() {
+            world.set_estimator(&system, kind)?;
+        }
+    }
+    Ok(world)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

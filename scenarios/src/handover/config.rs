@@ -111,11 +111,6 @@ pub struct HandoverConfig {
     pub robots: Vec<RobotSpec>,
 }
 
-#[derive(Deserialize)]
-struct Document {
-    application: HandoverConfig,
-}
-
 /// Largest distance, speed, gain or time of `[application]` accepted (m, m/s, 1/s, s).
 const MAX_VALUE: f64 = 1e6;
 
@@ -132,11 +127,7 @@ impl HandoverConfig {
     /// # Ok::<(), Box<dyn std::error::Error>>(())
     /// ```
     pub fn from_toml_str(text: &str, file: &str) -> anyhow::Result<Self> {
-        let document: Document = toml::from_str(text).map_err(|e| {
-            let (line, column) = worldmodel::line_column(text, e.span().map_or(0, |s| s.start));
-            anyhow::anyhow!("{file}:{line}:{column}: {}", e.message().trim())
-        })?;
-        let config = document.application;
+        let config: Self = crate::config_check::application_table(text, file)?;
         config.validate(&Checker { text, file })?;
         Ok(config)
     }

@@ -108,7 +108,7 @@ impl Application for MultilaterationApp {
             estimator: args.estimator.estimator,
         };
         let loaded = super::load(&options)?;
-        super::world_of(&loaded.model, options.estimator)?;
+        crate::runner::world_with(&loaded.model, options.estimator)?;
         Ok(Checked {
             seed: loaded.sim_config.seed,
             duration_secs: args.sweep.duration.unwrap_or(loaded.app.duration_secs),

@@ -44,11 +44,6 @@ pub struct MultilaterationConfig {
     pub motion: Vec<MotionSegment>,
 }
 
-#[derive(Deserialize)]
-struct Document {
-    application: MultilaterationConfig,
-}
-
 impl MultilaterationConfig {
     /// Parses and checks the `[application]` table of a scenario file; errors name
     /// `file:line:column` (or `file` and the key for a value out of range).
@@ -74,11 +69,7 @@ impl MultilaterationConfig {
     /// # Ok::<(), anyhow::Error>(())
     /// ```
     pub fn from_toml_str(text: &str, file: &str) -> anyhow::Result<Self> {
-        let document: Document = toml::from_str(text).map_err(|e| {
-            let (line, column) = worldmodel::line_column(text, e.span().map_or(0, |s| s.start));
-            anyhow::anyhow!("{file}:{line}:{column}: {}", e.message().trim())
-        })?;
-        let config = document.application;
+        let config: Self = crate::config_check::application_table(text, file)?;
         config.validate(&Checker { text, file })?;
         Ok(config)
     }
