@@ -4,7 +4,7 @@
 //! the exit status (0 every run succeeded, 1 a run failed or could not run, 2 refused input —
 //! an error before any run).
 //!
-//! A run that fails to run (an error) is reported under `errors` and does not abort the
+//! A run that fails to run (an error) is reported under `run_errors` and does not abort the
 //! batch's report.
 
 use std::io::Write as _;
@@ -105,7 +105,7 @@ pub struct RunError {
 }
 
 /// `--json` of every application, one run or many: `scenario`, `seed`, `runs`,
-/// `success_rate`, the application's summary, `errors`, `run_metrics`.
+/// `success_rate`, the application's summary, `run_errors`, `run_metrics`.
 #[derive(Debug, Clone, Serialize)]
 pub struct BatchReport<M, S> {
     /// The scenario's name.
@@ -120,13 +120,13 @@ pub struct BatchReport<M, S> {
     #[serde(flatten)]
     pub summary: Option<S>,
     /// The runs that could not run.
-    pub errors: Vec<RunError>,
+    pub run_errors: Vec<RunError>,
     /// Every run's metrics, in seed order.
     pub run_metrics: Vec<M>,
 }
 
 impl<M, S> BatchReport<M, S> {
-    /// The report of `run_metrics` and `errors` (together `runs`), each run's goal by
+    /// The report of `run_metrics` and `run_errors` (together `runs`), each run's goal by
     /// `success`.
     pub fn new(
         scenario: String,
@@ -144,14 +144,14 @@ impl<M, S> BatchReport<M, S> {
             runs,
             success_rate: successes as f64 / runs as f64,
             summary: summary(&run_metrics),
-            errors,
+            run_errors: errors,
             run_metrics,
         }
     }
 
     /// Whether every run ran and met its goal.
     pub fn all_succeeded(&self) -> bool {
-        self.errors.is_empty() && self.success_rate == 1.0
+        self.run_errors.is_empty() && self.success_rate == 1.0
     }
 
     /// The summary line's head: `N of M runs succeeded (success rate R)`.
@@ -161,10 +161,10 @@ impl<M, S> BatchReport<M, S> {
             "{succeeded} of {} runs succeeded (success rate {:.3}){}",
             self.runs,
             self.success_rate,
-            if self.errors.is_empty() {
+            if self.run_errors.is_empty() {
                 String::new()
             } else {
-                format!(", {} could not run", self.errors.len())
+                format!(", {} could not run", self.run_errors.len())
             }
         )
     }

@@ -285,6 +285,15 @@ impl ErrorAccumulator {
 mod tests {
     use super::*;
 
+    /// The top-level keys of a JSON object, in its order.
+    fn keys_of(json: &serde_json::Value) -> Vec<&str> {
+        json.as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect()
+    }
+
     fn run(seed: u64, success: bool) -> RunMetrics {
         RunMetrics {
             scenario: "handover".to_owned(),
@@ -388,12 +397,7 @@ mod tests {
         errors.add("A", "Baton", 0.5);
         metrics.errors = errors.stats();
         let json = serde_json::to_value(&metrics).unwrap();
-        let keys: Vec<&str> = json
-            .as_object()
-            .unwrap()
-            .keys()
-            .map(String::as_str)
-            .collect();
+        let keys = keys_of(&json);
         let mut expected = vec![
             "scenario",
             "seed",
@@ -444,25 +448,20 @@ mod tests {
         assert_eq!(multi.success_rate, 0.6);
         assert!(!multi.all_succeeded());
         let json = serde_json::to_value(&multi).unwrap();
-        let keys: Vec<&str> = json
-            .as_object()
-            .unwrap()
-            .keys()
-            .map(String::as_str)
-            .collect();
+        let keys = keys_of(&json);
         let mut expected = [
             "scenario",
             "seed",
             "runs",
             "success_rate",
             "failure_reasons",
-            "errors",
+            "run_errors",
             "run_metrics",
         ];
         expected.sort_unstable();
         assert_eq!(keys, expected);
         assert_eq!(json["run_metrics"].as_array().unwrap().len(), 4);
-        assert_eq!(json["errors"][0]["seed"], 7);
+        assert_eq!(json["run_errors"][0]["seed"], 7);
         assert_eq!(
             json["failure_reasons"],
             serde_json::json!({"cruise: timeout": 1})

@@ -102,7 +102,7 @@ impl SweepArgs {
 #[command(next_help_heading = "Run options")]
 pub struct OutputArgs {
     /// Write the figures as JSON to this file: `scenario`, `seed`, `runs`, `success_rate`,
-    /// the application's summary, `errors` (runs that could not run) and `run_metrics`
+    /// the application's summary, `run_errors` (runs that could not run) and `run_metrics`
     /// (one entry per run), the same shape for one run and many.
     #[arg(long, value_name = "PATH.json")]
     pub json: Option<PathBuf>,

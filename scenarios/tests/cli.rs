@@ -191,7 +191,7 @@ fn one_run_and_many_share_the_json_shape_and_the_exit_statuses() {
         "seed",
         "runs",
         "success_rate",
-        "errors",
+        "run_errors",
         "run_metrics",
     ];
     let mut logs = Vec::new();
@@ -254,4 +254,58 @@ fn one_run_and_many_share_the_json_shape_and_the_exit_statuses() {
     assert_eq!(out.status.code(), Some(2), "{out:?}");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains(&format!("{}:", bad.display())), "{stderr}");
+}
+
+/// A run that cannot run (here: its sensor log cannot be created) is reported under `run_errors`
+/// with its seed, the other runs' report is still written, and the exit status is 1.
+#[test]
+fn a_run_that_cannot_run_does_not_abort_the_report() {
+    let dir = scratch("errors");
+    let report = dir.join("report.json");
+    let jsonl = dir.join("runs.jsonl");
+    let missing = dir.join("no/such/dir/log.csv");
+    let out = scenarios(&[
+        "multilateration",
+        "--duration",
+        "0.5",
+        "--seed",
+        "3",
+        "--runs",
+        "2",
+        "--record-log",
+        arg(&missing),
+        "--json",
+        arg(&report),
+        "--jsonl",
+        arg(&jsonl),
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("multilateration seed 3: ERROR"), "{stdout}");
+    assert!(stdout.contains("multilateration seed 4: ERROR"), "{stdout}");
+    let report = json(&report);
+    assert_eq!(report["runs"], 2);
+    assert_eq!(report["success_rate"], 0.0);
+    assert_eq!(report["run_metrics"].as_array().unwrap().len(), 0);
+    let errors = report["run_errors"].as_array().unwrap();
+    assert_eq!(errors.len(), 2);
+    assert_eq!(errors[0]["seed"], 3);
+    assert!(
+        errors[1]["error"]
+            .as_str()
+            .unwrap()
+            .contains("cannot create the log"),
+        "{errors:?}"
+    );
+    // One line per run, each with its error instead of metrics.
+    let lines: Vec<serde_json::Value> = text(&jsonl)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.get("metrics").is_none() && l["error"].is_string())
+    );
 }

@@ -95,14 +95,19 @@ pub struct ReplaySummary {
 /// when every log replayed and every view answered its truth ([`ReplayMetrics::success`]).
 pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
     let logs: Vec<PathBuf> = args.log.iter().map(|p| crate::find_file(p)).collect();
-    let first_log = logs.first().context("no --log given")?;
-    let scenario = model_path(&args.scenario, first_log)?;
-    let (_, model) = read_model(&scenario)?;
-    // Every log parses before any replays: a malformed row is refused input.
-    let parsed = logs
-        .iter()
-        .map(|path| read_log(path, &model))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    // Every log parses, against its model (--scenario, else the one it names), before any
+    // replays: a malformed row is refused input.
+    let mut parsed = Vec::new();
+    for path in &logs {
+        let scenario = model_path(&args.scenario, path)?;
+        let (_, model) = read_model(&scenario)?;
+        let log = read_log(path, &model)?;
+        parsed.push((scenario, model, log));
+    }
+    let scenario = parsed
+        .first()
+        .map(|(s, ..)| s.clone())
+        .context("no --log given")?;
     let settings = ReplaySettings {
         system: args.system.clone(),
         estimator: args.estimator.estimator,
@@ -111,7 +116,7 @@ pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
     let runs = parsed.len() as u64;
     let mut run_metrics = Vec::new();
     let mut errors = Vec::new();
-    for (i, (path, log)) in logs.iter().zip(&parsed).enumerate() {
+    for (i, (path, (_, model, log))) in logs.iter().zip(&parsed).enumerate() {
         let i = i as u64;
         let mut recording = args.output.recording.clone();
         recording.spawn &= i == 0;
