@@ -59,8 +59,8 @@ pub use multilateration::{
 pub use offline::{
     CalibrateArgs, CalibrationReport, LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors,
     LogRecord, LogWriter, ReplayArgs, ReplayCheckpoint, ReplayMetrics, ReplaySettings,
-    ReplaySummary, SensorLog, calibrate_log, calibration_data, replay, replay_recorded,
-    run_calibrate_command, run_replay_command, write_calibrated_model,
+    ReplaySummary, SCENARIO_COMMENT, SensorLog, calibrate_log, calibration_data, replay,
+    replay_recorded, run_calibrate_command, run_replay_command, write_calibrated_model,
 };
 pub use process::{ChildExit, Children, ParentWatch, ProcessError};
 pub use recording::{APPLICATION_ID, Layout, Recorder, SIM_TIMELINE, entity_path, recording_id};

@@ -14,6 +14,7 @@ pub use calibrate::{
 pub use command::{ReplayArgs, ReplaySummary, run_replay_command};
 pub(crate) use log::snapshot;
 pub use log::{
-    LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors, LogRecord, LogWriter, SensorLog,
+    LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors, LogRecord, LogWriter,
+    SCENARIO_COMMENT, SensorLog,
 };
 pub use replay::{ReplayCheckpoint, ReplayMetrics, ReplaySettings, replay, replay_recorded};

@@ -23,7 +23,7 @@ pub(crate) const MAX_RUNS: u64 = 1_000_000;
 #[command(next_help_heading = "Run options")]
 pub struct ScenarioArgs {
     /// Scenario file (TOML), relative to the current directory, else to the workspace above
-    /// it or above the executable. Default: assets/<application>.toml (handover,
+    /// it or above the executable. Default: `assets/<application>.toml` (handover,
     /// multilateration); the file the log names (replay, calibrate).
     #[arg(long, value_name = "PATH.toml")]
     pub scenario: Option<PathBuf>,
