@@ -149,9 +149,9 @@ impl<M, S> BatchReport<M, S> {
         }
     }
 
-    /// Whether every run ran and met its goal.
+    /// Whether every run ran and met its goal (true for no runs: an empty shard).
     pub fn all_succeeded(&self) -> bool {
-        self.run_errors.is_empty() && self.success_rate == 1.0
+        self.run_errors.is_empty() && (self.runs == 0 || self.success_rate == 1.0)
     }
 
     /// The summary line's head: `N of M runs succeeded (success rate R)`.
@@ -255,6 +255,12 @@ pub fn run_batch<A: Application>(app: &A, args: &RunArgs) -> anyhow::Result<bool
                 .map(|p| crate::save_path_for_run(p, run_index, args.sweep.runs)),
         }
     };
+    if seeds.is_empty() {
+        eprintln!(
+            "note: this shard holds none of the sweep's {} seeds",
+            args.sweep.runs
+        );
+    }
     if args.output.recording.spawn && seeds.len() > 1 {
         eprintln!("note: --spawn streams the first run only; --save PATH.rrd records every run");
     }
