@@ -21,6 +21,7 @@ mod protocol;
 mod reality;
 mod record;
 mod roles;
+mod sweep;
 mod system;
 
 use std::time::Instant;
@@ -33,6 +34,7 @@ pub use config::{HandoverConfig, RobotSpec};
 pub use machine::{Decision, Machine, Phase, Progress};
 pub use protocol::{Event, ModelChange, Report, Task};
 pub use reality::Reality;
+pub use sweep::{HandoverApp, HandoverSummary, MultiRunMetrics};
 pub use system::{ScanResult, SystemNode};
 
 use crate::offline::{LogWriter, snapshot};
@@ -105,13 +107,7 @@ impl Scenario {
     /// # Errors
     /// The model refuses the estimator.
     pub fn world(&self, estimator: Option<worldmodel::EstimatorKind>) -> anyhow::Result<World> {
-        let mut world = World::from_model(self.model.clone());
-        if let Some(kind) = estimator {
-            for system in world.model().systems().to_vec() {
-                world.set_estimator(&system, kind)?;
-            }
-        }
-        Ok(world)
+        crate::runner::world_with(&self.model, estimator)
     }
 
     /// The scenario's robot index of the giver and of the receiver.
@@ -151,8 +147,10 @@ pub fn run_handover_logged(
     let wall = Instant::now();
     let mut run = HandoverRun::new(options, recorder)?;
     run.log = LogWriter::maybe_create(log)?;
+    run.log.scenario(&options.scenario)?;
     while !run.is_done() {
         run.step(recorder)?;
+        crate::progress::sim_time_at(run.time_secs());
     }
     recorder.flush();
     run.log.finish()?;
