@@ -722,6 +722,17 @@ mod explain {
 mod time {
     use super::*;
 
+    /// The cart at 1 m/s, its encoder read (exactly) every 0.1 s at the steps `steps`.
+    fn drive(world: &mut World, steps: std::ops::RangeInclusive<u32>) {
+        for k in steps {
+            let t = 0.1 * f64::from(k);
+            let at = Measurement::Position(Vector3::new(t, 0.0, 0.0));
+            world
+                .push_sample("robot", Sample::new(t, "encoder", at))
+                .unwrap();
+        }
+    }
+
     fn cart_world() -> World {
         let mut world = World::new();
         world.add_system_with("robot", EstimatorKind::Ukf).unwrap();
@@ -830,13 +841,7 @@ mod time {
                 &["robot"],
             )
             .unwrap();
-        for k in 0..=10 {
-            let t = 0.1 * k as f64;
-            let at = Measurement::Position(Vector3::new(t, 0.0, 0.0));
-            world
-                .push_sample("robot", Sample::new(t, "encoder", at))
-                .unwrap();
-        }
+        drive(&mut world, 0..=10);
         let (before, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
         assert!((before[0] - 1.0).abs() < 0.005, "{before}");
         let late = Measurement::Position(Vector3::new(0.95, 0.0, 0.0));
@@ -845,13 +850,197 @@ mod time {
             .unwrap();
         let (after, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
         assert!((after[0] - before[0]).abs() < 0.002, "{before} -> {after}");
-        // A late sample 5 cm off where the cart was then does pull (it is not ignored).
-        let off = Measurement::Position(Vector3::new(0.92, 0.0, 0.0));
+        // A late sample 3 mm before where the cart was then (3σ of its 1 mm noise: probable)
+        // pulls as a linear Kalman update of h(x, v) = x − v·lag does, lag = 1.0 − 0.97 s,
+        // on the filter's own covariance (the unscented transform is exact on a linear h).
+        let (mean, p) = world.relation_state("robot", "Rail", "Cart").unwrap();
+        let lag = 1.0 - 0.97;
+        let expected_z = mean[0] - mean[1] * lag;
+        let z = 0.97 - 0.003;
+        let ph_x = p[(0, 0)] - lag * p[(0, 1)];
+        let s = p[(0, 0)] - 2.0 * lag * p[(0, 1)] + lag * lag * p[(1, 1)] + 1e-6;
+        let expected = mean[0] + ph_x / s * (z - expected_z);
+        let off = Measurement::Position(Vector3::new(z, 0.0, 0.0));
         world
             .push_sample("robot", Sample::new(0.97, "late", off))
             .unwrap();
         let (pulled, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
-        assert!(after[0] - pulled[0] > 0.01, "{after} -> {pulled}");
+        assert!(after[0] - pulled[0] > 1e-4, "{after} -> {pulled}");
+        assert!(
+            (pulled[0] - expected).abs() < 1e-9,
+            "{pulled} expected {expected}"
+        );
+    }
+
+    #[test]
+    fn an_improbable_sample_is_refused_as_an_outlier_until_three_in_a_row() {
+        // The cart of the test above at 1.0 m, known to about half a millimetre; a tag
+        // (1 mm noise) that said three times where the cart was (which arms its gate) says
+        // 5 cm off: a normalised innovation of about 0.05² / (1e-6 + P) ≈ 10³, far above
+        // the outlier bound 32.8 of three rows. It is refused, the filter left bit for bit;
+        // after three refused in a row the gate opens: the next are taken until three are
+        // probable again, which arms it again.
+        let mut world = cart_world();
+        world
+            .observe(
+                "tag_on_cart",
+                ObservationKind::Position,
+                "Rail",
+                "Cart",
+                vec![0.001; 3],
+                &["robot"],
+            )
+            .unwrap();
+        drive(&mut world, 0..=10);
+        let tag = |t: f64, x: f64| {
+            Sample::new(
+                t,
+                "tag_on_cart",
+                Measurement::Position(Vector3::new(x, 0.0, 0.0)),
+            )
+        };
+        let outliers = |w: &World| {
+            let blocks = w.filter_blocks("robot").unwrap();
+            let cart = blocks
+                .iter()
+                .find(|b| b.relations.iter().any(|r| r.contains("Cart")));
+            cart.unwrap().outliers
+        };
+        // Where the cart was at 0.97, 0.98, 0.99 s: probable, taken, the third arms the gate.
+        for t in [0.97, 0.98, 0.99] {
+            world.push_sample("robot", tag(t, t)).unwrap();
+        }
+        assert_eq!(outliers(&world), 0);
+        let before = world.relation_state("robot", "Rail", "Cart").unwrap();
+        let (_, p) = &before;
+        let nis = 0.05 * 0.05 / (1e-6 + p[(0, 0)]);
+        assert!(nis > 500.0, "{nis}");
+        world.push_sample("robot", tag(0.991, 0.941)).unwrap();
+        assert_eq!(
+            world.relation_state("robot", "Rail", "Cart").unwrap(),
+            before
+        );
+        assert_eq!(outliers(&world), 1);
+        world.push_sample("robot", tag(0.992, 0.942)).unwrap();
+        world.push_sample("robot", tag(0.994, 0.944)).unwrap();
+        assert_eq!(
+            world.relation_state("robot", "Rail", "Cart").unwrap(),
+            before
+        );
+        assert_eq!(outliers(&world), 3);
+        // The fourth: the filter, not the sensor, is taken to be wrong. It is the linear
+        // Kalman update of h(x, v) = x − v·lag (lag 1.0 − 0.996 s) on the filter's
+        // covariance (an improbable innovation is iterated: on a linear h the same update).
+        world.push_sample("robot", tag(0.996, 0.946)).unwrap();
+        let (after, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
+        assert_eq!(outliers(&world), 3);
+        let (mean, p) = &before;
+        let lag = 1.0 - 0.996;
+        let ph_x = p[(0, 0)] - lag * p[(0, 1)];
+        let s = p[(0, 0)] - 2.0 * lag * p[(0, 1)] + lag * lag * p[(1, 1)] + 1e-6;
+        let expected = mean[0] + ph_x / s * (0.946 - (mean[0] - mean[1] * lag));
+        assert!(mean[0] - after[0] > 1e-3, "{mean} -> {after}");
+        assert!(
+            (after[0] - expected).abs() < 1e-6,
+            "{after} expected {expected}"
+        );
+        // The gate stays open for the next improbable one (taken, no refusal) ...
+        world.push_sample("robot", tag(0.998, 0.948)).unwrap();
+        let (taken, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
+        assert_eq!(outliers(&world), 3);
+        assert!(after[0] - taken[0] > 1e-4, "{after} -> {taken}");
+        // The two taken pulled the cart a centimetre or more off the truth: the encoder's
+        // next sample (1 mm, armed long ago) is improbable in turn and refused, and so
+        // are at most two more in a row; then (its gate open, or the filter's spread grown
+        // by process noise) the truth comes back.
+        assert!(1.0 - taken[0] > 0.01, "{taken}");
+        drive(&mut world, 11..=30);
+        let refused = outliers(&world);
+        assert!((4..=6).contains(&refused), "{refused}");
+        let (back, _) = world.relation_state("robot", "Rail", "Cart").unwrap();
+        assert!((back[0] - 3.0).abs() < 0.002, "{back}");
+        // Three probable tag samples arm the tag's gate again: the next one off is refused.
+        for t in [2.97, 2.98, 2.99] {
+            world.push_sample("robot", tag(t, t)).unwrap();
+        }
+        let armed = world.relation_state("robot", "Rail", "Cart").unwrap();
+        world.push_sample("robot", tag(2.995, 2.94)).unwrap();
+        assert_eq!(
+            world.relation_state("robot", "Rail", "Cart").unwrap(),
+            armed
+        );
+        assert_eq!(outliers(&world), refused + 1);
+        // A sensor whose gate was never armed: its first sample, 5 cm off, is taken.
+        let mut fresh = cart_world();
+        fresh
+            .observe(
+                "tag_on_cart",
+                ObservationKind::Position,
+                "Rail",
+                "Cart",
+                vec![0.001; 3],
+                &["robot"],
+            )
+            .unwrap();
+        drive(&mut fresh, 0..=10);
+        let (start, _) = fresh.relation_state("robot", "Rail", "Cart").unwrap();
+        fresh.push_sample("robot", tag(0.99, 0.94)).unwrap();
+        let (pulled, _) = fresh.relation_state("robot", "Rail", "Cart").unwrap();
+        assert_eq!(outliers(&fresh), 0);
+        assert!(start[0] - pulled[0] > 1e-4, "{start} -> {pulled}");
+    }
+
+    #[test]
+    fn an_outlier_in_a_joint_update_leaves_the_other_measurements_taken() {
+        // Two worlds, the tag's gate armed in both (three probable samples); then at one
+        // stamp the encoder says where the cart is and the tag 5 cm off, in one batch: the
+        // first world takes that batch, the second the encoder's sample alone. The same
+        // state, bit for bit: only the outlier was left out.
+        let world = || {
+            let mut w = cart_world();
+            w.observe(
+                "tag_on_cart",
+                ObservationKind::Position,
+                "Rail",
+                "Cart",
+                vec![0.001; 3],
+                &["robot"],
+            )
+            .unwrap();
+            drive(&mut w, 0..=10);
+            for t in [1.01, 1.02, 1.03] {
+                let at = Measurement::Position(Vector3::new(t, 0.0, 0.0));
+                w.push_sample("robot", Sample::new(t, "tag_on_cart", at))
+                    .unwrap();
+            }
+            w
+        };
+        let encoder = Sample::new(
+            1.05,
+            "encoder",
+            Measurement::Position(Vector3::new(1.05, 0.0, 0.0)),
+        );
+        let off = Sample::new(
+            1.05,
+            "tag_on_cart",
+            Measurement::Position(Vector3::new(1.0, 0.0, 0.0)),
+        );
+        let (mut both, mut alone) = (world(), world());
+        both.push_samples("robot", &[encoder.clone(), off]).unwrap();
+        alone.push_samples("robot", &[encoder]).unwrap();
+        assert_eq!(
+            both.relation_state("robot", "Rail", "Cart").unwrap(),
+            alone.relation_state("robot", "Rail", "Cart").unwrap()
+        );
+        let (x, _) = both.relation_state("robot", "Rail", "Cart").unwrap();
+        assert!((x[0] - 1.05).abs() < 0.002, "{x}");
+        let outliers: Vec<u64> = both
+            .filter_blocks("robot")
+            .unwrap()
+            .iter()
+            .map(|b| b.outliers)
+            .collect();
+        assert_eq!(outliers.iter().sum::<u64>(), 1, "{outliers:?}");
     }
 
     #[test]

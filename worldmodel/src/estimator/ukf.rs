@@ -24,6 +24,13 @@
 //!   improbable innovation (a prior far from the truth), or a posterior mean that does not
 //!   explain the measurement (a wide prior carried through angles), is re-linearised about
 //!   the posterior mean (iterated update, [`UkfParameters::max_iterations`]).
+//! - **Outliers** (`gate.rs`): a measurement whose own normalised innovation squared
+//!   exceeds the χ² quantile of probability 1 − 10⁻⁶ for its rows is refused, once its
+//!   sensor's last three samples were probable (the filter has shown it predicts that
+//!   sensor) and until three in a row are refused (then the filter is taken to be wrong
+//!   and the sensor's samples are taken again until three are probable); the other
+//!   measurements of its joint update are taken. Counted per filter
+//!   ([`FilterBlock::outliers`]).
 //! - **Partitioning**: state relations that share an observation's path share a filter, and
 //!   so do all state relations of a logical loop (paper §4.3); the others are independent
 //!   filters. A topology change re-derives the partition and rebuilds only the filters
@@ -52,6 +59,7 @@
 //! first. Fixed Positions and sensor-given relations count as exact.
 
 mod explain;
+mod gate;
 pub(crate) mod layout;
 mod loops;
 pub(crate) mod measure;
@@ -90,6 +98,12 @@ pub struct FilterBlock {
     pub unobservable: Vec<(String, String)>,
     /// The time stamp it was last predicted or updated to, seconds.
     pub time_secs: Option<f64>,
+    /// The samples it refused as outliers: a measurement whose innovation is improbable
+    /// under the filter's own prediction (normalised innovation squared above the χ²
+    /// quantile of probability 1 − 10⁻⁶), once the sensor's gate is armed (three of its
+    /// samples in a row were probable) and until three in a row are refused (then its
+    /// samples are taken until three are probable again).
+    pub outliers: u64,
 }
 
 #[derive(Clone, Debug)]
@@ -120,6 +134,8 @@ struct Block {
     time_secs: Option<f64>,
     /// Whether any sample has updated it (or the filters its variables came from).
     updated: bool,
+    /// The samples it refused as outliers (see `gate.rs`).
+    outliers: u64,
     dynamic: bool,
 }
 
@@ -212,6 +228,15 @@ struct Scratch {
     poses: Vec<Pose>,
     /// A sigma point brought back to a late sample's stamp.
     back: Vec<f64>,
+    /// Per measurement of one joint update: its rows and whether it is gated.
+    gate_rows: Vec<(usize, bool)>,
+    /// The measurements of one joint update refused as outliers.
+    rejected: Vec<usize>,
+    /// The measurements of one joint update above the outlier bound, refused or not.
+    improbable: Vec<usize>,
+    /// (filter, observation id, verdict) of the measurements of the batch, in order (a
+    /// probable one only where it changes its sensor's gate).
+    verdicts: Vec<(usize, usize, gate::Verdict)>,
 }
 
 /// The UKF estimator of one system's view. See the module documentation.
@@ -242,6 +267,8 @@ pub struct UkfEstimator {
     sensors: Vec<Option<History>>,
     /// Per observation id: the newest time stamp taken.
     latest_stamp: Vec<Option<f64>>,
+    /// Per observation id, its outlier gate.
+    gates: Vec<gate::SensorGate>,
     newest_secs: Option<f64>,
     /// Per observation id: how its samples are taken.
     dispatch: Vec<Dispatch>,
@@ -329,6 +356,7 @@ impl UkfEstimator {
             next_block_id: 0,
             sensors: Vec::new(),
             latest_stamp: Vec::new(),
+            gates: Vec::new(),
             newest_secs: None,
             dispatch: Vec::new(),
             scratch: Scratch::default(),
@@ -529,6 +557,7 @@ impl UkfEstimator {
             belief: Gaussian { mean, covariance },
             time_secs,
             updated,
+            outliers: 0,
             dynamic,
         }
     }
@@ -702,6 +731,9 @@ impl Estimator for UkfEstimator {
                 }
                 if let Some(slot) = self.latest_stamp.get_mut(oid.0 as usize) {
                     *slot = None;
+                }
+                if let Some(slot) = self.gates.get_mut(oid.0 as usize) {
+                    *slot = gate::SensorGate::default();
                 }
                 self.rebuild(model);
             }

@@ -115,6 +115,7 @@ impl UkfEstimator {
             sensors,
             unobservable,
             time_secs: block.time_secs,
+            outliers: block.outliers,
         }
     }
 

@@ -650,6 +650,12 @@ fn kalman_step_into(
 /// that linearisation (the iterated Kalman update, Gauss–Newton on the MAP problem), at most
 /// `max_iterations` times in all. On a linear `h` every iteration gives the plain Kalman
 /// update.
+///
+/// `gate` lists the measurements (consecutive row ranges) that may be refused as outliers:
+/// when a gated one's own normalised innovation squared, `zᵢᵀ (Φᵢᵢ + Rᵢᵢ)⁻¹ zᵢ` over its
+/// rows, exceeds [`outlier_bound`] of its row count, its index goes to `rejected` and
+/// nothing is updated (`post` unspecified): the caller updates again without it. Every
+/// measurement above the bound, gated or not, is listed in `improbable`.
 #[allow(clippy::too_many_arguments)] // the step's inputs, its output and its buffers
 pub(crate) fn update_into(
     g: &Gaussian,
@@ -658,11 +664,16 @@ pub(crate) fn update_into(
     angles: &[bool],
     r: &DMatrix<f64>,
     max_iterations: usize,
+    mut gate: Gate<'_>,
     ws: &mut Workspace,
     mut h: impl FnMut(&[f64], &mut [f64]),
 ) -> Result<(), StepError> {
     let m = r.nrows();
     linearize_into(g, w, angles, m, &mut h, ws)?;
+    gate.check(&ws.s, r, &ws.z_mean);
+    if !gate.rejected.is_empty() {
+        return Ok(());
+    }
     let nis = kalman_step_into(g, post, angles, r, ws)?;
     let gate = m as f64 + 4.0 * (2.0 * m as f64).sqrt();
     // A linear update leaves a posterior mean that explains the measurement about as well
@@ -724,6 +735,95 @@ pub(crate) fn update_into(
         return Err(StepError::NotPositiveDefinite);
     }
     finite_ref(post)
+}
+
+/// Which measurements of a joint update may be refused as outliers, and where the refused
+/// ones are reported.
+pub(crate) struct Gate<'a> {
+    /// Per measurement, in row order: its number of rows and whether it is gated.
+    pub rows: &'a [(usize, bool)],
+    /// The indices (into `rows`) of the measurements refused.
+    pub rejected: &'a mut Vec<usize>,
+    /// The indices of every measurement above the bound, gated or not.
+    pub improbable: &'a mut Vec<usize>,
+}
+
+impl Gate<'_> {
+    /// Fills `rejected` from the linearisation: `phi` the predicted residual covariance Φ,
+    /// `z` the predicted residual (expected minus measured) of every row.
+    fn check(&mut self, phi: &DMatrix<f64>, r: &DMatrix<f64>, z: &DVector<f64>) {
+        self.rejected.clear();
+        self.improbable.clear();
+        let mut start = 0;
+        for (i, &(rows, gated)) in self.rows.iter().enumerate() {
+            if let Some(nis) = block_nis(phi, r, z, start, rows)
+                && nis > outlier_bound(rows)
+            {
+                self.improbable.push(i);
+                if gated {
+                    self.rejected.push(i);
+                }
+            }
+            start += rows;
+        }
+    }
+}
+
+/// `zᵀ (Φ + R)⁻¹ z` over rows `start..start + rows` (`None`: not positive definite, or more
+/// than 6 rows: not gated). On the stack: no allocation.
+fn block_nis(
+    phi: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    z: &DVector<f64>,
+    start: usize,
+    rows: usize,
+) -> Option<f64> {
+    const MAX: usize = 6;
+    if rows == 0 || rows > MAX || start + rows > z.len() {
+        return None;
+    }
+    // Cholesky of the block, then ‖L⁻¹ z‖².
+    let mut l = [[0.0_f64; MAX]; MAX];
+    for i in 0..rows {
+        for j in 0..=i {
+            let mut v = phi[(start + i, start + j)] + r[(start + i, start + j)];
+            for (a, b) in l[i].iter().zip(&l[j]).take(j) {
+                v -= a * b;
+            }
+            if i == j {
+                if !(v > 0.0 && v.is_finite()) {
+                    return None;
+                }
+                l[i][i] = v.sqrt();
+            } else {
+                l[i][j] = v / l[j][j];
+            }
+        }
+    }
+    let mut y = [0.0_f64; MAX];
+    let mut nis = 0.0;
+    for i in 0..rows {
+        let mut v = z[start + i];
+        for (a, b) in l[i].iter().zip(&y).take(i) {
+            v -= a * b;
+        }
+        y[i] = v / l[i][i];
+        nis += y[i] * y[i];
+    }
+    Some(nis)
+}
+
+/// The outlier bound of a measurement with `rows` rows: the χ² quantile of probability
+/// 1 − 10⁻⁶ with `rows` degrees of freedom, by the Wilson–Hilferty cube
+/// `k·(1 − 2/(9k) + z·√(2/(9k)))³`, `z = 4.7534` the standard normal 1 − 10⁻⁶ quantile
+/// (it overstates the exact quantile a little: 27.5 against 23.9 for one row, 30.3 against
+/// 27.6 for two, 32.8 against 30.7 for three, 39.7 against 38.3 for six). A Gaussian measurement consistent with its
+/// filter exceeds it once in a million.
+pub(crate) fn outlier_bound(rows: usize) -> f64 {
+    const Z: f64 = 4.753_424_3;
+    let k = rows as f64;
+    let a = 2.0 / (9.0 * k);
+    k * (1.0 - a + Z * a.sqrt()).powi(3)
 }
 
 /// The relative spread `ε` of the sigma points of an iterated update.

@@ -1,6 +1,7 @@
 //! How the UKF view takes samples: sensor-given relations first, then one predict and one
 //! joint update per filter and time stamp, all or nothing.
 
+use super::gate::{SensorGate, Verdict};
 use super::layout::{ObservationRole, RelationPath};
 use super::measure::{self, History, StateModel};
 use super::unscented;
@@ -332,6 +333,7 @@ impl UkfEstimator {
         }
         // Sensor-given relations first, so measurements of the batch see them.
         sc.undo.clear();
+        sc.verdicts.clear();
         for (s, oid) in samples.iter().zip(&sc.ids) {
             let index = oid.0 as usize;
             if matches!(self.dispatch.get(index), Some(Dispatch::StandsIn)) {
@@ -355,6 +357,17 @@ impl UkfEstimator {
                         fold_references(block);
                     }
                     sc.spare.push(belief);
+                }
+                for &(bi, oid, verdict) in &sc.verdicts {
+                    if self.gates.len() <= oid {
+                        self.gates.resize(oid + 1, SensorGate::default());
+                    }
+                    self.gates[oid] = self.gates[oid].next(verdict);
+                    if verdict == Verdict::Refused
+                        && let Some(block) = self.blocks.get_mut(bi)
+                    {
+                        block.outliers += 1;
+                    }
                 }
                 for &(oid, t) in &sc.seen {
                     let index = oid.0 as usize;
@@ -475,80 +488,156 @@ impl UkfEstimator {
                 m += rows;
             }
             if m > 0 {
-                unscented::reshape(&mut sc.r, m, m);
-                sc.r.fill(0.0);
-                let mut row = 0;
+                // Gated: the measurements of a filter that has taken data, unless their
+                // sensor's last samples were all refused (then the filter is wrong).
+                sc.gate_rows.clear();
                 for me in &sc.measured {
-                    let s = &samples[me.sample];
-                    match (
-                        &s.covariance,
-                        self.dispatch.get(sc.ids[me.sample].0 as usize),
-                    ) {
-                        (Some(c), _) => sc.r.view_mut((row, row), (me.rows, me.rows)).copy_from(c),
-                        (None, Some(Dispatch::Measures(plan))) => {
-                            for (d, v) in plan.noise_var.iter().enumerate().take(me.rows) {
-                                sc.r[(row + d, row + d)] = *v;
-                            }
-                        }
-                        (None, _) => {}
-                    }
-                    row += me.rows;
+                    let gated = block.updated && self.gate(sc, sc.ids[me.sample].0 as usize).armed;
+                    sc.gate_rows.push((me.rows, gated));
                 }
                 // The predicted belief becomes the prior; the posterior is written over the
                 // filter's working copy.
                 std::mem::swap(&mut sc.prior, &mut sc.states[slot].1);
-                let Scratch {
-                    ws,
-                    prior,
-                    states,
-                    segments,
-                    measured,
-                    poses,
-                    r,
-                    back,
-                    ..
-                } = sc;
-                unscented::update_into(
-                    prior,
-                    &mut states[slot].1,
-                    &block.weights,
-                    &block.angles,
-                    r,
-                    self.parameters.max_iterations,
-                    ws,
-                    |x, out| {
-                        let x = if lag_secs > 0.0 {
-                            back.clear();
-                            back.extend_from_slice(x);
-                            for v in &block.vars {
-                                v.model
-                                    .transition(&mut back[v.offset..v.offset + v.dim], -lag_secs);
-                            }
-                            back.as_slice()
-                        } else {
-                            x
-                        };
-                        var_poses(&block.vars, x, poses);
-                        let mut row = 0;
-                        for me in measured.iter() {
-                            Self::residual_into(
-                                block,
-                                &segments[me.segments.clone()],
-                                me.state_var,
-                                &samples[me.sample].value,
-                                x,
-                                poses,
-                                &mut out[row..row + me.rows],
-                            );
-                            row += me.rows;
+                self.update_measured(block, samples, lag_secs, slot, sc)
+                    .map_err(|e| self.block_error(model, block, e))?;
+                if !sc.rejected.is_empty() {
+                    // Again without the outliers (none gated: the others passed already).
+                    let rejected = std::mem::take(&mut sc.rejected);
+                    let mut index = 0;
+                    sc.measured.retain(|me| {
+                        let keep = !rejected.contains(&index);
+                        index += 1;
+                        if !keep {
+                            sc.verdicts
+                                .push((bi, sc.ids[me.sample].0 as usize, Verdict::Refused));
                         }
-                    },
-                )
-                .map_err(|e| self.block_error(model, block, e))?;
+                        keep
+                    });
+                    sc.rejected = rejected;
+                    sc.gate_rows.clear();
+                    sc.gate_rows
+                        .extend(sc.measured.iter().map(|me| (me.rows, false)));
+                    if sc.measured.is_empty() {
+                        std::mem::swap(&mut sc.prior, &mut sc.states[slot].1);
+                    } else {
+                        self.update_measured(block, samples, lag_secs, slot, sc)
+                            .map_err(|e| self.block_error(model, block, e))?;
+                    }
+                }
+                // The verdicts on the samples taken (a probable one only when it changes its
+                // sensor's gate, so that the common step records nothing).
+                for (index, me) in sc.measured.iter().enumerate() {
+                    let oid = sc.ids[me.sample].0 as usize;
+                    if sc.improbable.contains(&index) {
+                        sc.verdicts.push((bi, oid, Verdict::Improbable));
+                    } else if !self.gate(sc, oid).steady() {
+                        sc.verdicts.push((bi, oid, Verdict::Probable));
+                    }
+                }
             }
             k = end;
         }
         Ok(())
+    }
+}
+
+impl UkfEstimator {
+    /// Observation `oid`'s outlier gate, with the verdicts of the batch so far
+    /// (`sc.verdicts`).
+    fn gate(&self, sc: &Scratch, oid: usize) -> SensorGate {
+        let stored = self.gates.get(oid).copied().unwrap_or_default();
+        sc.verdicts
+            .iter()
+            .filter(|v| v.1 == oid)
+            .fold(stored, |g, v| g.next(v.2))
+    }
+
+    /// The joint update of `sc.measured` (rows gated as `sc.gate_rows` says) from
+    /// `sc.prior` into the working copy `slot`; the refused measurements' indices go to
+    /// `sc.rejected` (and then nothing is updated).
+    fn update_measured(
+        &self,
+        block: &Block,
+        samples: &[Sample],
+        lag_secs: f64,
+        slot: usize,
+        sc: &mut Scratch,
+    ) -> std::result::Result<(), unscented::StepError> {
+        let m: usize = sc.measured.iter().map(|me| me.rows).sum();
+        unscented::reshape(&mut sc.r, m, m);
+        sc.r.fill(0.0);
+        let mut row = 0;
+        for me in &sc.measured {
+            let s = &samples[me.sample];
+            match (
+                &s.covariance,
+                self.dispatch.get(sc.ids[me.sample].0 as usize),
+            ) {
+                (Some(c), _) => sc.r.view_mut((row, row), (me.rows, me.rows)).copy_from(c),
+                (None, Some(Dispatch::Measures(plan))) => {
+                    for (d, v) in plan.noise_var.iter().enumerate().take(me.rows) {
+                        sc.r[(row + d, row + d)] = *v;
+                    }
+                }
+                (None, _) => {}
+            }
+            row += me.rows;
+        }
+        let Scratch {
+            ws,
+            prior,
+            states,
+            segments,
+            measured,
+            poses,
+            r,
+            back,
+            gate_rows,
+            rejected,
+            improbable,
+            ..
+        } = sc;
+        unscented::update_into(
+            prior,
+            &mut states[slot].1,
+            &block.weights,
+            &block.angles,
+            r,
+            self.parameters.max_iterations,
+            unscented::Gate {
+                rows: gate_rows,
+                rejected,
+                improbable,
+            },
+            ws,
+            |x, out| {
+                let x = if lag_secs > 0.0 {
+                    back.clear();
+                    back.extend_from_slice(x);
+                    for v in &block.vars {
+                        v.model
+                            .transition(&mut back[v.offset..v.offset + v.dim], -lag_secs);
+                    }
+                    back.as_slice()
+                } else {
+                    x
+                };
+                var_poses(&block.vars, x, poses);
+                let mut row = 0;
+                for me in measured.iter() {
+                    Self::residual_into(
+                        block,
+                        &segments[me.segments.clone()],
+                        me.state_var,
+                        &samples[me.sample].value,
+                        x,
+                        poses,
+                        &mut out[row..row + me.rows],
+                    );
+                    row += me.rows;
+                }
+            },
+        )
     }
 }
 
