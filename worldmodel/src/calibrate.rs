@@ -27,7 +27,7 @@ use std::collections::{BTreeMap, VecDeque};
 use nalgebra::{DMatrix, DVector, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use crate::estimator::ukf::measure::{History, residual, residual_dim, sensor_value_at};
+use crate::estimator::ukf::measure::{residual, residual_dim, sensor_value_at, stamped};
 use crate::{
     FrameId, Measurement, Model, MotionModel, ObservationId, ObservationKind, PlacementDof, Pose,
     RelationId, RelationKind, Sample,
@@ -453,14 +453,13 @@ impl Series {
         }
         let after = self.samples.partition_point(|s| s.stamp_secs <= t_secs);
         let i = after.clamp(1, self.samples.len().max(2) - 1);
-        let mut history = History::default();
-        if let Some(prev) = self.samples.get(i.wrapping_sub(1)) {
-            history.push(prev);
-        }
-        if let Some(next) = self.samples.get(i) {
-            history.push(next);
-        }
-        sensor_value_at(&history, self.motion.as_ref(), t_secs).map(|(pose, _)| pose)
+        let motion = self.motion.as_ref();
+        let around: Vec<_> = [i.wrapping_sub(1), i]
+            .iter()
+            .filter_map(|&k| self.samples.get(k))
+            .map(|s| stamped(motion, s))
+            .collect::<Option<_>>()?;
+        sensor_value_at(&around, motion, t_secs).map(|(pose, _)| pose)
     }
 }
 

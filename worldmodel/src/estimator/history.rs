@@ -1,5 +1,6 @@
 //! Samples of each observation in a view: the latest two (cycle estimator) or a bounded,
-//! time-ordered history (time-aware estimator).
+//! time-ordered history (the time-aware estimator's inputs, the UKF's sensor-given
+//! relations; calibration evaluates its series with the same interpolation).
 
 use crate::{Error, Measurement, Model, ObservationId, Pose, Result, Sample, Twist};
 
@@ -133,7 +134,7 @@ pub(crate) enum Coverage {
 }
 
 /// What [`History::insert`] did: enough to undo it.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub(crate) struct Inserted {
     id: ObservationId,
     /// Where the sample is after the drops.
@@ -144,7 +145,8 @@ pub(crate) struct Inserted {
     newest_before: Option<f64>,
 }
 
-/// Bounded, time-ordered sample histories per observation (time-aware estimator).
+/// Bounded, time-ordered sample histories per observation (the time-aware estimator's
+/// inputs; the UKF's sensor-given relations, see `ukf/measure.rs::sensor_value_at`).
 ///
 /// Samples older than `newest − window` are dropped when their sensor takes a new sample,
 /// except the newest two of each sensor (an outage longer than the window can still be
@@ -153,6 +155,9 @@ pub(crate) struct Inserted {
 pub(crate) struct History {
     per: Vec<Samples>,
     newest_secs: Option<f64>,
+    /// While set, an insertion keeps the samples earlier insertions dropped, so that
+    /// several insertions can be undone in reverse order (a batch, all or nothing).
+    batch: bool,
 }
 
 /// One sensor's samples in one contiguous buffer, oldest first: those from `head` on are
@@ -184,6 +189,25 @@ impl History {
             .get(id.0 as usize)
             .map(Samples::held)
             .filter(|h| !h.is_empty())
+    }
+
+    /// The samples held for an observation, oldest first (empty when none).
+    pub(crate) fn held(&self, id: ObservationId) -> &[Stamped] {
+        self.per.get(id.0 as usize).map_or(&[], Samples::held)
+    }
+
+    /// The time stamps held for an observation strictly between `from_secs` and `to_secs`,
+    /// oldest first.
+    pub(crate) fn stamps_between(
+        &self,
+        id: ObservationId,
+        from_secs: f64,
+        to_secs: f64,
+    ) -> impl Iterator<Item = f64> + '_ {
+        let h = self.held(id);
+        let lo = h.partition_point(|s| s.stamp_secs <= from_secs);
+        let hi = h.partition_point(|s| s.stamp_secs < to_secs).max(lo);
+        h[lo..hi].iter().map(|s| s.stamp_secs)
     }
 
     /// Number of samples held for an observation.
@@ -251,8 +275,8 @@ impl History {
         self.newest_secs = Some(newest);
         let s = &mut self.per[index];
         // The samples an earlier insertion dropped, once they are as many as those held
-        // (no insertion before this one can be undone any more).
-        if s.head > 0 && 2 * s.head >= s.buf.len() {
+        // (no insertion before this one can be undone any more, outside a batch).
+        if !self.batch && s.head > 0 && 2 * s.head >= s.buf.len() {
             s.buf.drain(..s.head);
             s.head = 0;
         }
@@ -282,8 +306,14 @@ impl History {
         }
     }
 
-    /// Reverts the insertion `inserted` (the last change made): the history is as before
-    /// it, and the sample is returned.
+    /// Starts (`true`) or ends a batch: inside one, every insertion can be undone, the
+    /// latest first ([`History::undo`] each in reverse order).
+    pub(crate) fn set_batch(&mut self, batch: bool) {
+        self.batch = batch;
+    }
+
+    /// Reverts the insertion `inserted` (the last change made, or inside a batch the
+    /// latest not yet undone): the history is as before it, and the sample is returned.
     pub(crate) fn undo(&mut self, inserted: Inserted) -> Option<Stamped> {
         let s = self.per.get_mut(inserted.id.0 as usize)?;
         let at = s.head + inserted.position;
@@ -640,6 +670,47 @@ mod tests {
         );
         assert!(held.len() >= 10 && held[0] > 0.475, "{held:?}");
         assert!(held.windows(2).all(|w| w[0] < w[1]), "{held:?}");
+    }
+
+    #[test]
+    fn a_batch_of_insertions_is_undone_in_reverse_order() {
+        // 100 Hz samples of two sensors in a 0.05 s window (each insertion drops one once
+        // the window is full); batches of six insertions, three per sensor, are undone in
+        // reverse order: the history is as before the batch. Outside a batch the same
+        // sequence compacts the dropped samples away, so the first of the six could not be
+        // undone after the sixth.
+        let mut h = History::default();
+        let (a, b) = (ObservationId(0), ObservationId(3));
+        let state = |h: &History| -> (Vec<u64>, Vec<u64>, Option<u64>) {
+            let bits = |id| h.held(id).iter().map(|x| x.stamp_secs.to_bits()).collect();
+            (bits(a), bits(b), h.newest_secs().map(f64::to_bits))
+        };
+        for i in 0..20 {
+            let t = 0.01 * f64::from(i);
+            let _ = h.insert(a, stamped(t), 0.05);
+            let _ = h.insert(b, stamped(t), 0.05);
+        }
+        let before = state(&h);
+        assert_eq!(before.0.len(), 6, "0.14 .. 0.19 s held");
+        h.set_batch(true);
+        let mut undo = Vec::new();
+        for k in 1..=3 {
+            let t = 0.19 + 0.01 * f64::from(k);
+            undo.push(h.insert(a, stamped(t), 0.05));
+            undo.push(h.insert(b, stamped(t), 0.05));
+        }
+        assert_eq!(h.held(a).len(), 6, "0.17 .. 0.22 s held");
+        for inserted in undo.into_iter().rev() {
+            assert!(h.undo(inserted).is_some());
+        }
+        h.set_batch(false);
+        assert_eq!(state(&h), before);
+        assert_eq!(
+            h.stamps_between(a, 0.15, 0.18)
+                .map(f64::to_bits)
+                .collect::<Vec<_>>(),
+            [0.16_f64, 0.17].map(f64::to_bits)
+        );
     }
 
     #[test]

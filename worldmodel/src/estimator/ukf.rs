@@ -6,8 +6,9 @@
 //!   state a sensor of the view reports directly (odometry on Start Position → youBot): that
 //!   one is *sensor-given* and takes its value from the sensor, as the cycle estimator takes
 //!   it: interpolated to the stamp a measurement needs between the two samples around it
-//!   (the last 256 samples are kept, so delayed measurements meet the odometry of their own
-//!   time), extrapolated at constant velocity at most two sample intervals beyond the newest.
+//!   (the sensor's samples of the last 10 s are kept, in the one sample history type of
+//!   every estimator, `history::History`, so delayed measurements meet the odometry of their
+//!   own time), extrapolated at constant velocity at most two sample intervals beyond the newest.
 //! - **Transition**: the motion models ([`crate::MotionModel::integrate`], constant velocity
 //!   state), zero for placements; process noise a random walk per variable
 //!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`), plus a random walk in the
@@ -71,8 +72,9 @@ use std::collections::HashMap;
 
 use nalgebra::{DMatrix, DVector, Matrix6};
 
+use super::history::History;
 use layout::{BlockSpec, Layout};
-use measure::{History, StateModel};
+use measure::StateModel;
 pub use unscented::UkfParameters;
 use unscented::{Gaussian, StepError, Weights};
 
@@ -159,8 +161,8 @@ struct Prepared {
 /// Where a sensor-given relation's value comes from.
 #[derive(Clone, Debug)]
 struct Given {
-    /// The observation id (index into the sensor histories) of the sensor that gives it.
-    history: usize,
+    /// The observation of the sensor that gives it (its samples in the sensor history).
+    history: ObservationId,
     motion: Option<crate::MotionModel>,
     /// Whether the sensor reports the relation backwards (`to → from`).
     invert: bool,
@@ -215,7 +217,7 @@ struct Scratch {
     ws: unscented::Workspace,
     ids: Vec<ObservationId>,
     seen: Vec<(ObservationId, f64)>,
-    undo: Vec<(usize, Option<measure::Stamped>)>,
+    undo: Vec<super::history::Inserted>,
     work: Vec<(usize, f64, usize)>,
     /// The working copy of each filter the batch touches, with its time.
     states: Vec<(usize, Gaussian, Option<f64>)>,
@@ -263,8 +265,9 @@ pub struct UkfEstimator {
     layout: Layout,
     blocks: Vec<Block>,
     next_block_id: u64,
-    /// Per observation id: the newest two samples of sensor-given relations' sensors.
-    sensors: Vec<Option<History>>,
+    /// The recent samples of the sensor-given relations' sensors (the last
+    /// [`measure::GIVEN_WINDOW_SECS`], at least two per sensor).
+    sensors: History,
     /// Per observation id: the newest time stamp taken.
     latest_stamp: Vec<Option<f64>>,
     /// Per observation id, its outlier gate.
@@ -354,7 +357,7 @@ impl UkfEstimator {
             layout: Layout::default(),
             blocks: Vec::new(),
             next_block_id: 0,
-            sensors: Vec::new(),
+            sensors: History::default(),
             latest_stamp: Vec::new(),
             gates: Vec::new(),
             newest_secs: None,
@@ -569,9 +572,7 @@ impl UkfEstimator {
         let Some(given) = self.given_of(model, rid) else {
             return 0.0;
         };
-        let Some(history) = self.sensors.get(given.history).and_then(Option::as_ref) else {
-            return 0.0;
-        };
+        let history = &self.sensors;
         let at = |t: f64| {
             self.given_value(&given, t)
                 .map(|(p, _)| p.translation.vector)
@@ -580,7 +581,7 @@ impl UkfEstimator {
             return 0.0;
         };
         let mut d = 0.0;
-        let inner = history.stamps_between(from_secs, to_secs);
+        let inner = history.stamps_between(given.history, from_secs, to_secs);
         for t in inner.chain(std::iter::once(to_secs)) {
             if let Some(p) = at(t) {
                 d += (p - last).norm();
@@ -726,9 +727,7 @@ impl Estimator for UkfEstimator {
         match change {
             Change::FrameAdded(_) => {}
             Change::ObservationRemoved(oid, _) => {
-                if let Some(slot) = self.sensors.get_mut(oid.0 as usize) {
-                    *slot = None;
-                }
+                self.sensors.clear(*oid);
                 if let Some(slot) = self.latest_stamp.get_mut(oid.0 as usize) {
                     *slot = None;
                 }

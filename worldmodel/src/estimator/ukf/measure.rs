@@ -5,6 +5,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::unscented::wrap_angle;
+use crate::estimator::history::Stamped;
 use crate::{
     Measurement, MotionModel, PlacementDof, Pose, RelationKind, Sample, Twist, planar_pose, yaw_of,
 };
@@ -137,64 +138,20 @@ impl StateModel {
     }
 }
 
-/// A sample's time stamp and value.
-#[derive(Clone, Debug, PartialEq)]
-pub(crate) struct Stamped {
-    pub stamp_secs: f64,
-    pub value: Measurement,
-}
+/// The window of the UKF's sensor-given histories (`super::super::history::History`): a
+/// delayed measurement meets the odometry of its own time while it is at most this much
+/// older than the newest sensor-given sample (before issue 19's one history: the last 256
+/// samples of each sensor, 5.12 s at 50 Hz).
+pub(crate) const GIVEN_WINDOW_SECS: f64 = 10.0;
 
-/// The recent samples of a sensor-given relation's sensor, oldest first: enough to
-/// evaluate the relation at the stamp of a delayed measurement.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct History {
-    samples: std::collections::VecDeque<Stamped>,
-}
-
-impl History {
-    /// How many samples are kept (2.56 s at 100 Hz).
-    pub(crate) const CAPACITY: usize = 256;
-
-    /// Appends a sample; returns the one dropped at the front, if any.
-    pub(crate) fn push(&mut self, sample: &Sample) -> Option<Stamped> {
-        let dropped = if self.samples.len() >= Self::CAPACITY {
-            self.samples.pop_front()
-        } else {
-            None
-        };
-        self.samples.push_back(Stamped {
-            stamp_secs: sample.stamp_secs,
-            value: sample.value.clone(),
-        });
-        dropped
-    }
-
-    /// The time stamps strictly between `from_secs` and `to_secs`, oldest first.
-    pub(crate) fn stamps_between(
-        &self,
-        from_secs: f64,
-        to_secs: f64,
-    ) -> impl Iterator<Item = f64> + '_ {
-        let lo = self.samples.partition_point(|s| s.stamp_secs <= from_secs);
-        let hi = self
-            .samples
-            .partition_point(|s| s.stamp_secs < to_secs)
-            .max(lo);
-        self.samples.range(lo..hi).map(|s| s.stamp_secs)
-    }
-
-    /// The newest sample's time stamp.
-    pub(crate) fn newest_secs(&self) -> Option<f64> {
-        self.samples.back().map(|s| s.stamp_secs)
-    }
-
-    /// Undoes one [`Self::push`].
-    pub(crate) fn undo(&mut self, dropped: Option<Stamped>) {
-        self.samples.pop_back();
-        if let Some(d) = dropped {
-            self.samples.push_front(d);
-        }
-    }
+/// A sensor-given relation's sample as the history holds it: its pose (`None` for a state
+/// sample without a motion model, which gives no pose).
+pub(crate) fn stamped(motion: Option<&MotionModel>, sample: &Sample) -> Option<Stamped> {
+    Some(Stamped {
+        stamp_secs: sample.stamp_secs,
+        pose: sample_pose(motion, &sample.value)?,
+        value: sample.value.clone(),
+    })
 }
 
 /// The yaw (ZYX Euler, as [`crate::yaw_of`]) of a rotation, without the other two angles.
@@ -217,20 +174,19 @@ fn sample_pose(motion: Option<&MotionModel>, value: &Measurement) -> Option<Pose
 /// twice their interval beyond the newest, held before the oldest. With the twist (finite
 /// difference of the same two samples).
 pub(crate) fn sensor_value_at(
-    history: &History,
+    samples: &[Stamped],
     motion: Option<&MotionModel>,
     t_secs: f64,
 ) -> Option<(Pose, Twist)> {
-    let samples = &history.samples;
     let n = samples.len();
-    let newest = samples.back()?;
+    let newest = samples.last()?;
     if n == 1 {
-        return Some((sample_pose(motion, &newest.value)?, Twist::zero()));
+        return Some((newest.pose, Twist::zero()));
     }
     let after = samples.partition_point(|s| s.stamp_secs <= t_secs);
     let i = after.clamp(1, n - 1);
     let (prev, latest) = (&samples[i - 1], &samples[i]);
-    let p1 = sample_pose(motion, &latest.value)?;
+    let p1 = latest.pose;
     let dt = latest.stamp_secs - prev.stamp_secs;
     if dt <= 0.0 {
         return Some((p1, Twist::zero()));
@@ -267,7 +223,7 @@ pub(crate) fn sensor_value_at(
             (m.transform(&q), m.twist(&q, &v))
         }
         _ => {
-            let p0 = sample_pose(motion, &prev.value)?;
+            let p0 = prev.pose;
             let dt_vec = p1.translation.vector - p0.translation.vector;
             let turn = (p1.rotation * p0.rotation.inverse()).scaled_axis();
             let pose = Pose::from_parts(

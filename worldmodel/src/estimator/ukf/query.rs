@@ -167,11 +167,7 @@ impl UkfEstimator {
         let Some(max_age_secs) = o.max_age_secs else {
             return Ok(());
         };
-        let last = self
-            .sensors
-            .get(oid.0 as usize)
-            .and_then(Option::as_ref)
-            .and_then(super::measure::History::newest_secs);
+        let last = self.sensors.newest_stamp(oid);
         match last {
             Some(last_sample_secs) if t_secs - last_sample_secs > max_age_secs => {
                 Err(Error::StaleSensor {

@@ -3,7 +3,7 @@
 
 use super::gate::{SensorGate, Verdict};
 use super::layout::{ObservationRole, RelationPath};
-use super::measure::{self, History, StateModel};
+use super::measure::{self, StateModel};
 use super::unscented;
 use super::{
     Block, Dispatch, Given, Item, Measured, Plan, Prepared, Scratch, Segment, UkfEstimator,
@@ -25,7 +25,7 @@ impl UkfEstimator {
             _ => None,
         };
         Some(Given {
-            history: oid.0 as usize,
+            history: *oid,
             motion,
             invert: o.from != r.from,
         })
@@ -34,8 +34,8 @@ impl UkfEstimator {
     /// The value `from_from_to` (and twist) of a sensor-given relation at `t_secs`, in the
     /// relation's direction.
     pub(super) fn given_value(&self, given: &Given, t_secs: f64) -> Option<(Pose, Twist)> {
-        let history = self.sensors.get(given.history)?.as_ref()?;
-        let (pose, twist) = measure::sensor_value_at(history, given.motion.as_ref(), t_secs)?;
+        let samples = self.sensors.held(given.history);
+        let (pose, twist) = measure::sensor_value_at(samples, given.motion.as_ref(), t_secs)?;
         if given.invert {
             Some((pose.inverse(), twist.inverse(&pose)))
         } else {
@@ -142,7 +142,7 @@ impl UkfEstimator {
                     // One history gives one relation: its value at `t_secs` is cached.
                     let found = cache
                         .iter()
-                        .find(|(h, t, _)| *h == given.history && *t == t_secs)
+                        .find(|(h, t, _)| *h == given.history.0 as usize && *t == t_secs)
                         .map(|(.., p)| *p);
                     let value = match found {
                         Some(p) => p,
@@ -150,7 +150,7 @@ impl UkfEstimator {
                             let Some((p, _)) = self.given_value(given, t_secs) else {
                                 return false;
                             };
-                            cache.push((given.history, t_secs, p));
+                            cache.push((given.history.0 as usize, t_secs, p));
                             p
                         }
                     };
@@ -334,19 +334,27 @@ impl UkfEstimator {
         // Sensor-given relations first, so measurements of the batch see them.
         sc.undo.clear();
         sc.verdicts.clear();
+        self.sensors.set_batch(true);
         for (s, oid) in samples.iter().zip(&sc.ids) {
             let index = oid.0 as usize;
-            if matches!(self.dispatch.get(index), Some(Dispatch::StandsIn)) {
-                if self.sensors.len() <= index {
-                    self.sensors.resize(index + 1, None);
-                }
-                let dropped = self.sensors[index]
-                    .get_or_insert_with(History::default)
-                    .push(s);
-                sc.undo.push((index, dropped));
+            if matches!(self.dispatch.get(index), Some(Dispatch::StandsIn))
+                && let Some(ObservationRole::StandsIn(rid)) = self.layout.roles.get(oid)
+                && let Some(given) = self.given_of(model, *rid)
+                && let Some(stamped) = measure::stamped(given.motion.as_ref(), s)
+            {
+                let inserted = self
+                    .sensors
+                    .insert(*oid, stamped, measure::GIVEN_WINDOW_SECS);
+                sc.undo.push(inserted);
             }
         }
         let result = self.apply_measurements(model, samples, sc);
+        if result.is_err() {
+            for inserted in sc.undo.drain(..).rev() {
+                self.sensors.undo(inserted);
+            }
+        }
+        self.sensors.set_batch(false);
         match result {
             Ok(()) => {
                 for (bi, mut belief, time) in sc.states.drain(..) {
@@ -381,11 +389,6 @@ impl UkfEstimator {
             }
             Err(e) => {
                 sc.spare.extend(sc.states.drain(..).map(|(_, g, _)| g));
-                for (index, dropped) in sc.undo.drain(..).rev() {
-                    if let Some(Some(h)) = self.sensors.get_mut(index) {
-                        h.undo(dropped);
-                    }
-                }
                 Err(e)
             }
         }
