@@ -6,9 +6,8 @@
 //!   state a sensor of the view reports directly (odometry on Start Position → youBot): that
 //!   one is *sensor-given* and takes its value from the sensor, as the cycle estimator takes
 //!   it: interpolated to the stamp a measurement needs between the two samples around it
-//!   (the sensor's samples of the last 10 s are kept, in the one sample history type of
-//!   every estimator, `history::History`, so delayed measurements meet the odometry of their
-//!   own time), extrapolated at constant velocity at most two sample intervals beyond the newest.
+//!   (the sensor's samples of the last 10 s are kept, in the time-aware estimator's history
+//!   type `history::History`, so delayed measurements meet the odometry of their own time), extrapolated at constant velocity at most two sample intervals beyond the newest.
 //! - **Transition**: the motion models ([`crate::MotionModel::integrate`], constant velocity
 //!   state), zero for placements; process noise a random walk per variable
 //!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`), plus a random walk in the
