@@ -1,8 +1,10 @@
 //! The handover over many layouts (issue 9): a seeded generator places both robots and the
 //! baton in an 8 × 8 m free area — robots 2–6 m apart with any headings, the baton at least
-//! 0.6 m from either robot's footprint, the model's prior of the baton up to 0.4 m off — and
-//! moves and turns the whole layout rigidly; each layout is written as a variant of the
-//! shipped scenario file and run. Nothing in the application knows the layout.
+//! 0.6 m from either robot's footprint, the model's prior of the baton up to 0.4 m off, each
+//! robot's Start Position prior up to 0.3 m and 0.15 rad off its true start (issue 20: no
+//! truth in the set-up) — and moves and turns the whole layout rigidly; each layout is
+//! written as a variant of the shipped scenario file and run. Nothing in the application
+//! knows the layout.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests
 
 use std::path::{Path, PathBuf};
@@ -32,14 +34,18 @@ impl Rng {
     }
 }
 
-/// One layout, in Origin: each robot's start `(x, y, yaw)`, the baton, and the model's prior
-/// of the baton.
+/// One layout, in Origin: each robot's start `(x, y, yaw)`, the baton, the model's prior
+/// of the baton, and the model's prior of each robot's Start Position `(x, y, yaw)`.
 #[derive(Clone, Copy, Debug)]
 struct Layout {
     robots: [(Vector2<f64>, f64); 2],
     baton: Vector2<f64>,
     prior: Vector2<f64>,
+    start_priors: [(Vector2<f64>, f64); 2],
 }
+
+/// How far a Start Position prior lies from the true start at most: m, rad.
+const START_PRIOR_OFF: (f64, f64) = (0.3, 0.15);
 
 /// The youBot base's half length and half width (the shipped `[sim.youbot.base]`), m.
 const HALF_BASE_M: (f64, f64) = (0.29, 0.19);
@@ -83,10 +89,22 @@ fn layout(seed: u64) -> Layout {
         let shift = Vector2::new(rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0))
             - Rotation2::new(turn) * Vector2::new(4.0, 4.0);
         let place = |p: Vector2<f64>| Rotation2::new(turn) * p + shift;
+        let robots = robots.map(|(p, yaw)| (place(p), yaw + turn));
+        // Drawn last, so the layouts themselves are those of issue 9.
+        let start_priors = robots.map(|(p, yaw)| {
+            let direction = rng.uniform(-std::f64::consts::PI, std::f64::consts::PI);
+            let off = START_PRIOR_OFF.0 * rng.uniform(0.0, 1.0).sqrt();
+            let yaw_off = rng.uniform(-START_PRIOR_OFF.1, START_PRIOR_OFF.1);
+            (
+                p + Rotation2::new(direction) * Vector2::new(off, 0.0),
+                yaw + yaw_off,
+            )
+        });
         return Layout {
-            robots: robots.map(|(p, yaw)| (place(p), yaw + turn)),
+            robots,
             baton: place(baton),
             prior: place(prior),
+            start_priors,
         };
     }
 }
@@ -105,6 +123,7 @@ fn replace_once(text: &str, old: &str, new: &str) -> String {
 /// lines it edits are the shipped file's own, asserted to be there once each.
 fn variant(shipped: &str, layout: &Layout) -> String {
     let [(a, yaw_a), (b, yaw_b)] = layout.robots;
+    let [(prior_a, prior_yaw_a), (prior_b, prior_yaw_b)] = layout.start_priors;
     let (baton, prior) = (layout.baton, layout.prior);
     let pi = "3.141592653589793";
     let edits = [
@@ -132,8 +151,8 @@ fn variant(shipped: &str, layout: &Layout) -> String {
         (
             "prior = { translation = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }".to_string(),
             format!(
-                "prior = {{ translation = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {yaw_a:?}] }}",
-                a.x, a.y
+                "prior = {{ translation = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {prior_yaw_a:?}] }}",
+                prior_a.x, prior_a.y
             ),
         ),
         (
@@ -146,8 +165,8 @@ fn variant(shipped: &str, layout: &Layout) -> String {
         (
             format!("prior = {{ translation = [4.0, 0.7, 0.0], rpy = [0.0, 0.0, {pi}] }}"),
             format!(
-                "prior = {{ translation = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {yaw_b:?}] }}",
-                b.x, b.y
+                "prior = {{ translation = [{:?}, {:?}, 0.0], rpy = [0.0, 0.0, {prior_yaw_b:?}] }}",
+                prior_b.x, prior_b.y
             ),
         ),
         (
@@ -219,7 +238,26 @@ fn layouts_are_in_the_family() {
             assert!(distance_to_footprint(l.baton, r) >= 0.6, "seed {seed}");
         }
         assert!((l.prior - l.baton).norm() <= 0.4, "seed {seed}");
+        for ((p, yaw), (prior, prior_yaw)) in l.robots.iter().zip(&l.start_priors) {
+            assert!((prior - p).norm() <= START_PRIOR_OFF.0, "seed {seed}");
+            assert!((prior_yaw - yaw).abs() <= START_PRIOR_OFF.1, "seed {seed}");
+        }
     }
+    // The family reaches its bounds: over 200 layouts some prior is more than 0.25 m and
+    // more than 0.12 rad off.
+    let off = |seed| {
+        let l = layout(seed);
+        l.robots
+            .iter()
+            .zip(&l.start_priors)
+            .fold((0.0_f64, 0.0_f64), |(d, a), ((p, y), (q, z))| {
+                (d.max((q - p).norm()), a.max((z - y).abs()))
+            })
+    };
+    let (d, a) = (0..200)
+        .map(off)
+        .fold((0.0_f64, 0.0_f64), |(d, a), (e, b)| (d.max(e), a.max(b)));
+    assert!(d > 0.25 && a > 0.12, "{d} m, {a} rad");
     // A footprint by hand: a point 1 m ahead of a base turned 90° lies 0.81 m beyond its
     // front (half length 0.29 along y).
     let d = distance_to_footprint(
@@ -254,6 +292,29 @@ fn the_variant_moves_the_baton_its_prior_and_both_robots() {
         assert!((start.xyz[0] - p.x).abs() < 1e-12 && (start.xyz[1] - p.y).abs() < 1e-12);
         assert!((start.rpy[2] - yaw).abs() < 1e-12);
     }
+    // Each Start Position's prior is the layout's, not the true start.
+    for (name, (p, yaw)) in ["Start Position A", "Start Position B"]
+        .iter()
+        .zip(l.start_priors)
+    {
+        let id = model
+            .relation_between(origin, model.frame(name).unwrap())
+            .unwrap();
+        let worldmodel::RelationKind::Placement {
+            prior: Some(prior), ..
+        } = &model.relation(id).unwrap().kind
+        else {
+            panic!("no prior of {name}")
+        };
+        assert!((prior.translation.vector.xy() - p).norm() < 1e-12, "{name}");
+        let d = worldmodel::yaw_of(prior) - yaw;
+        assert!(d.sin().abs() < 1e-12 && d.cos() > 0.0, "{name}");
+    }
+    let truth_a = l.robots[0].0;
+    assert!(
+        (l.start_priors[0].0 - truth_a).norm() > 1e-6,
+        "a prior off the truth"
+    );
 }
 
 /// The sweep of issue 9: at least 95 % of 120 layouts (a couple of minutes in a debug build
