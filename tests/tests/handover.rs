@@ -327,26 +327,33 @@ fn a_grip_without_friction_fails_the_run_with_its_reason() {
 }
 
 /// The README's success figures for the variants (50 seeds each in release: the Vicon
-/// outage 50 of 50, the single system 50 of 50, every view on the UKF 48 of 50), held on
-/// each file's own seed here (a debug build: one run each keeps `cargo test` short).
+/// outage 50 of 50, the single system 50 of 50, every view on the UKF 50 of 50, the Start
+/// Position priors 0.3 m / 0.15 rad off 50 of 50), held on each file's own seed here (a
+/// debug build: one run each keeps `cargo test` short); on the UKF also the two seeds that
+/// failed before its outlier gate (issue 19: one false pole detection threw the receiver's
+/// view of the giver 0.66 m and 0.28 m off).
 #[test]
 fn the_readme_variants_succeed_on_their_own_seed() {
     let assets = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets");
-    for (file, estimator) in [
-        ("handover_vicon_outage.toml", None),
-        ("handover_single.toml", None),
-        ("handover.toml", Some(worldmodel::EstimatorKind::Ukf)),
+    let ukf = Some(worldmodel::EstimatorKind::Ukf);
+    for (file, estimator, seed) in [
+        ("handover_vicon_outage.toml", None, None),
+        ("handover_single.toml", None, None),
+        ("handover_priors_off.toml", None, None),
+        ("handover.toml", ukf, None),
+        ("handover.toml", ukf, Some(20261223)),
+        ("handover.toml", ukf, Some(20261235)),
     ] {
         let options = HandoverOptions {
             scenario: assets.join(file),
-            seed: None,
+            seed,
             duration_secs: None,
             estimator,
         };
         let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
         assert!(
             m.success && m.handover_success,
-            "{file} {estimator:?}: {m:?}"
+            "{file} {estimator:?} {seed:?}: {m:?}"
         );
     }
 }
