@@ -10,7 +10,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use worldmodel::{
     CycleEstimator, Estimator, EstimatorKind, Measurement, Model, MotionModel, ObservationKind,
-    PlacementDof, Pose, RelationKind, Sample, TimeAwareEstimator, World, planar_pose,
+    PlacementDof, Pose, RelationKind, Sample, TimeAwareEstimator, UkfEstimator, World, planar_pose,
 };
 
 fn chain_world() -> World {
@@ -177,6 +177,37 @@ fn bench_grasp(c: &mut Criterion) {
             bench.iter_custom(|iterations| {
                 let mut total = std::time::Duration::ZERO;
                 for _ in 0..iterations {
+                    let start = std::time::Instant::now();
+                    let change = model.remove_relation("Origin", "Baton 0").unwrap();
+                    view.on_change(&model, &change);
+                    let (_, change) = model
+                        .add_relation("Gripper 0", "Baton 0", placement(PlacementDof::Full))
+                        .unwrap();
+                    view.on_change(&model, &change);
+                    total += start.elapsed();
+                    let change = model.remove_relation("Gripper 0", "Baton 0").unwrap();
+                    view.on_change(&model, &change);
+                    let (_, change) = model
+                        .add_relation("Origin", "Baton 0", placement(PlacementDof::Planar))
+                        .unwrap();
+                    view.on_change(&model, &change);
+                }
+                total
+            })
+        });
+        // The same grasp in a UKF view (issue 19): the partition re-derived, the filters the
+        // grasp touches rebuilt, the others kept, samples of robot 0 flowing between grasps.
+        let mut model = robots_model(robots);
+        let mut view = UkfEstimator::new(&model, "robot_0");
+        let mut t = 0.0;
+        group.bench_function(format!("one view, {robots} robots, UKF"), |bench| {
+            bench.iter_custom(|iterations| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iterations {
+                    t += 0.01;
+                    for s in robot_0_samples(t) {
+                        view.on_sample(&model, &s).unwrap();
+                    }
                     let start = std::time::Instant::now();
                     let change = model.remove_relation("Origin", "Baton 0").unwrap();
                     view.on_change(&model, &change);
