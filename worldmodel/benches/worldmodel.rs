@@ -197,13 +197,23 @@ fn bench_grasp(c: &mut Criterion) {
         });
         // The same grasp in a UKF view (issue 19): the partition re-derived, the filters the
         // grasp touches rebuilt, the others kept, samples of robot 0 flowing between grasps.
+        // The UKF's layout walks every relation slot the model ever gave (ids are never
+        // reused), so the model starts afresh every 50 grasps (outside the timing): the figure
+        // is that of a model with a short history, not of one after a million grasps.
         let mut model = robots_model(robots);
         let mut view = UkfEstimator::new(&model, "robot_0");
         let mut t = 0.0;
+        let mut grasps = 0u64;
         group.bench_function(format!("one view, {robots} robots, UKF"), |bench| {
             bench.iter_custom(|iterations| {
                 let mut total = std::time::Duration::ZERO;
                 for _ in 0..iterations {
+                    grasps += 1;
+                    if grasps.is_multiple_of(50) {
+                        model = robots_model(robots);
+                        view = UkfEstimator::new(&model, "robot_0");
+                        t = 0.0;
+                    }
                     t += 0.01;
                     for s in robot_0_samples(t) {
                         view.on_sample(&model, &s).unwrap();

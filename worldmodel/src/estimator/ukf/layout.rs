@@ -73,7 +73,10 @@ pub(crate) fn logical_path_over(
     if a == b {
         return Some(Vec::new());
     }
-    let mut came: HashMap<FrameId, (FrameId, RelationId, bool)> = HashMap::new();
+    // How each frame was reached, by frame id (a dense table: frame ids are small, and a
+    // hash map of them dominated the UKF's layout of a 100-robot view).
+    let mut came: Vec<Option<(FrameId, RelationId, bool)>> = vec![None; model.frame_count()];
+    let index = |f: FrameId| f.0 as usize;
     let mut queue = VecDeque::from([a]);
     while let Some(f) = queue.pop_front() {
         for &rid in model.relations_at(f) {
@@ -84,14 +87,17 @@ pub(crate) fn logical_path_over(
                 continue;
             }
             let next = r.other(f);
-            if next == a || came.contains_key(&next) {
+            let Some(slot) = came.get_mut(index(next)) else {
+                continue;
+            };
+            if next == a || slot.is_some() {
                 continue;
             }
-            came.insert(next, (f, rid, r.from == f));
+            *slot = Some((f, rid, r.from == f));
             if next == b {
                 let mut path = Vec::new();
                 let mut cur = b;
-                while let Some(&(prev, rid, forward)) = came.get(&cur) {
+                while let Some(&Some((prev, rid, forward))) = came.get(index(cur)) {
                     path.push((rid, forward));
                     if prev == a {
                         break;
