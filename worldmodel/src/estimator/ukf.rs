@@ -6,8 +6,8 @@
 //!   state a sensor of the view reports directly (odometry on Start Position → youBot): that
 //!   one is *sensor-given* and takes its value from the sensor, as the cycle estimator takes
 //!   it: interpolated to the stamp a measurement needs between the two samples around it
-//!   (the last 256 samples are kept, so delayed measurements meet the odometry of their own
-//!   time), extrapolated at constant velocity at most two sample intervals beyond the newest.
+//!   (the sensor's samples of the last 10 s are kept, in the time-aware estimator's history
+//!   type `history::History`, so delayed measurements meet the odometry of their own time), extrapolated at constant velocity at most two sample intervals beyond the newest.
 //! - **Transition**: the motion models ([`crate::MotionModel::integrate`], constant velocity
 //!   state), zero for placements; process noise a random walk per variable
 //!   ([`crate::RelationNoise`]: `Q = diag(process_noise²)·dt`), plus a random walk in the
@@ -24,6 +24,13 @@
 //!   improbable innovation (a prior far from the truth), or a posterior mean that does not
 //!   explain the measurement (a wide prior carried through angles), is re-linearised about
 //!   the posterior mean (iterated update, [`UkfParameters::max_iterations`]).
+//! - **Outliers** (`gate.rs`): a measurement whose own normalised innovation squared
+//!   exceeds the χ² quantile of probability 1 − 10⁻⁶ for its rows is refused, once its
+//!   sensor's last three samples were probable (the filter has shown it predicts that
+//!   sensor) and until three in a row are refused (then the filter is taken to be wrong
+//!   and the sensor's samples are taken again until three are probable); the other
+//!   measurements of its joint update are taken. Counted per filter
+//!   ([`FilterBlock::outliers`]).
 //! - **Partitioning**: state relations that share an observation's path share a filter, and
 //!   so do all state relations of a logical loop (paper §4.3); the others are independent
 //!   filters. A topology change re-derives the partition and rebuilds only the filters
@@ -52,6 +59,7 @@
 //! first. Fixed Positions and sensor-given relations count as exact.
 
 mod explain;
+mod gate;
 pub(crate) mod layout;
 mod loops;
 pub(crate) mod measure;
@@ -63,8 +71,9 @@ use std::collections::HashMap;
 
 use nalgebra::{DMatrix, DVector, Matrix6};
 
+use super::history::History;
 use layout::{BlockSpec, Layout};
-use measure::{History, StateModel};
+use measure::StateModel;
 pub use unscented::UkfParameters;
 use unscented::{Gaussian, StepError, Weights};
 
@@ -90,6 +99,12 @@ pub struct FilterBlock {
     pub unobservable: Vec<(String, String)>,
     /// The time stamp it was last predicted or updated to, seconds.
     pub time_secs: Option<f64>,
+    /// The samples it refused as outliers: a measurement whose innovation is improbable
+    /// under the filter's own prediction (normalised innovation squared above the χ²
+    /// quantile of probability 1 − 10⁻⁶), once the sensor's gate is armed (three of its
+    /// samples in a row were probable) and until three in a row are refused (then its
+    /// samples are taken until three are probable again).
+    pub outliers: u64,
 }
 
 #[derive(Clone, Debug)]
@@ -120,6 +135,8 @@ struct Block {
     time_secs: Option<f64>,
     /// Whether any sample has updated it (or the filters its variables came from).
     updated: bool,
+    /// The samples it refused as outliers (see `gate.rs`).
+    outliers: u64,
     dynamic: bool,
 }
 
@@ -143,8 +160,8 @@ struct Prepared {
 /// Where a sensor-given relation's value comes from.
 #[derive(Clone, Debug)]
 struct Given {
-    /// The observation id (index into the sensor histories) of the sensor that gives it.
-    history: usize,
+    /// The observation of the sensor that gives it (its samples in the sensor history).
+    history: ObservationId,
     motion: Option<crate::MotionModel>,
     /// Whether the sensor reports the relation backwards (`to → from`).
     invert: bool,
@@ -199,7 +216,7 @@ struct Scratch {
     ws: unscented::Workspace,
     ids: Vec<ObservationId>,
     seen: Vec<(ObservationId, f64)>,
-    undo: Vec<(usize, Option<measure::Stamped>)>,
+    undo: Vec<super::history::Inserted>,
     work: Vec<(usize, f64, usize)>,
     /// The working copy of each filter the batch touches, with its time.
     states: Vec<(usize, Gaussian, Option<f64>)>,
@@ -212,6 +229,15 @@ struct Scratch {
     poses: Vec<Pose>,
     /// A sigma point brought back to a late sample's stamp.
     back: Vec<f64>,
+    /// Per measurement of one joint update: its rows and whether it is gated.
+    gate_rows: Vec<(usize, bool)>,
+    /// The measurements of one joint update refused as outliers.
+    rejected: Vec<usize>,
+    /// The measurements of one joint update above the outlier bound, refused or not.
+    improbable: Vec<usize>,
+    /// (filter, observation id, verdict) of the measurements of the batch, in order (a
+    /// probable one only where it changes its sensor's gate).
+    verdicts: Vec<(usize, usize, gate::Verdict)>,
 }
 
 /// The UKF estimator of one system's view. See the module documentation.
@@ -238,10 +264,13 @@ pub struct UkfEstimator {
     layout: Layout,
     blocks: Vec<Block>,
     next_block_id: u64,
-    /// Per observation id: the newest two samples of sensor-given relations' sensors.
-    sensors: Vec<Option<History>>,
+    /// The recent samples of the sensor-given relations' sensors (the last
+    /// [`measure::GIVEN_WINDOW_SECS`], at least two per sensor).
+    sensors: History,
     /// Per observation id: the newest time stamp taken.
     latest_stamp: Vec<Option<f64>>,
+    /// Per observation id, its outlier gate.
+    gates: Vec<gate::SensorGate>,
     newest_secs: Option<f64>,
     /// Per observation id: how its samples are taken.
     dispatch: Vec<Dispatch>,
@@ -327,8 +356,9 @@ impl UkfEstimator {
             layout: Layout::default(),
             blocks: Vec::new(),
             next_block_id: 0,
-            sensors: Vec::new(),
+            sensors: History::default(),
             latest_stamp: Vec::new(),
+            gates: Vec::new(),
             newest_secs: None,
             dispatch: Vec::new(),
             scratch: Scratch::default(),
@@ -529,6 +559,7 @@ impl UkfEstimator {
             belief: Gaussian { mean, covariance },
             time_secs,
             updated,
+            outliers: 0,
             dynamic,
         }
     }
@@ -540,9 +571,7 @@ impl UkfEstimator {
         let Some(given) = self.given_of(model, rid) else {
             return 0.0;
         };
-        let Some(history) = self.sensors.get(given.history).and_then(Option::as_ref) else {
-            return 0.0;
-        };
+        let history = &self.sensors;
         let at = |t: f64| {
             self.given_value(&given, t)
                 .map(|(p, _)| p.translation.vector)
@@ -551,7 +580,7 @@ impl UkfEstimator {
             return 0.0;
         };
         let mut d = 0.0;
-        let inner = history.stamps_between(from_secs, to_secs);
+        let inner = history.stamps_between(given.history, from_secs, to_secs);
         for t in inner.chain(std::iter::once(to_secs)) {
             if let Some(p) = at(t) {
                 d += (p - last).norm();
@@ -697,11 +726,12 @@ impl Estimator for UkfEstimator {
         match change {
             Change::FrameAdded(_) => {}
             Change::ObservationRemoved(oid, _) => {
-                if let Some(slot) = self.sensors.get_mut(oid.0 as usize) {
-                    *slot = None;
-                }
+                self.sensors.clear(*oid);
                 if let Some(slot) = self.latest_stamp.get_mut(oid.0 as usize) {
                     *slot = None;
+                }
+                if let Some(slot) = self.gates.get_mut(oid.0 as usize) {
+                    *slot = gate::SensorGate::default();
                 }
                 self.rebuild(model);
             }

@@ -1,8 +1,9 @@
 //! How the UKF view takes samples: sensor-given relations first, then one predict and one
 //! joint update per filter and time stamp, all or nothing.
 
+use super::gate::{SensorGate, Verdict};
 use super::layout::{ObservationRole, RelationPath};
-use super::measure::{self, History, StateModel};
+use super::measure::{self, StateModel};
 use super::unscented;
 use super::{
     Block, Dispatch, Given, Item, Measured, Plan, Prepared, Scratch, Segment, UkfEstimator,
@@ -24,7 +25,7 @@ impl UkfEstimator {
             _ => None,
         };
         Some(Given {
-            history: oid.0 as usize,
+            history: *oid,
             motion,
             invert: o.from != r.from,
         })
@@ -33,8 +34,8 @@ impl UkfEstimator {
     /// The value `from_from_to` (and twist) of a sensor-given relation at `t_secs`, in the
     /// relation's direction.
     pub(super) fn given_value(&self, given: &Given, t_secs: f64) -> Option<(Pose, Twist)> {
-        let history = self.sensors.get(given.history)?.as_ref()?;
-        let (pose, twist) = measure::sensor_value_at(history, given.motion.as_ref(), t_secs)?;
+        let samples = self.sensors.held(given.history);
+        let (pose, twist) = measure::sensor_value_at(samples, given.motion.as_ref(), t_secs)?;
         if given.invert {
             Some((pose.inverse(), twist.inverse(&pose)))
         } else {
@@ -141,7 +142,7 @@ impl UkfEstimator {
                     // One history gives one relation: its value at `t_secs` is cached.
                     let found = cache
                         .iter()
-                        .find(|(h, t, _)| *h == given.history && *t == t_secs)
+                        .find(|(h, t, _)| *h == given.history.0 as usize && *t == t_secs)
                         .map(|(.., p)| *p);
                     let value = match found {
                         Some(p) => p,
@@ -149,7 +150,7 @@ impl UkfEstimator {
                             let Some((p, _)) = self.given_value(given, t_secs) else {
                                 return false;
                             };
-                            cache.push((given.history, t_secs, p));
+                            cache.push((given.history.0 as usize, t_secs, p));
                             p
                         }
                     };
@@ -332,19 +333,28 @@ impl UkfEstimator {
         }
         // Sensor-given relations first, so measurements of the batch see them.
         sc.undo.clear();
+        sc.verdicts.clear();
+        self.sensors.set_batch(true);
         for (s, oid) in samples.iter().zip(&sc.ids) {
             let index = oid.0 as usize;
-            if matches!(self.dispatch.get(index), Some(Dispatch::StandsIn)) {
-                if self.sensors.len() <= index {
-                    self.sensors.resize(index + 1, None);
-                }
-                let dropped = self.sensors[index]
-                    .get_or_insert_with(History::default)
-                    .push(s);
-                sc.undo.push((index, dropped));
+            if matches!(self.dispatch.get(index), Some(Dispatch::StandsIn))
+                && let Some(ObservationRole::StandsIn(rid)) = self.layout.roles.get(oid)
+                && let Some(given) = self.given_of(model, *rid)
+                && let Some(stamped) = measure::stamped(given.motion.as_ref(), s)
+            {
+                let inserted = self
+                    .sensors
+                    .insert(*oid, stamped, measure::GIVEN_WINDOW_SECS);
+                sc.undo.push(inserted);
             }
         }
         let result = self.apply_measurements(model, samples, sc);
+        if result.is_err() {
+            for inserted in sc.undo.drain(..).rev() {
+                self.sensors.undo(inserted);
+            }
+        }
+        self.sensors.set_batch(false);
         match result {
             Ok(()) => {
                 for (bi, mut belief, time) in sc.states.drain(..) {
@@ -355,6 +365,17 @@ impl UkfEstimator {
                         fold_references(block);
                     }
                     sc.spare.push(belief);
+                }
+                for &(bi, oid, verdict) in &sc.verdicts {
+                    if self.gates.len() <= oid {
+                        self.gates.resize(oid + 1, SensorGate::default());
+                    }
+                    self.gates[oid] = self.gates[oid].next(verdict);
+                    if verdict == Verdict::Refused
+                        && let Some(block) = self.blocks.get_mut(bi)
+                    {
+                        block.outliers += 1;
+                    }
                 }
                 for &(oid, t) in &sc.seen {
                     let index = oid.0 as usize;
@@ -368,11 +389,6 @@ impl UkfEstimator {
             }
             Err(e) => {
                 sc.spare.extend(sc.states.drain(..).map(|(_, g, _)| g));
-                for (index, dropped) in sc.undo.drain(..).rev() {
-                    if let Some(Some(h)) = self.sensors.get_mut(index) {
-                        h.undo(dropped);
-                    }
-                }
                 Err(e)
             }
         }
@@ -475,80 +491,156 @@ impl UkfEstimator {
                 m += rows;
             }
             if m > 0 {
-                unscented::reshape(&mut sc.r, m, m);
-                sc.r.fill(0.0);
-                let mut row = 0;
+                // Gated: the measurements of a filter that has taken data, unless their
+                // sensor's last samples were all refused (then the filter is wrong).
+                sc.gate_rows.clear();
                 for me in &sc.measured {
-                    let s = &samples[me.sample];
-                    match (
-                        &s.covariance,
-                        self.dispatch.get(sc.ids[me.sample].0 as usize),
-                    ) {
-                        (Some(c), _) => sc.r.view_mut((row, row), (me.rows, me.rows)).copy_from(c),
-                        (None, Some(Dispatch::Measures(plan))) => {
-                            for (d, v) in plan.noise_var.iter().enumerate().take(me.rows) {
-                                sc.r[(row + d, row + d)] = *v;
-                            }
-                        }
-                        (None, _) => {}
-                    }
-                    row += me.rows;
+                    let gated = block.updated && self.gate(sc, sc.ids[me.sample].0 as usize).armed;
+                    sc.gate_rows.push((me.rows, gated));
                 }
                 // The predicted belief becomes the prior; the posterior is written over the
                 // filter's working copy.
                 std::mem::swap(&mut sc.prior, &mut sc.states[slot].1);
-                let Scratch {
-                    ws,
-                    prior,
-                    states,
-                    segments,
-                    measured,
-                    poses,
-                    r,
-                    back,
-                    ..
-                } = sc;
-                unscented::update_into(
-                    prior,
-                    &mut states[slot].1,
-                    &block.weights,
-                    &block.angles,
-                    r,
-                    self.parameters.max_iterations,
-                    ws,
-                    |x, out| {
-                        let x = if lag_secs > 0.0 {
-                            back.clear();
-                            back.extend_from_slice(x);
-                            for v in &block.vars {
-                                v.model
-                                    .transition(&mut back[v.offset..v.offset + v.dim], -lag_secs);
-                            }
-                            back.as_slice()
-                        } else {
-                            x
-                        };
-                        var_poses(&block.vars, x, poses);
-                        let mut row = 0;
-                        for me in measured.iter() {
-                            Self::residual_into(
-                                block,
-                                &segments[me.segments.clone()],
-                                me.state_var,
-                                &samples[me.sample].value,
-                                x,
-                                poses,
-                                &mut out[row..row + me.rows],
-                            );
-                            row += me.rows;
+                self.update_measured(block, samples, lag_secs, slot, sc)
+                    .map_err(|e| self.block_error(model, block, e))?;
+                if !sc.rejected.is_empty() {
+                    // Again without the outliers (none gated: the others passed already).
+                    let rejected = std::mem::take(&mut sc.rejected);
+                    let mut index = 0;
+                    sc.measured.retain(|me| {
+                        let keep = !rejected.contains(&index);
+                        index += 1;
+                        if !keep {
+                            sc.verdicts
+                                .push((bi, sc.ids[me.sample].0 as usize, Verdict::Refused));
                         }
-                    },
-                )
-                .map_err(|e| self.block_error(model, block, e))?;
+                        keep
+                    });
+                    sc.rejected = rejected;
+                    sc.gate_rows.clear();
+                    sc.gate_rows
+                        .extend(sc.measured.iter().map(|me| (me.rows, false)));
+                    if sc.measured.is_empty() {
+                        std::mem::swap(&mut sc.prior, &mut sc.states[slot].1);
+                    } else {
+                        self.update_measured(block, samples, lag_secs, slot, sc)
+                            .map_err(|e| self.block_error(model, block, e))?;
+                    }
+                }
+                // The verdicts on the samples taken (a probable one only when it changes its
+                // sensor's gate, so that the common step records nothing).
+                for (index, me) in sc.measured.iter().enumerate() {
+                    let oid = sc.ids[me.sample].0 as usize;
+                    if sc.improbable.contains(&index) {
+                        sc.verdicts.push((bi, oid, Verdict::Improbable));
+                    } else if !self.gate(sc, oid).steady() {
+                        sc.verdicts.push((bi, oid, Verdict::Probable));
+                    }
+                }
             }
             k = end;
         }
         Ok(())
+    }
+}
+
+impl UkfEstimator {
+    /// Observation `oid`'s outlier gate, with the verdicts of the batch so far
+    /// (`sc.verdicts`).
+    fn gate(&self, sc: &Scratch, oid: usize) -> SensorGate {
+        let stored = self.gates.get(oid).copied().unwrap_or_default();
+        sc.verdicts
+            .iter()
+            .filter(|v| v.1 == oid)
+            .fold(stored, |g, v| g.next(v.2))
+    }
+
+    /// The joint update of `sc.measured` (rows gated as `sc.gate_rows` says) from
+    /// `sc.prior` into the working copy `slot`; the refused measurements' indices go to
+    /// `sc.rejected` (and then nothing is updated).
+    fn update_measured(
+        &self,
+        block: &Block,
+        samples: &[Sample],
+        lag_secs: f64,
+        slot: usize,
+        sc: &mut Scratch,
+    ) -> std::result::Result<(), unscented::StepError> {
+        let m: usize = sc.measured.iter().map(|me| me.rows).sum();
+        unscented::reshape(&mut sc.r, m, m);
+        sc.r.fill(0.0);
+        let mut row = 0;
+        for me in &sc.measured {
+            let s = &samples[me.sample];
+            match (
+                &s.covariance,
+                self.dispatch.get(sc.ids[me.sample].0 as usize),
+            ) {
+                (Some(c), _) => sc.r.view_mut((row, row), (me.rows, me.rows)).copy_from(c),
+                (None, Some(Dispatch::Measures(plan))) => {
+                    for (d, v) in plan.noise_var.iter().enumerate().take(me.rows) {
+                        sc.r[(row + d, row + d)] = *v;
+                    }
+                }
+                (None, _) => {}
+            }
+            row += me.rows;
+        }
+        let Scratch {
+            ws,
+            prior,
+            states,
+            segments,
+            measured,
+            poses,
+            r,
+            back,
+            gate_rows,
+            rejected,
+            improbable,
+            ..
+        } = sc;
+        unscented::update_into(
+            prior,
+            &mut states[slot].1,
+            &block.weights,
+            &block.angles,
+            r,
+            self.parameters.max_iterations,
+            unscented::Gate {
+                rows: gate_rows,
+                rejected,
+                improbable,
+            },
+            ws,
+            |x, out| {
+                let x = if lag_secs > 0.0 {
+                    back.clear();
+                    back.extend_from_slice(x);
+                    for v in &block.vars {
+                        v.model
+                            .transition(&mut back[v.offset..v.offset + v.dim], -lag_secs);
+                    }
+                    back.as_slice()
+                } else {
+                    x
+                };
+                var_poses(&block.vars, x, poses);
+                let mut row = 0;
+                for me in measured.iter() {
+                    Self::residual_into(
+                        block,
+                        &segments[me.segments.clone()],
+                        me.state_var,
+                        &samples[me.sample].value,
+                        x,
+                        poses,
+                        &mut out[row..row + me.rows],
+                    );
+                    row += me.rows;
+                }
+            },
+        )
     }
 }
 
