@@ -103,10 +103,7 @@ fn over_memory_hub(options: &HandoverOptions) -> RunMetrics {
 /// equal the single-process runs field by field, to the bit (ten seeds over processes below).
 #[test]
 fn lockstep_roles_over_the_memory_hub_equal_the_single_process_run() {
-    for (seed, duration) in (1..=3)
-        .map(|s| (s, Some(14.0)))
-        .chain([(20_261_213, None)])
-    {
+    for (seed, duration) in (1..=3).map(|s| (s, Some(14.0))).chain([(20_261_213, None)]) {
         let options = options(seed, duration);
         let one = run_handover(&options, &mut Recorder::disabled()).unwrap();
         assert_same(seed, &one, &over_memory_hub(&options));
