@@ -16,9 +16,10 @@ pub use robot::{
 };
 pub use sensor::{
     ArmEncoderConfig, CompassConfig, GripperEncoderConfig, LaserConfig, OdometryConfig,
-    PoleDetectionConfig, RangingConfig, SenderConfig, ViconConfig, ViconMarkerConfig,
+    RangingConfig, SenderConfig, ViconConfig, ViconMarkerConfig,
 };
 pub use timing::TimingConfig;
+pub use worldmodel::PoleDetectionConfig;
 
 use crate::{Error, Result};
 

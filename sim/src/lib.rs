@@ -17,8 +17,10 @@ pub use config::{
     SimConfig, TimingConfig, ViconConfig, ViconMarkerConfig, WheelConfig, YoubotConfig,
 };
 pub use error::{Error, Result};
-pub use output::{Delivery, LaserScan, StepOutput};
-pub use sensor::laser::detect_pole;
+pub use output::{Delivery, StepOutput};
 pub use world::World;
+/// The scan value and the pole detection live in `worldmodel` (an application's processing
+/// step, the same on real scans); re-exported for the simulation's users.
+pub use worldmodel::{LaserScan, detect_pole};
 pub use youbot::arm::{ARM_JOINT_COUNT, ArmModel};
 pub use youbot::mecanum::Mecanum;

@@ -12,7 +12,7 @@ use rapier3d::prelude::{
 use worldmodel::{Pose, Twist};
 
 use crate::baton::Baton;
-use crate::output::{Delivery, LaserScan, StepOutput};
+use crate::output::{Delivery, StepOutput};
 use crate::sensor::channel::{Outbox, Payload};
 use crate::sensor::compass::Compass;
 use crate::sensor::gripper_encoder::GripperEncoder;
@@ -26,6 +26,7 @@ use crate::youbot::mecanum::Mecanum;
 use crate::youbot::{Robot, YoubotModel};
 use crate::{ArmModel, Error, Result, SimConfig};
 use truth::{FrameRef, FrameTable, TruthView};
+use worldmodel::LaserScan;
 
 /// Collision groups: bases collide with each other and the baton (they float above the
 /// floor, held in its plane by locked axes); fingers, palms and arm links only with the

@@ -27,6 +27,7 @@ mod math;
 mod model;
 mod motion;
 mod observation;
+mod perception;
 mod relation;
 mod sample;
 mod view;
@@ -52,6 +53,7 @@ pub use math::{
 pub use model::{Change, Model};
 pub use motion::MotionModel;
 pub use observation::{Observation, ObservationId, ObservationKind};
+pub use perception::{LaserScan, PoleDetectionConfig, detect_pole};
 pub use relation::{
     FrameId, LogicalRelation, PlacementDof, RelationId, RelationKind, RelationNoise,
 };

@@ -116,8 +116,8 @@ impl SystemNode {
         &mut self,
         world: &mut World,
         app: &HandoverConfig,
-        pole_detection: &sim::PoleDetectionConfig,
-        scan: &sim::LaserScan,
+        pole_detection: &worldmodel::PoleDetectionConfig,
+        scan: &worldmodel::LaserScan,
     ) -> anyhow::Result<Option<ScanResult>> {
         let mid = handover_point(world, app, &self.robots, &self.system);
         let task = &self.task;
@@ -141,18 +141,13 @@ impl SystemNode {
         );
         // Where the baton should be out of the scanner's field of view, a pole-like cluster
         // is something else (an arm link beside it).
-        let in_view = |p: &Vector3<f64>| {
-            let bearing = p.y.atan2(p.x);
-            let last = scan.ranges_m.len().saturating_sub(1);
-            (scan.angle_min_rad..=scan.angle_rad(last)).contains(&bearing)
-        };
-        let search = search.filter(|(expected, _)| in_view(expected));
+        let search = search.filter(|(expected, _)| scan.covers_bearing_of(expected));
         let detection = search.and_then(|(expected, radius_m)| {
-            let params = sim::PoleDetectionConfig {
+            let params = worldmodel::PoleDetectionConfig {
                 search_radius_m: radius_m,
                 ..pole_detection.clone()
             };
-            sim::detect_pole(scan, &expected, app.baton_diameter_m, &params)
+            worldmodel::detect_pole(scan, &expected, app.baton_diameter_m, &params)
         });
         let detection = detection.map(|c| r.baton_origin_in_sensor(world, &c, task.baton_bottom_m));
         let mut pushed = None;

@@ -145,19 +145,3 @@ pub struct SenderConfig {
     /// Position in Origin, m.
     pub xyz: [f64; 3],
 }
-
-/// Parameters of [`crate::detect_pole`] (`[sim.pole_detection]`); the pole diameter comes
-/// from the baton.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PoleDetectionConfig {
-    /// Only clusters lying entirely within this distance of the expected position count, m
-    /// (paper §6.1: 0.5).
-    pub search_radius_m: f64,
-    /// Consecutive points farther apart than this start a new cluster, m.
-    pub cluster_gap_m: f64,
-    /// Accepted difference between the cluster width and the pole diameter, m.
-    pub width_tolerance_m: f64,
-    /// Fewest points a cluster needs.
-    pub min_points: usize,
-}

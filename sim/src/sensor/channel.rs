@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
 use crate::TimingConfig;
-use crate::output::LaserScan;
+use worldmodel::LaserScan;
 use worldmodel::Sample;
 
 /// Tolerance when comparing step times to due times, seconds.
