@@ -188,6 +188,10 @@ pub struct HandoverArgs {
     #[arg(long, value_name = "PATH.csv")]
     pub record_log: Option<PathBuf>,
 
+    /// `--record-bag` / `--out-mcap`: the run as a ROS 2 bag, the estimates as TF.
+    #[command(flatten)]
+    pub bag: crate::BagRecordArgs,
+
     /// Run every view on this estimator instead of the scenario file's choice.
     #[arg(long, value_name = "cycle|time-aware|ukf", value_parser = parse_estimator)]
     pub estimator: Option<EstimatorKind>,

@@ -1,6 +1,7 @@
 //! Applications on the world model (the baton handover; later multilateration and replay),
 //! their metrics, the command line and the Rerun recording.
 
+mod bag;
 mod cli;
 mod config_check;
 mod handover;
@@ -15,6 +16,12 @@ mod runner;
 pub mod transport;
 pub mod vicon_study;
 
+pub use bag::{
+    BagError, BagErrorKind, BagErrors, BagLog, BagMap, BagReadArgs, BagRecordArgs, BagWriteArgs,
+    BagWriter, CHANGES_TOPIC, EXACT_TIMES_ATTACHMENT, MsgType, PoleMap, TRUTH_TOPIC, TopicMap,
+    covariance_topic, parse_bag, pose_covariance_to_model, pose_covariance_to_ros, read_bag,
+    read_bag_lenient, sensor_topic, write_estimates_bag, write_log_bag,
+};
 #[cfg(feature = "zenoh")]
 pub use cli::NodeArgs;
 pub use cli::{

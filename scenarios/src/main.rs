@@ -84,13 +84,20 @@ fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
         let mut recorder = args
             .recording
             .recorder(&name, Some(seed), run_index, args.runs)?;
-        let log = args
+        let user_log = args
             .record_log
             .as_deref()
             .map(|p| scenarios::save_path_for_run(p, run_index, args.runs));
+        let keep = user_log.is_some();
+        let log = args.bag.log_path(user_log, run_index, args.runs);
         let metrics = run_handover_logged(&args.options(Some(seed)), &mut recorder, log.as_deref())
             .with_context(|| format!("the handover of {} failed to run", scenario.display()))?;
         recorder.finish().context("cannot finish the recording")?;
+        if let Some(log) = &log {
+            let estimator = args.estimator;
+            args.bag
+                .finish_run(&scenario, log, keep, estimator, run_index, args.runs)?;
+        }
         Ok(metrics)
     };
     // A distributed run starts its own processes: one seed after the other.

@@ -11,9 +11,10 @@ pub use calibrate::{
     CalibrateArgs, CalibrationReport, calibrate_log, calibration_data, run_calibrate_command,
     write_calibrated_model,
 };
+pub(crate) use command::read_model;
 pub use command::{ReplayArgs, run_replay_command};
-pub(crate) use log::snapshot;
 pub use log::{
     LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors, LogRecord, LogWriter, SensorLog,
 };
+pub(crate) use log::{snapshot, unit_quaternion, value_dims};
 pub use replay::{ReplayCheckpoint, ReplayMetrics, ReplaySettings, replay, replay_recorded};

@@ -48,6 +48,10 @@ pub struct MultilaterationArgs {
     #[arg(long, value_name = "PATH.csv")]
     pub record_log: Option<PathBuf>,
 
+    /// `--record-bag` / `--out-mcap`: the run as a ROS 2 bag, the estimates as TF.
+    #[command(flatten)]
+    pub bag: crate::BagRecordArgs,
+
     /// Where the recording goes.
     #[command(flatten)]
     pub recording: RecordingArgs,
@@ -95,10 +99,12 @@ pub fn run_multilateration_command(args: &MultilaterationArgs) -> anyhow::Result
             run_index,
             args.runs,
         )?;
-        let log = args
+        let user_log = args
             .record_log
             .as_deref()
             .map(|p| crate::save_path_for_run(p, run_index, args.runs));
+        let keep = user_log.is_some();
+        let log = args.bag.log_path(user_log, run_index, args.runs);
         let metrics =
             run_multilateration_logged(&args.options(Some(seed)), &mut recording, log.as_deref())
                 .with_context(|| {
@@ -108,6 +114,10 @@ pub fn run_multilateration_command(args: &MultilaterationArgs) -> anyhow::Result
                 )
             })?;
         recording.finish().context("cannot finish the recording")?;
+        if let Some(log) = &log {
+            args.bag
+                .finish_run(&scenario, log, keep, None, run_index, args.runs)?;
+        }
         Ok::<_, anyhow::Error>(metrics)
     });
     let wall_secs = wall.elapsed().as_secs_f64();

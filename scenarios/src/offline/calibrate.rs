@@ -11,7 +11,7 @@ use worldmodel::{
     Calibration, CalibrationOptions, Model, ParameterSpec, Pose, RelationKind, Sample, TruthPose,
 };
 
-use super::command::{read_log, read_model, resolve, write_json};
+use super::command::{read_model, resolve, write_json};
 use super::log::{LogRecord, SensorLog};
 
 /// Options of `scenarios calibrate`.
@@ -21,9 +21,13 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "MODEL.toml")]
     pub scenario: PathBuf,
 
-    /// The sensor log (CSV, see the README).
-    #[arg(long, value_name = "LOG.csv")]
-    pub log: PathBuf,
+    /// The sensor log (CSV, see the README); or `--bag`.
+    #[arg(long, value_name = "LOG.csv", required_unless_present = "bag")]
+    pub log: Option<PathBuf>,
+
+    /// `--bag` / `--map`: a ROS 2 bag instead of the CSV log.
+    #[command(flatten)]
+    pub bag: crate::BagReadArgs,
 
     /// A parameter to estimate: `A->B` or `A->B:DOFS` (a Static Connection's transform or a
     /// Placement; DOFS e.g. `xyz`, `rpy`, `x,y,yaw`), or `FRAME[:DOFS]` (a frame's fixed
@@ -225,7 +229,7 @@ fn summary(report: &CalibrationReport) -> String {
 pub fn run_calibrate_command(args: &CalibrateArgs) -> anyhow::Result<bool> {
     let scenario = resolve(&args.scenario);
     let (text, model) = read_model(&scenario)?;
-    let log = read_log(&args.log, &model)?;
+    let log = args.bag.log_or_bag(args.log.as_deref(), &model)?;
     let report = calibrate_log(&model, &log, &args.params, !args.no_truth)?;
     println!("{}", summary(&report));
     for w in &report.calibration.warnings {

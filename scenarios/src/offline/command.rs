@@ -6,7 +6,6 @@ use anyhow::Context as _;
 use clap::Args;
 use worldmodel::EstimatorKind;
 
-use super::log::SensorLog;
 use super::replay::{ReplayMetrics, ReplaySettings, replay_recorded};
 
 /// The workspace root, against which a relative `--scenario` is tried.
@@ -19,9 +18,17 @@ pub struct ReplayArgs {
     #[arg(long, value_name = "MODEL.toml")]
     pub scenario: PathBuf,
 
-    /// The sensor log (CSV, see the README).
-    #[arg(long, value_name = "LOG.csv")]
-    pub log: PathBuf,
+    /// The sensor log (CSV, see the README); or `--bag`.
+    #[arg(long, value_name = "LOG.csv", required_unless_present = "bag")]
+    pub log: Option<PathBuf>,
+
+    /// `--bag` / `--map`: a ROS 2 bag instead of the CSV log.
+    #[command(flatten)]
+    pub bag: crate::BagReadArgs,
+
+    /// `--out-mcap`: the estimates as TF.
+    #[command(flatten)]
+    pub bag_out: crate::BagWriteArgs,
 
     /// Replay only this system's view (default: every view).
     #[arg(long, value_name = "NAME")]
@@ -60,24 +67,20 @@ pub(crate) fn read_model(path: &Path) -> anyhow::Result<(String, worldmodel::Mod
     Ok((text, model))
 }
 
-/// Reads and parses a sensor log against `model`.
-pub(crate) fn read_log(path: &Path, model: &worldmodel::Model) -> anyhow::Result<SensorLog> {
-    Ok(SensorLog::read(path, model)?)
-}
-
 /// Runs `scenarios replay`: prints the figures, writes `--out` and `--json`.
 pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
     let scenario = resolve(&args.scenario);
     let (_, model) = read_model(&scenario)?;
-    let log = read_log(&args.log, &model)?;
+    let log = args.bag.log_or_bag(args.log.as_deref(), &model)?;
+    if let Some(path) = &args.bag_out.out_mcap {
+        crate::BagWriteArgs::write_estimates(path, model.clone(), &log, args.estimator)?;
+    }
     let settings = ReplaySettings {
         system: args.system.clone(),
         estimator: args.estimator,
         out_period_secs: 0.02,
     };
-    let mut recorder = args
-        .recording
-        .recorder(&args.log.display().to_string(), None, 0, 1)?;
+    let mut recorder = args.recording.recorder(&log.file, None, 0, 1)?;
     let metrics = match &args.out {
         Some(path) => {
             let file = std::fs::File::create(path)

@@ -289,14 +289,21 @@ fn numbers(fields: &[Field<'_>]) -> Result<Vec<f64>, RowError> {
 /// (so a written log reads back bit for bit), normalized within the model's tolerance,
 /// refused beyond.
 fn rotation(xyzw: &[f64], column: usize) -> Result<UnitQuaternion<f64>, RowError> {
-    let q = Quaternion::new(xyzw[3], xyzw[0], xyzw[1], xyzw[2]);
+    unit_quaternion(xyzw[0], xyzw[1], xyzw[2], xyzw[3])
+        .map_err(|norm| (column, LogErrorKind::NotNormalized(norm)))
+}
+
+/// The unit quaternion `x, y, z, w` as [`rotation`] takes it (a bag's too); `Err(|q|)` when
+/// off unit norm beyond the model's tolerance.
+pub(crate) fn unit_quaternion(x: f64, y: f64, z: f64, w: f64) -> Result<UnitQuaternion<f64>, f64> {
+    let q = Quaternion::new(w, x, y, z);
     let norm = q.norm();
     if (norm - 1.0).abs() <= 1e-9 {
         Ok(UnitQuaternion::new_unchecked(q))
     } else if (norm - 1.0).abs() <= QUATERNION_NORM_TOLERANCE {
         Ok(UnitQuaternion::new_normalize(q))
     } else {
-        Err((column, LogErrorKind::NotNormalized(norm)))
+        Err(norm)
     }
 }
 
@@ -317,7 +324,12 @@ fn frame<'a>(model: &Model, field: &Field<'a>) -> Result<&'a str, RowError> {
 }
 
 /// The number of values and of residual components a sample of `kind` has.
-fn value_dims(model: &Model, kind: ObservationKind, from: FrameId, to: FrameId) -> (usize, usize) {
+pub(crate) fn value_dims(
+    model: &Model,
+    kind: ObservationKind,
+    from: FrameId,
+    to: FrameId,
+) -> (usize, usize) {
     match kind {
         ObservationKind::Pose => (7, 6),
         ObservationKind::Position => (3, 3),
@@ -746,6 +758,36 @@ impl LogWriter {
         self.emit()
     }
 
+    /// The fields after `t_secs` of a topology change row (`remove,…` / `add,…`; a bag
+    /// carries them as text). `None` for other records and a Dynamic Connection.
+    pub(crate) fn change_fields(record: &LogRecord) -> Option<String> {
+        let mut line = String::new();
+        match record {
+            LogRecord::Remove { from, to } => line.push_str(&format!("remove,{from},{to}")),
+            LogRecord::Add { from, to, kind } => {
+                line.push_str(&format!("add,{from},{to}"));
+                match kind {
+                    RelationKind::Static { transform } => {
+                        line.push_str(",static");
+                        push_pose(&mut line, transform);
+                    }
+                    RelationKind::Placement { dof, prior } => {
+                        line.push_str(match dof {
+                            PlacementDof::Planar => ",placement,planar",
+                            PlacementDof::Full => ",placement,full",
+                        });
+                        if let Some(p) = prior {
+                            push_pose(&mut line, p);
+                        }
+                    }
+                    RelationKind::Dynamic { .. } => return None,
+                }
+            }
+            _ => return None,
+        }
+        Some(line)
+    }
+
     /// The relation `from → to` was removed at `t_secs`.
     pub fn remove(&mut self, t_secs: f64, from: &str, to: &str) -> anyhow::Result<()> {
         if !self.is_enabled() {
@@ -768,26 +810,16 @@ impl LogWriter {
         if !self.is_enabled() {
             return Ok(());
         }
-        self.start(t_secs, "add");
-        self.line.push_str(&format!(",{from},{to}"));
-        match kind {
-            RelationKind::Static { transform } => {
-                self.line.push_str(",static");
-                push_pose(&mut self.line, transform);
-            }
-            RelationKind::Placement { dof, prior } => {
-                self.line.push_str(match dof {
-                    PlacementDof::Planar => ",placement,planar",
-                    PlacementDof::Full => ",placement,full",
-                });
-                if let Some(p) = prior {
-                    push_pose(&mut self.line, p);
-                }
-            }
-            RelationKind::Dynamic { .. } => {
-                anyhow::bail!("the sensor log cannot carry the Dynamic Connection {from} -> {to}")
-            }
-        }
+        let record = LogRecord::Add {
+            from: from.to_string(),
+            to: to.to_string(),
+            kind: kind.clone(),
+        };
+        let Some(fields) = Self::change_fields(&record) else {
+            anyhow::bail!("the sensor log cannot carry the Dynamic Connection {from} -> {to}")
+        };
+        self.line.clear();
+        self.line.push_str(&format!("{t_secs},{fields}"));
         self.emit()
     }
 

@@ -1,0 +1,499 @@
+//! ROS 2 bags (issue 21): a recorded run written as a bag replays to the live run's figures
+//! bit for bit (handover and multilateration); a bag written by the reference implementation
+//! (Python `mcap-ros2-support`, `assets/bags/make_fixture.py`) replays to the figures of the
+//! CSV log it was made from; malformed bags are clear errors that lose nothing else; the
+//! covariance conversion holds on a hand case.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests
+
+use std::path::PathBuf;
+
+use nalgebra::{DMatrix, UnitQuaternion};
+use scenarios::{
+    BagErrorKind, BagMap, BagWriter, HandoverOptions, LogRecord, MsgType, MultilaterationOptions,
+    MultilaterationRecording, Recorder, ReplaySettings, SensorLog, parse_bag,
+    pose_covariance_to_model, replay, run_handover_logged, run_multilateration_logged,
+    write_log_bag,
+};
+use worldmodel::{Measurement, Model};
+
+fn asset(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../assets")
+        .join(name)
+}
+
+fn temp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("scenarios_bag_{}_{name}", std::process::id()))
+}
+
+/// The log at `csv` written as a bag and read back, with its model.
+fn log_through_bag(csv: &std::path::Path, model: &Model, name: &str) -> (SensorLog, SensorLog) {
+    let log = SensorLog::read(csv, model).unwrap();
+    let bag_path = temp(name);
+    write_log_bag(&log, model, &bag_path).unwrap();
+    let bytes = std::fs::read(&bag_path).unwrap();
+    let bag = parse_bag(&bytes, "run.mcap", &BagMap::default(), model);
+    assert!(bag.errors.is_empty(), "{:?}", bag.errors.first());
+    assert!(bag.unknown_topics.is_empty(), "{:?}", bag.unknown_topics);
+    assert!(bag.exact_times);
+    (log, bag.log)
+}
+
+/// Every row of the bag is the CSV log's row (the line numbers aside).
+fn same_rows(csv: &SensorLog, bag: &SensorLog) {
+    assert_eq!(csv.entries.len(), bag.entries.len());
+    for (c, b) in csv.entries.iter().zip(&bag.entries) {
+        assert_eq!(c.t_secs.to_bits(), b.t_secs.to_bits(), "line {}", c.line);
+        assert_eq!(c.record, b.record, "line {}", c.line);
+    }
+}
+
+#[test]
+fn a_recorded_handover_replays_from_its_bag_bit_for_bit() {
+    let scenario = asset("handover.toml");
+    let csv = temp("handover.csv");
+    let options = HandoverOptions {
+        scenario: scenario.clone(),
+        seed: Some(3),
+        duration_secs: Some(13.0),
+        estimator: None,
+    };
+    let live = run_handover_logged(&options, &mut Recorder::disabled(), Some(&csv)).unwrap();
+    let model = worldmodel::load_model_file(&scenario).unwrap();
+    let (log, bag) = log_through_bag(&csv, &model, "handover.mcap");
+    same_rows(&log, &bag);
+    // The grasp is in it: a topology change carried by /model/changes.
+    assert!(bag.entries.iter().any(
+        |e| matches!(&e.record, LogRecord::Remove { from, to } if from == "Origin" && to == "Baton")
+    ));
+    let replayed = replay(model, &bag, &ReplaySettings::default(), None).unwrap();
+    let mut compared = 0;
+    for (view, frames) in &live.errors {
+        for (frame, l) in frames {
+            let r = &replayed.errors[view][frame];
+            assert_eq!(l.samples, r.samples, "{view} {frame}");
+            assert_eq!(l.mean_m.to_bits(), r.mean_m.to_bits(), "{view} {frame}");
+            assert_eq!(l.max_m.to_bits(), r.max_m.to_bits(), "{view} {frame}");
+            compared += l.samples;
+        }
+        assert_eq!(frames.len(), replayed.errors[view].len());
+    }
+    assert!(compared > 100, "{compared} errors compared");
+}
+
+#[test]
+fn a_recorded_multilateration_replays_from_its_bag_bit_for_bit() {
+    let csv = temp("multilateration.csv");
+    let options = MultilaterationOptions::shipped(Some(7), Some(2.5));
+    let live = run_multilateration_logged(
+        &options,
+        &mut MultilaterationRecording::disabled(),
+        Some(&csv),
+    )
+    .unwrap();
+    let model = worldmodel::load_model_file(&asset("multilateration.toml")).unwrap();
+    let (log, bag) = log_through_bag(&csv, &model, "multilateration.mcap");
+    same_rows(&log, &bag);
+    // Batches survive (one UKF update per stamp).
+    assert!(
+        bag.entries
+            .iter()
+            .any(|e| matches!(e.record, LogRecord::Sample { batch: true, .. }))
+    );
+    let replayed = replay(model, &bag, &ReplaySettings::default(), None).unwrap();
+    assert_eq!(live.checkpoints.len(), 3);
+    assert_eq!(replayed.checkpoints.len(), 3);
+    for (l, r) in live.checkpoints.iter().zip(&replayed.checkpoints) {
+        assert_eq!(l.t_secs.to_bits(), r.t_secs.to_bits());
+        let errors = &r.errors["youbot"];
+        assert_eq!(
+            l.start_position_error_m.to_bits(),
+            errors["Start Position"].to_bits()
+        );
+        assert_eq!(
+            l.robot_position_error_m.to_bits(),
+            errors["youBot"].to_bits()
+        );
+    }
+    assert!(live.goal_start_position_error_m < 0.05);
+}
+
+// ---------------------------------------------------------------------------------------
+// Foreign bags, maps and bad input.
+
+const MODEL: &str = r#"
+[model]
+systems = ["robot"]
+frames = ["Origin", "Start", "Robot", "Sender"]
+[[model.relations]]
+kind = "static"
+from = "Origin"
+to = "Sender"
+transform = { translation = [1.0, 0.0, 0.0] }
+[[model.relations]]
+kind = "placement"
+from = "Origin"
+to = "Start"
+dof = "planar"
+[[model.relations]]
+kind = "dynamic"
+from = "Start"
+to = "Robot"
+motion = "omni_base"
+[[model.observations]]
+sensor = "odometry"
+kind = "pose"
+from = "Start"
+to = "Robot"
+noise = [0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
+systems = ["robot"]
+[[model.observations]]
+sensor = "range"
+kind = "distance"
+from = "Sender"
+to = "Robot"
+noise = [0.05]
+systems = ["robot"]
+"#;
+
+fn model() -> Model {
+    worldmodel::parse_model(MODEL, "m.toml").unwrap()
+}
+
+fn header(secs: f64, frame: &str) -> scenarios_msgs::Header {
+    scenarios_msgs::header(secs, frame)
+}
+
+/// Small helpers building messages through the public writer (the structs are private to
+/// the crate; their byte layout is checked in its unit tests and against the Python
+/// reference below).
+mod scenarios_msgs {
+    #[derive(serde::Serialize, Clone)]
+    pub struct Time {
+        pub sec: i32,
+        pub nanosec: u32,
+    }
+    #[derive(serde::Serialize, Clone)]
+    pub struct Header {
+        pub stamp: Time,
+        pub frame_id: String,
+    }
+    pub fn header(secs: f64, frame: &str) -> Header {
+        let ns = (secs * 1e9).round() as i64;
+        Header {
+            stamp: Time {
+                sec: (ns / 1_000_000_000) as i32,
+                nanosec: (ns % 1_000_000_000) as u32,
+            },
+            frame_id: frame.into(),
+        }
+    }
+    /// `nav_msgs/Odometry` with the pose's covariance.
+    #[derive(serde::Serialize)]
+    pub struct Odometry {
+        pub header: Header,
+        pub child_frame_id: String,
+        pub pose: [f64; 7],
+        pub pose_covariance: Cov36,
+        pub twist: [f64; 6],
+        pub twist_covariance: Cov36,
+    }
+    pub struct Cov36(pub [f64; 36]);
+    impl serde::Serialize for Cov36 {
+        fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            use serde::ser::SerializeTuple as _;
+            let mut t = s.serialize_tuple(36)?;
+            for v in &self.0 {
+                t.serialize_element(v)?;
+            }
+            t.end()
+        }
+    }
+    #[derive(serde::Serialize)]
+    pub struct PoseStamped {
+        pub header: Header,
+        pub pose: [f64; 7],
+    }
+    #[derive(serde::Serialize)]
+    pub struct Text {
+        pub data: String,
+    }
+}
+
+fn odometry(t: f64, x: f64, covariance: [f64; 36]) -> scenarios_msgs::Odometry {
+    scenarios_msgs::Odometry {
+        header: header(t, "odom"),
+        child_frame_id: "base_link".into(),
+        pose: [x, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        pose_covariance: scenarios_msgs::Cov36(covariance),
+        twist: [0.0; 6],
+        twist_covariance: scenarios_msgs::Cov36([0.0; 36]),
+    }
+}
+
+const MAP: &str = r#"
+[[topics]]
+topic = "/odom"
+system = "robot"
+sensor = "odometry"
+frames = { odom = "Start", base_link = "Robot" }
+"#;
+
+/// A foreign bag: Odometry on /odom (mapped), an unknown topic, then whatever `extra` adds.
+fn foreign_bag(extra: impl FnOnce(&mut BagWriter<std::io::Cursor<Vec<u8>>>)) -> Vec<u8> {
+    // Small chunks (so a cut file keeps whole chunks before the cut), no exact times (as
+    // another writer: the reader takes header stamps and log times).
+    let mut bag =
+        BagWriter::with_options(std::io::Cursor::new(Vec::new()), Some(400), false).unwrap();
+    let mut cov = [0.0; 36];
+    for i in 0..6 {
+        cov[i * 7] = 0.01;
+    }
+    for k in 0..10 {
+        let t = 0.1 * f64::from(k);
+        bag.write(
+            "/odom",
+            MsgType::Odometry,
+            &odometry(t, 0.05 * f64::from(k), cov),
+            t + 0.01,
+            t,
+            false,
+        )
+        .unwrap();
+        bag.write(
+            "/chatter",
+            MsgType::String,
+            &scenarios_msgs::Text { data: "hi".into() },
+            t + 0.01,
+            t,
+            false,
+        )
+        .unwrap();
+    }
+    extra(&mut bag);
+    bag.finish().unwrap().into_inner()
+}
+
+#[test]
+fn a_foreign_bag_with_a_map_gives_samples_at_header_stamps_arriving_at_log_times() {
+    let bytes = foreign_bag(|_| {});
+    let map = BagMap::parse(MAP, "map.toml").unwrap();
+    let bag = parse_bag(&bytes, "run.mcap", &map, &model());
+    assert!(bag.errors.is_empty(), "{:?}", bag.errors);
+    assert!(!bag.exact_times);
+    assert_eq!(
+        bag.unknown_topics,
+        vec![("/chatter".to_string(), "std_msgs/msg/String".to_string())]
+    );
+    assert_eq!(bag.log.samples(), 10);
+    let e = &bag.log.entries[3];
+    // Arrival 0.31 s (log time), stamp 0.3 s (header), value x = 0.15.
+    assert_eq!(e.t_secs, 0.31);
+    let LogRecord::Sample { system, sample, .. } = &e.record else {
+        panic!()
+    };
+    assert_eq!(system, "robot");
+    assert_eq!(sample.stamp_secs, 0.3);
+    let Measurement::Pose(p) = &sample.value else {
+        panic!()
+    };
+    assert_eq!(p.translation.vector.x, 0.05 * 3.0);
+    let c = sample.covariance.as_ref().unwrap();
+    assert_eq!((c[(0, 0)], c[(5, 5)]), (0.01, 0.01));
+    // Without the map the topic is unknown: skipped, listed once.
+    let bag = parse_bag(&bytes, "run.mcap", &BagMap::default(), &model());
+    assert_eq!(bag.unknown_topics.len(), 2);
+}
+
+#[test]
+fn the_pose_covariance_is_turned_into_the_models_right_perturbation() {
+    // By hand: rotation 90° about z. ROS gives the rotation uncertainty about the parent's
+    // fixed axes: variance a about X, b about Y, c about Z. In the measured frame (rotated
+    // by 90° about z) its x axis is the parent's Y and its y axis the parent's −X: so
+    // variances b, a, c. Translations (in the parent frame in both) unchanged, and a
+    // translation–rotation covariance with the parent's X becomes one with the child's −y.
+    let (a, b, c) = (0.04, 0.09, 0.01);
+    let mut ros = [0.0; 36];
+    ros[0] = 1.0;
+    ros[7] = 2.0;
+    ros[14] = 3.0;
+    ros[21] = a;
+    ros[28] = b;
+    ros[35] = c;
+    ros[3] = 0.1; // cov(x, rot X)
+    ros[18] = 0.1;
+    let r = UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2);
+    let m = pose_covariance_to_model(&ros, &r).unwrap().unwrap();
+    let expected = DMatrix::from_row_slice(
+        6,
+        6,
+        &[
+            1.0, 0.0, 0.0, 0.0, -0.1, 0.0, //
+            0.0, 2.0, 0.0, 0.0, 0.0, 0.0, //
+            0.0, 0.0, 3.0, 0.0, 0.0, 0.0, //
+            0.0, 0.0, 0.0, b, 0.0, 0.0, //
+            -0.1, 0.0, 0.0, 0.0, a, 0.0, //
+            0.0, 0.0, 0.0, 0.0, 0.0, c,
+        ],
+    );
+    assert!((&m - &expected).amax() < 1e-15, "{m}");
+    // All zeros: ROS's "unknown" (the model's noise is used).
+    assert!(pose_covariance_to_model(&[0.0; 36], &r).unwrap().is_none());
+    // Not positive definite: refused.
+    let mut bad = [0.0; 36];
+    bad[0] = -1.0;
+    assert_eq!(
+        pose_covariance_to_model(&bad, &r).unwrap_err(),
+        BagErrorKind::CovarianceNotPositiveDefinite
+    );
+}
+
+#[test]
+fn a_truncated_bag_keeps_the_messages_before_the_cut_and_says_so() {
+    let bytes = foreign_bag(|_| {});
+    let map = BagMap::parse(MAP, "map.toml").unwrap();
+    let full = parse_bag(&bytes, "run.mcap", &map, &model());
+    assert_eq!(full.log.samples(), 10);
+    // Cut in the middle: the whole chunks before the cut are kept, the error says where.
+    let cut = parse_bag(&bytes[..bytes.len() / 2], "run.mcap", &map, &model());
+    assert_eq!(cut.errors.len(), 1, "{:?}", cut.errors);
+    assert!(cut.errors[0].message.is_none());
+    assert!(
+        cut.errors[0]
+            .to_string()
+            .starts_with("run.mcap: not a readable MCAP file"),
+        "{}",
+        cut.errors[0]
+    );
+    assert!(
+        !cut.log.entries.is_empty() && cut.log.entries.len() < full.log.entries.len(),
+        "{} of {}",
+        cut.log.entries.len(),
+        full.log.entries.len()
+    );
+    for (c, f) in cut.log.entries.iter().zip(&full.log.entries) {
+        assert_eq!(c, f);
+    }
+    // Not MCAP at all.
+    let junk = parse_bag(b"t_secs,record\n0.1,sample", "x.mcap", &map, &model());
+    assert_eq!(junk.errors.len(), 1);
+    assert!(junk.log.entries.is_empty());
+}
+
+#[test]
+fn a_wrong_schema_and_a_sensor_of_another_kind_are_errors_naming_topic_channel_and_time() {
+    // The odometry topic carries a std_msgs/String on a second channel: wrong schema. The
+    // range sensor (distance) is fed PoseStamped: a sensor of another kind. A garbled
+    // Odometry: a decoding error.
+    let bytes = foreign_bag(|bag| {
+        bag.write(
+            "/robot/odometry",
+            MsgType::String,
+            &scenarios_msgs::Text { data: "x".into() },
+            2.0,
+            2.0,
+            false,
+        )
+        .unwrap();
+        let pose = scenarios_msgs::PoseStamped {
+            header: header(2.1, "Sender"),
+            pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        };
+        bag.write("/robot/range", MsgType::PoseStamped, &pose, 2.1, 2.1, false)
+            .unwrap();
+        bag.write(
+            "/robot/odometry2",
+            MsgType::Odometry,
+            &scenarios_msgs::Text { data: "x".into() },
+            2.2,
+            2.2,
+            false,
+        )
+        .unwrap();
+    });
+    let map_text = format!(
+        "{MAP}\n[[topics]]\ntopic = \"/robot/odometry2\"\nsystem = \"robot\"\nsensor = \"odometry\"\n"
+    );
+    let map = BagMap::parse(&map_text, "map.toml").unwrap();
+    let bag = parse_bag(&bytes, "run.mcap", &map, &model());
+    assert_eq!(bag.errors.len(), 3, "{:?}", bag.errors);
+    let text: Vec<String> = bag.errors.iter().map(ToString::to_string).collect();
+    assert!(
+        text[0].starts_with("run.mcap: topic `/robot/odometry` (channel "),
+        "{}",
+        text[0]
+    );
+    assert!(text[0].ends_with(
+        "at log time 2000000000 ns: a std_msgs/msg/String cannot be a sample of sensor `odometry` (pose)"
+    ), "{}", text[0]);
+    assert!(
+        matches!(&bag.errors[1].kind, BagErrorKind::KindMismatch { sensor, kind, .. } if sensor == "range" && kind == "distance")
+    );
+    assert_eq!(bag.errors[1].message.as_ref().unwrap().2, 2_100_000_000);
+    assert!(
+        matches!(&bag.errors[2].kind, BagErrorKind::Decode { schema, .. } if schema == "nav_msgs/msg/Odometry")
+    );
+    // Nothing else lost: the ten odometry samples.
+    assert_eq!(bag.log.samples(), 10);
+}
+
+#[test]
+fn a_map_naming_what_the_model_lacks_is_an_error_and_a_bad_map_names_its_line() {
+    let bytes = foreign_bag(|_| {});
+    let map = BagMap::parse(
+        "[[topics]]\ntopic = \"/odom\"\nsystem = \"robot\"\nsensor = \"lidar\"\n",
+        "map.toml",
+    )
+    .unwrap();
+    let bag = parse_bag(&bytes, "run.mcap", &map, &model());
+    assert_eq!(bag.errors.len(), 1);
+    assert!(
+        bag.errors[0]
+            .to_string()
+            .ends_with("unknown sensor `lidar`"),
+        "{}",
+        bag.errors[0]
+    );
+    let e = BagMap::parse(
+        "[[topics]]\ntopic = \"/odom\"\nsytem = \"robot\"\n",
+        "map.toml",
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("map.toml:3:1: unknown field `sytem`"),
+        "{e}"
+    );
+}
+
+// ---------------------------------------------------------------------------------------
+// The reference implementation's bag.
+
+#[test]
+fn the_python_reference_fixture_replays_to_the_figures_of_its_csv_log() {
+    // assets/bags/multilateration_2s5.mcap: written by `make_fixture.py` (Python mcap +
+    // mcap-ros2-support) from multilateration_2s5.csv (`scenarios multilateration
+    // --duration 2.5 --record-log`).
+    let model = worldmodel::load_model_file(&asset("multilateration.toml")).unwrap();
+    let csv = SensorLog::read(&asset("bags/multilateration_2s5.csv"), &model).unwrap();
+    let bytes = std::fs::read(asset("bags/multilateration_2s5.mcap")).unwrap();
+    let bag = parse_bag(&bytes, "fixture.mcap", &BagMap::default(), &model);
+    assert!(bag.errors.is_empty(), "{:?}", bag.errors.first());
+    assert!(bag.exact_times);
+    same_rows(&csv, &bag.log);
+    let from_csv = replay(model.clone(), &csv, &ReplaySettings::default(), None).unwrap();
+    let from_bag = replay(model, &bag.log, &ReplaySettings::default(), None).unwrap();
+    assert_eq!(from_csv.checkpoints.len(), 3);
+    assert_eq!(from_csv.checkpoints, from_bag.checkpoints);
+    assert_eq!(from_csv.errors, from_bag.errors);
+    // The figures are the live run's (printed by the run that wrote the CSV): 10.7, 9.6,
+    // 8.4 mm start-position error at 0.5, 1, 2 s.
+    let start: Vec<f64> = from_bag
+        .checkpoints
+        .iter()
+        .map(|c| c.errors["youbot"]["Start Position"])
+        .collect();
+    for (e, printed) in start.iter().zip([0.0107, 0.0096, 0.0084]) {
+        assert!((e - printed).abs() < 5e-5, "{start:?}");
+    }
+}
