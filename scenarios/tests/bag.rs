@@ -218,6 +218,16 @@ mod scenarios_msgs {
     pub struct Text {
         pub data: String,
     }
+    #[derive(serde::Serialize)]
+    pub struct TransformStamped {
+        pub header: Header,
+        pub child_frame_id: String,
+        pub transform: [f64; 7],
+    }
+    #[derive(serde::Serialize)]
+    pub struct Tf {
+        pub transforms: Vec<TransformStamped>,
+    }
 }
 
 fn odometry(t: f64, x: f64, covariance: [f64; 36]) -> scenarios_msgs::Odometry {
@@ -496,4 +506,135 @@ fn the_python_reference_fixture_replays_to_the_figures_of_its_csv_log() {
     for (e, printed) in start.iter().zip([0.0107, 0.0096, 0.0084]) {
         assert!((e - printed).abs() < 5e-5, "{start:?}");
     }
+}
+
+// ---------------------------------------------------------------------------------------
+// Laser scans: the application's pole detection on recorded scans.
+
+const POLE_MODEL: &str = r#"
+[model]
+systems = ["robot"]
+frames = ["Origin", "Laser", "Pole"]
+[[model.relations]]
+kind = "static"
+from = "Origin"
+to = "Laser"
+transform = { translation = [0.0, 0.0, 0.2] }
+[[model.relations]]
+kind = "placement"
+from = "Origin"
+to = "Pole"
+dof = "planar"
+prior = { translation = [1.1, 0.05, 0.0] }
+[[model.observations]]
+sensor = "laser"
+kind = "position"
+from = "Laser"
+to = "Pole"
+noise = [0.005, 0.005, 0.05]
+systems = ["robot"]
+"#;
+
+#[derive(serde::Serialize)]
+struct LaserScanMsg {
+    header: scenarios_msgs::Header,
+    angle_min: f32,
+    angle_max: f32,
+    angle_increment: f32,
+    time_increment: f32,
+    scan_time: f32,
+    range_min: f32,
+    range_max: f32,
+    ranges: Vec<f32>,
+    intensities: Vec<f32>,
+}
+
+/// A noise-free scan (0.36° steps, 240°) of a 3 cm pole whose axis is at (1, 0) in the
+/// laser frame; no return elsewhere (+inf).
+fn pole_scan(t: f64) -> LaserScanMsg {
+    let step = 0.36_f64.to_radians();
+    let ranges = (0..667)
+        .map(|i| {
+            let a = -333.0 * step + f64::from(i) * step;
+            let (c, r) = (1.0_f64, 0.015_f64);
+            let b = c * a.cos();
+            let disc = b * b - (c * c - r * r);
+            if disc >= 0.0 {
+                (b - disc.sqrt()) as f32
+            } else {
+                f32::INFINITY
+            }
+        })
+        .collect();
+    LaserScanMsg {
+        header: header(t, "laser_link"),
+        angle_min: (-333.0 * step) as f32,
+        angle_max: (333.0 * step) as f32,
+        angle_increment: step as f32,
+        time_increment: 0.0,
+        scan_time: 0.1,
+        range_min: 0.02,
+        range_max: 5.6,
+        ranges,
+        intensities: Vec::new(),
+    }
+}
+
+#[test]
+fn recorded_scans_go_through_the_pole_detection_to_position_samples() {
+    let model = worldmodel::parse_model(POLE_MODEL, "pole.toml").unwrap();
+    let mut bag = BagWriter::with_options(std::io::Cursor::new(Vec::new()), None, false).unwrap();
+    for k in 0..5 {
+        let t = 0.1 * f64::from(k + 1);
+        bag.write("/scan", MsgType::LaserScan, &pole_scan(t), t, t, false)
+            .unwrap();
+        // The pole's true position (its bottom centre in Origin), for the replay's errors.
+        let truth = scenarios_msgs::Tf {
+            transforms: vec![scenarios_msgs::TransformStamped {
+                header: header(t, "Origin"),
+                child_frame_id: "Pole".into(),
+                transform: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            }],
+        };
+        bag.write("/truth/tf", MsgType::TfMessage, &truth, t, t, false)
+            .unwrap();
+    }
+    let bytes = bag.finish().unwrap().into_inner();
+    let map = BagMap::parse(
+        r#"
+[[topics]]
+topic = "/scan"
+system = "robot"
+sensor = "laser"
+frames = { laser_link = "Laser" }
+pole = { diameter_m = 0.03, search_radius_m = 0.5, cluster_gap_m = 0.05, width_tolerance_m = 0.015, min_points = 2 }
+"#,
+        "map.toml",
+    )
+    .unwrap();
+    let read = parse_bag(&bytes, "scan.mcap", &map, &model);
+    assert!(read.errors.is_empty(), "{:?}", read.errors);
+    assert_eq!(read.log.entries.len(), 10);
+    let m = replay(model.clone(), &read.log, &ReplaySettings::default(), None).unwrap();
+    // Every scan gave a detection (searched around the prior, 11 cm off), and the estimate
+    // follows it: the axis behind the arc by π/4 · r, within the float32 ranges' rounding.
+    assert_eq!(m.samples, 5);
+    let e = &m.errors["robot"]["Pole"];
+    assert_eq!(e.samples, 5);
+    assert!(e.max_m < 0.003, "{e:?}");
+    // Without `pole` in the map the scans are an error, each; with the laser mapped to a
+    // sensor of another kind too.
+    let map = BagMap::parse(
+        "[[topics]]\ntopic = \"/scan\"\nsystem = \"robot\"\nsensor = \"laser\"\n",
+        "map.toml",
+    )
+    .unwrap();
+    let read = parse_bag(&bytes, "scan.mcap", &map, &model);
+    assert_eq!(read.errors.len(), 5);
+    assert!(
+        read.errors[0]
+            .to_string()
+            .ends_with("needs `pole` (the detection) in the map")
+    );
+    assert_eq!(read.log.entries.len(), 5, "the truth rows are kept");
 }

@@ -53,7 +53,7 @@ pub use math::{
 pub use model::{Change, Model};
 pub use motion::MotionModel;
 pub use observation::{Observation, ObservationId, ObservationKind};
-pub use perception::{LaserScan, PoleDetectionConfig, detect_pole};
+pub use perception::{LaserScan, PoleDetectionConfig, detect_pole, pole_sample};
 pub use relation::{
     FrameId, LogicalRelation, PlacementDof, RelationId, RelationKind, RelationNoise,
 };

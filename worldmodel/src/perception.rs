@@ -74,3 +74,53 @@ pub struct PoleDetectionConfig {
     /// Fewest points a cluster needs.
     pub min_points: usize,
 }
+
+/// The application's processing step on a scan of the laser `sensor` (a position
+/// observation `laser frame → pole frame`) in `system`'s view, as in the paper (§6.1): the
+/// pole searched within `params.search_radius_m` of where the view expects it (its
+/// estimate of the observation's `from → to`), when that lies in the scanner's field of
+/// view; the detected axis point with the expected height in the laser frame (the pole
+/// stands upright where expected) becomes a position sample stamped with the scan.
+///
+/// `Ok(None)`: the view has no expectation yet, it lies out of view, or nothing matched.
+///
+/// # Errors
+/// `sensor` is not an observation of the model, or not a position observation
+/// ([`crate::Error::MeasurementMismatch`]).
+pub fn pole_sample(
+    world: &crate::World,
+    system: &str,
+    sensor: &str,
+    scan: &LaserScan,
+    diameter_m: f64,
+    params: &PoleDetectionConfig,
+) -> crate::Result<Option<crate::Sample>> {
+    let model = world.model();
+    let id = model.observation_of(sensor)?;
+    let Some(observation) = model.observation(id) else {
+        return Ok(None);
+    };
+    if observation.kind != crate::ObservationKind::Position {
+        return Err(crate::Error::MeasurementMismatch {
+            sensor: sensor.to_string(),
+            expected: observation.kind.name().to_string(),
+        });
+    }
+    let Ok(expected) = world
+        .view(system)
+        .and_then(|v| v.pose(model, observation.from, observation.to))
+    else {
+        return Ok(None);
+    };
+    let expected = expected.translation.vector;
+    if !scan.covers_bearing_of(&expected) {
+        return Ok(None);
+    }
+    Ok(detect_pole(scan, &expected, diameter_m, params).map(|c| {
+        crate::Sample::new(
+            scan.stamp_secs,
+            sensor,
+            crate::Measurement::Position(Vector3::new(c.x, c.y, expected.z)),
+        )
+    }))
+}

@@ -248,7 +248,6 @@ pub struct Imu {
 }
 
 /// `sensor_msgs/LaserScan`.
-#[allow(dead_code)] // decoded by the scan path, which is open
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LaserScanMsg {
     /// Stamp (of the first ray) and the scanner's frame.

@@ -646,6 +646,42 @@ fn convert(
             system,
             sensor,
             map,
+        } if msg_type == Some(MsgType::LaserScan) => {
+            let obs = observation(model, sensor)?;
+            if obs.kind != ObservationKind::Position {
+                return Err(mismatch(channel, sensor, obs.kind));
+            }
+            let Some(pole) = &map.pole else {
+                return Err(BagErrorKind::NoData(format!(
+                    "a LaserScan on sensor `{sensor}` needs `pole` (the detection) in the map"
+                )));
+            };
+            let m: msgs::LaserScanMsg = decode(channel, data)?;
+            frame_is(map, model, sensor, &m.header.frame_id, obs.from)?;
+            let valid = |r: f32| r.is_finite() && r >= m.range_min && r <= m.range_max;
+            let scan = worldmodel::LaserScan {
+                stamp_secs: times.stamp_secs.unwrap_or(m.header.stamp.secs()),
+                sensor: sensor.clone(),
+                receiver: system.clone(),
+                angle_min_rad: f64::from(m.angle_min),
+                angle_increment_rad: f64::from(m.angle_increment),
+                ranges_m: m
+                    .ranges
+                    .iter()
+                    .map(|r| valid(*r).then_some(f64::from(*r)))
+                    .collect(),
+            };
+            finite(&[scan.angle_min_rad, scan.angle_increment_rad])?;
+            Ok(vec![LogRecord::Scan {
+                scan,
+                diameter_m: pole.diameter_m,
+                detection: pole.detection(),
+            }])
+        }
+        Role::Sensor {
+            system,
+            sensor,
+            map,
         } => {
             let obs = observation(model, sensor)?;
             let sample = sensor_sample(model, channel, msg_type, data, sensor, map, &obs, times)?;

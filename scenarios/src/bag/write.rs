@@ -169,6 +169,46 @@ fn pose_msg(p: &Pose) -> PoseMsg {
     }
 }
 
+/// A truth row on [`TRUTH_TOPIC`]: one transform `from → to` at `t`.
+fn write_truth<W: Write + Seek>(
+    bag: &mut BagWriter<W>,
+    t: f64,
+    from: &str,
+    to: &str,
+    pose: &Pose,
+) -> anyhow::Result<()> {
+    let msg = msgs::TfMessage {
+        transforms: vec![msgs::TransformStamped {
+            header: header(t, from)?,
+            child_frame_id: to.to_string(),
+            transform: pose_msg(pose),
+        }],
+    };
+    bag.write(TRUTH_TOPIC, MsgType::TfMessage, &msg, t, t, false)
+}
+
+/// A scan as `sensor_msgs/LaserScan` in `frame` (no return: `+inf`, as REP 117 says).
+#[allow(clippy::cast_possible_truncation)] // the message's ranges are float32
+fn scan_msg(scan: &worldmodel::LaserScan, frame: &str) -> anyhow::Result<msgs::LaserScanMsg> {
+    let last = scan.ranges_m.len().saturating_sub(1);
+    Ok(msgs::LaserScanMsg {
+        header: header(scan.stamp_secs, frame)?,
+        angle_min: scan.angle_min_rad as f32,
+        angle_max: scan.angle_rad(last) as f32,
+        angle_increment: scan.angle_increment_rad as f32,
+        time_increment: 0.0,
+        scan_time: 0.0,
+        range_min: 0.0,
+        range_max: f32::MAX,
+        ranges: scan
+            .ranges_m
+            .iter()
+            .map(|r| r.map_or(f32::INFINITY, |r| r as f32))
+            .collect(),
+        intensities: Vec::new(),
+    })
+}
+
 /// The topic of a system's sensor, `/<system>/<sensor>`.
 pub fn sensor_topic(system: &str, sensor: &str) -> String {
     format!("/{system}/{sensor}")
@@ -195,16 +235,22 @@ pub fn write_log_bag(log: &SensorLog, model: &Model, path: &Path) -> anyhow::Res
                 batch,
             } => write_sample(&mut bag, model, system, sample, t, *batch)
                 .with_context(|| format!("{}:{}", log.file, entry.line))?,
-            LogRecord::Truth { from, to, pose } => {
-                let msg = msgs::TfMessage {
-                    transforms: vec![msgs::TransformStamped {
-                        header: header(t, from)?,
-                        child_frame_id: to.clone(),
-                        transform: pose_msg(pose),
-                    }],
-                };
-                bag.write(TRUTH_TOPIC, MsgType::TfMessage, &msg, t, t, false)?;
+            LogRecord::Scan { scan, .. } => {
+                let frame = model
+                    .observation_of(&scan.sensor)
+                    .ok()
+                    .and_then(|id| model.observation(id))
+                    .map_or("", |o| model.frame_name(o.from));
+                bag.write(
+                    &sensor_topic(&scan.receiver, &scan.sensor),
+                    MsgType::LaserScan,
+                    &scan_msg(scan, frame)?,
+                    t,
+                    scan.stamp_secs,
+                    false,
+                )?;
             }
+            LogRecord::Truth { from, to, pose } => write_truth(&mut bag, t, from, to, pose)?,
             record @ (LogRecord::Remove { .. } | LogRecord::Add { .. }) => {
                 let data = LogWriter::change_fields(record).with_context(|| {
                     format!("{}:{}: a change a bag cannot carry", log.file, entry.line)
@@ -405,14 +451,7 @@ pub fn write_estimates_bag(
         while let Some((tt, from, to, pose)) = next_truth
             && tt <= t
         {
-            let msg = msgs::TfMessage {
-                transforms: vec![msgs::TransformStamped {
-                    header: header(tt, from)?,
-                    child_frame_id: to.clone(),
-                    transform: pose_msg(pose),
-                }],
-            };
-            bag.write(TRUTH_TOPIC, MsgType::TfMessage, &msg, tt, tt, false)?;
+            write_truth(&mut bag, tt, from, to, pose)?;
             next_truth = truth.next();
         }
         let (system, frame) = (f[1], f[2]);
@@ -463,14 +502,7 @@ pub fn write_estimates_bag(
     }
     flush(&mut bag, pending.take())?;
     while let Some((tt, from, to, pose)) = next_truth {
-        let msg = msgs::TfMessage {
-            transforms: vec![msgs::TransformStamped {
-                header: header(tt, from)?,
-                child_frame_id: to.clone(),
-                transform: pose_msg(pose),
-            }],
-        };
-        bag.write(TRUTH_TOPIC, MsgType::TfMessage, &msg, tt, tt, false)?;
+        write_truth(&mut bag, tt, from, to, pose)?;
         next_truth = truth.next();
     }
     let mut out = bag.finish()?;

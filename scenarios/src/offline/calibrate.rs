@@ -71,6 +71,8 @@ pub fn calibration_data(log: &SensorLog, model: &Model) -> (Vec<Sample>, Vec<Tru
     for (k, entry) in log.entries.iter().enumerate() {
         match &entry.record {
             LogRecord::Sample { sample, .. } => samples.push(sample.clone()),
+            // Scans give samples only through a view's expectation: not calibrated on.
+            LogRecord::Scan { .. } => {}
             LogRecord::Truth { from, to, pose } => {
                 if let (Ok(from), Ok(to)) = (model.frame(from), model.frame(to)) {
                     truth.push(TruthPose {

@@ -29,6 +29,17 @@ pub enum LogRecord {
         /// Whether it belongs to a batch.
         batch: bool,
     },
+    /// A laser scan `scan.receiver` received (a bag's `sensor_msgs/LaserScan`); replaying it
+    /// runs the application's pole detection ([`worldmodel::pole_sample`]), whose result is
+    /// a position sample of `scan.sensor`. A CSV log carries the detections, not the scans.
+    Scan {
+        /// The scan (its sensor, receiver, stamp).
+        scan: worldmodel::LaserScan,
+        /// The pole's diameter, m.
+        diameter_m: f64,
+        /// The detection's parameters.
+        detection: worldmodel::PoleDetectionConfig,
+    },
     /// The true `from_from_to` at the row's time: what an estimate of `from → to` stands
     /// for (for a Start Position: the true odometry frame).
     Truth {

@@ -323,6 +323,34 @@ pub fn replay_recorded(
                 samples += batch.len();
                 stale += push_batch(&mut world, system, batch).with_context(|| at(entry))?;
             }
+            LogRecord::Scan {
+                scan,
+                diameter_m,
+                detection,
+            } => {
+                i += 1;
+                let system = scan.receiver.as_str();
+                if !fed(system) {
+                    continue;
+                }
+                let sample = worldmodel::pole_sample(
+                    &world,
+                    system,
+                    &scan.sensor,
+                    scan,
+                    *diameter_m,
+                    detection,
+                )
+                .with_context(|| at(entry))?;
+                if let Some(sample) = sample {
+                    samples += 1;
+                    match world.push_sample(system, sample) {
+                        Ok(()) => {}
+                        Err(ModelError::StaleSample { .. }) => stale += 1,
+                        Err(e) => return Err(e).with_context(|| at(entry)),
+                    }
+                }
+            }
             LogRecord::Truth { from, to, pose } => {
                 i += 1;
                 let (a, b) = (world.model().frame(from)?, world.model().frame(to)?);
