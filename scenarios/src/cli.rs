@@ -202,7 +202,7 @@ pub struct HandoverArgs {
 
     /// Run every role (sim, application, each system) as its own process over Zenoh on
     /// unix sockets of a fresh directory (needs the `zenoh` feature).
-    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log"])]
+    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log", "record_bag", "out_mcap"])]
     pub distributed: bool,
 
     /// How a distributed run goes.

@@ -638,3 +638,135 @@ pole = { diameter_m = 0.03, search_radius_m = 0.5, cluster_gap_m = 0.05, width_t
     );
     assert_eq!(read.log.entries.len(), 5, "the truth rows are kept");
 }
+
+#[test]
+#[ignore = "needs python3 with the reference reader: pip install mcap mcap-ros2-support"]
+fn the_reference_reader_decodes_every_message_of_an_out_mcap() {
+    // The multilateration fixture replayed on its UKF: TF per view, covariances, truth.
+    let model = worldmodel::load_model_file(&asset("multilateration.toml")).unwrap();
+    let log = SensorLog::read(&asset("bags/multilateration_2s5.csv"), &model).unwrap();
+    let out = temp("estimates.mcap");
+    scenarios::BagWriteArgs::write_estimates(&out, model, &log, None).unwrap();
+    let script = r#"
+import sys
+from collections import Counter
+from mcap_ros2.reader import read_ros2_messages
+c = Counter()
+for m in read_ros2_messages(sys.argv[1]):
+    c[(m.channel.topic, m.schema.name)] += 1
+    if m.schema.name == "geometry_msgs/msg/PoseWithCovarianceStamped":
+        assert len(m.ros_msg.pose.covariance) == 36
+        # The start placement is uncertain (a static sender is not).
+        if m.channel.topic.endswith("Start_Position"):
+            assert m.ros_msg.pose.covariance[0] > 0
+for (topic, schema), n in sorted(c.items()):
+    print(n, topic, schema)
+"#;
+    let output = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let text = String::from_utf8(output.stdout).unwrap();
+    // 125 truth rows of two frames, one TF per truth time, covariances of both frames.
+    assert!(
+        text.contains("250 /truth/tf tf2_msgs/msg/TFMessage"),
+        "{text}"
+    );
+    assert!(
+        text.contains("125 /youbot/tf tf2_msgs/msg/TFMessage"),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            "125 /youbot/covariance/Start_Position geometry_msgs/msg/PoseWithCovarianceStamped"
+        ),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_static_transform_that_differs_from_the_model_is_a_warning_naming_both() {
+    let mut bag = BagWriter::with_options(std::io::Cursor::new(Vec::new()), None, false).unwrap();
+    let tf = |x: f64| scenarios_msgs::Tf {
+        transforms: vec![scenarios_msgs::TransformStamped {
+            header: header(0.0, "Origin"),
+            child_frame_id: "Sender".into(),
+            transform: [x, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        }],
+    };
+    bag.write(
+        "/tf_static",
+        MsgType::TfMessage,
+        &tf(1.0005),
+        0.0,
+        0.0,
+        false,
+    )
+    .unwrap();
+    let same = bag.finish().unwrap().into_inner();
+    let mut bag = BagWriter::with_options(std::io::Cursor::new(Vec::new()), None, false).unwrap();
+    bag.write("/tf_static", MsgType::TfMessage, &tf(1.2), 0.0, 0.0, false)
+        .unwrap();
+    bag.write("/tf_static", MsgType::TfMessage, &tf(1.2), 0.1, 0.1, false)
+        .unwrap();
+    let moved = bag.finish().unwrap().into_inner();
+    // Within 1 mm of the model's 1 m: no warning (and no rows: the bag is then empty).
+    let read = parse_bag(&same, "s.mcap", &BagMap::default(), &model());
+    assert!(read.warnings.is_empty(), "{:?}", read.warnings);
+    let read = parse_bag(&moved, "s.mcap", &BagMap::default(), &model());
+    assert_eq!(read.warnings.len(), 1, "once per pair: {:?}", read.warnings);
+    assert!(
+        read.warnings[0].starts_with("/tf_static Origin -> Sender differs from the model's Static Connection: bag (1.2000, 0.0000, 0.0000) m, model (1.0000, 0.0000, 0.0000) m"),
+        "{}",
+        read.warnings[0]
+    );
+}
+
+#[test]
+fn an_imu_gives_a_yaw_with_its_variance_about_the_vertical() {
+    // A model with a yaw sensor; an Imu at yaw 0.3 with orientation variances 1e-4 about
+    // X and Y and 4e-4 about Z: the yaw sample is 0.3 with variance 4e-4.
+    let text = MODEL.replace("noise = [0.05]\nsystems = [\"robot\"]\n", "noise = [0.05]\nsystems = [\"robot\"]\n[[model.observations]]\nsensor = \"compass\"\nkind = \"yaw\"\nfrom = \"Start\"\nto = \"Robot\"\nnoise = [0.01]\nsystems = [\"robot\"]\n");
+    let model = worldmodel::parse_model(&text, "m.toml").unwrap();
+    #[derive(serde::Serialize)]
+    struct Imu {
+        header: scenarios_msgs::Header,
+        orientation: [f64; 4],
+        orientation_covariance: [f64; 9],
+        angular_velocity: [f64; 3],
+        angular_velocity_covariance: [f64; 9],
+        linear_acceleration: [f64; 3],
+        linear_acceleration_covariance: [f64; 9],
+    }
+    let (s, c) = (0.15_f64.sin(), 0.15_f64.cos());
+    let imu = Imu {
+        header: header(0.5, "Start"),
+        orientation: [0.0, 0.0, s, c],
+        orientation_covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 4e-4],
+        angular_velocity: [0.0; 3],
+        angular_velocity_covariance: [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        linear_acceleration: [0.0; 3],
+        linear_acceleration_covariance: [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    };
+    let mut bag = BagWriter::with_options(std::io::Cursor::new(Vec::new()), None, false).unwrap();
+    bag.write("/robot/compass", MsgType::Imu, &imu, 0.52, 0.5, false)
+        .unwrap();
+    let bytes = bag.finish().unwrap().into_inner();
+    let read = parse_bag(&bytes, "imu.mcap", &BagMap::default(), &model);
+    assert!(read.errors.is_empty(), "{:?}", read.errors);
+    let LogRecord::Sample { sample, .. } = &read.log.entries[0].record else {
+        panic!()
+    };
+    let Measurement::Yaw(yaw) = sample.value else {
+        panic!()
+    };
+    assert!((yaw - 0.3).abs() < 1e-12, "{yaw}");
+    assert_eq!(sample.covariance.as_ref().unwrap()[(0, 0)], 4e-4);
+}
