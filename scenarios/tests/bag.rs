@@ -770,3 +770,48 @@ fn an_imu_gives_a_yaw_with_its_variance_about_the_vertical() {
     assert!((yaw - 0.3).abs() < 1e-12, "{yaw}");
     assert_eq!(sample.covariance.as_ref().unwrap()[(0, 0)], 4e-4);
 }
+
+#[test]
+#[ignore = "needs the rerun CLI: pip install 'rerun-sdk==0.36.3'"]
+fn rerun_checks_and_converts_an_out_mcap() {
+    let model = worldmodel::load_model_file(&asset("multilateration.toml")).unwrap();
+    let log = SensorLog::read(&asset("bags/multilateration_2s5.csv"), &model).unwrap();
+    let out = temp("estimates_rerun.mcap");
+    scenarios::BagWriteArgs::write_estimates(&out, model, &log, None).unwrap();
+    let check = std::process::Command::new("rerun")
+        .args(["mcap", "check"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let text = String::from_utf8(check.stdout).unwrap();
+    for topic in [
+        "/truth/tf",
+        "/youbot/tf",
+        "/youbot/covariance/Start_Position",
+    ] {
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with("ok") && l.split_whitespace().nth(3) == Some(topic)),
+            "{topic}: {text}"
+        );
+    }
+    let rrd = temp("estimates.rrd");
+    let convert = std::process::Command::new("rerun")
+        .args(["mcap", "convert"])
+        .arg(&out)
+        .arg("-o")
+        .arg(&rrd)
+        .output()
+        .unwrap();
+    assert!(
+        convert.status.success(),
+        "{}",
+        String::from_utf8_lossy(&convert.stderr)
+    );
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 10_000);
+}
