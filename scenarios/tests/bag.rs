@@ -815,3 +815,49 @@ fn rerun_checks_and_converts_an_out_mcap() {
     );
     assert!(std::fs::metadata(&rrd).unwrap().len() > 10_000);
 }
+
+#[test]
+fn motion_capture_over_tf_gives_pose_samples_of_the_mapped_pair_only() {
+    // /tf carries two transforms a message; the map names the odometry sensor, so the one
+    // between Start (mocap `world`) and Robot (`robot`) is its sample, the other ignored.
+    let mut bag = BagWriter::with_options(std::io::Cursor::new(Vec::new()), None, false).unwrap();
+    for k in 0..3 {
+        let t = 0.01 * f64::from(k + 1);
+        let tf = scenarios_msgs::Tf {
+            transforms: vec![
+                scenarios_msgs::TransformStamped {
+                    header: header(t, "world"),
+                    child_frame_id: "other".into(),
+                    transform: [9.0, 9.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+                },
+                scenarios_msgs::TransformStamped {
+                    header: header(t, "world"),
+                    child_frame_id: "robot".into(),
+                    transform: [0.5, 0.25, 0.0, 0.0, 0.0, 0.0, 1.0],
+                },
+            ],
+        };
+        bag.write("/tf", MsgType::TfMessage, &tf, t + 0.002, t, false)
+            .unwrap();
+    }
+    let bytes = bag.finish().unwrap().into_inner();
+    let map = BagMap::parse(
+        "[[topics]]\ntopic = \"/tf\"\nsystem = \"robot\"\nsensor = \"odometry\"\nframes = { world = \"Start\", robot = \"Robot\" }\n",
+        "map.toml",
+    )
+    .unwrap();
+    let read = parse_bag(&bytes, "tf.mcap", &map, &model());
+    assert!(read.errors.is_empty(), "{:?}", read.errors);
+    assert_eq!(read.log.samples(), 3);
+    let LogRecord::Sample { sample, .. } = &read.log.entries[2].record else {
+        panic!()
+    };
+    assert_eq!(sample.stamp_secs, 0.03);
+    let Measurement::Pose(p) = &sample.value else {
+        panic!()
+    };
+    assert_eq!(
+        (p.translation.vector.x, p.translation.vector.y),
+        (0.5, 0.25)
+    );
+}

@@ -646,6 +646,38 @@ fn convert(
             system,
             sensor,
             map,
+        } if msg_type == Some(MsgType::TfMessage) => {
+            // Motion capture over /tf: the transforms between the observation's frames.
+            let obs = observation(model, sensor)?;
+            if !matches!(obs.kind, ObservationKind::Pose | ObservationKind::Position) {
+                return Err(mismatch(channel, sensor, obs.kind));
+            }
+            let (from, to) = (model.frame_name(obs.from), model.frame_name(obs.to));
+            let msg: msgs::TfMessage = decode(channel, data)?;
+            let mut out = Vec::new();
+            for t in msg.transforms {
+                if map.frame(&t.header.frame_id) != from || map.frame(&t.child_frame_id) != to {
+                    continue;
+                }
+                let pose = pose_of(&t.transform)?;
+                let stamp = times.stamp_secs.unwrap_or(t.header.stamp.secs());
+                let value = if obs.kind == ObservationKind::Pose {
+                    Measurement::Pose(pose)
+                } else {
+                    Measurement::Position(pose.translation.vector)
+                };
+                out.push(LogRecord::Sample {
+                    system: system.clone(),
+                    sample: Sample::new(stamp, sensor.as_str(), value),
+                    batch: times.batch || map.batch,
+                });
+            }
+            Ok(out)
+        }
+        Role::Sensor {
+            system,
+            sensor,
+            map,
         } if msg_type == Some(MsgType::LaserScan) => {
             let obs = observation(model, sensor)?;
             if obs.kind != ObservationKind::Position {
