@@ -11,18 +11,17 @@
 //! bit; any other reader sees ordinary messages.
 
 mod args;
+mod convert;
 mod map;
 mod msgs;
 mod read;
 mod write;
 
 pub use args::{BagReadArgs, BagRecordArgs, BagWriteArgs};
+pub use convert::{pose_covariance_to_model, pose_covariance_to_ros};
 pub use map::{BagMap, PoleMap, TopicMap};
 pub use msgs::MsgType;
-pub use read::{
-    BagError, BagErrorKind, BagErrors, BagLog, parse_bag, pose_covariance_to_model,
-    pose_covariance_to_ros, read_bag, read_bag_lenient,
-};
+pub use read::{BagError, BagErrorKind, BagErrors, BagLog, parse_bag, read_bag, read_bag_lenient};
 pub use write::{BagWriter, covariance_topic, sensor_topic, write_estimates_bag, write_log_bag};
 
 /// The topic of the ground truth (`tf2_msgs/TFMessage`, `from → to` as parent → child).

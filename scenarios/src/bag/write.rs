@@ -9,8 +9,8 @@ use anyhow::Context as _;
 use nalgebra::DMatrix;
 use worldmodel::{Measurement, Model, Pose};
 
+use super::convert::pose_covariance_to_ros;
 use super::msgs::{self, F64Array, Header, MsgType, PoseMsg, Quaternion, Time, Vector3};
-use super::read::pose_covariance_to_ros;
 use super::{CHANGES_TOPIC, EXACT_TIMES_ATTACHMENT, TRUTH_TOPIC};
 use crate::offline::{LogRecord, LogWriter, SensorLog};
 
