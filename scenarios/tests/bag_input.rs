@@ -627,3 +627,89 @@ fn motion_capture_over_tf_gives_pose_samples_of_the_mapped_pair_only() {
         (0.5, 0.25)
     );
 }
+
+#[test]
+fn a_joint_state_of_several_joints_gives_a_state_sample_per_mapped_joint() {
+    let model = worldmodel::parse_model(
+        r#"
+[model]
+systems = ["arm"]
+frames = ["Base", "Link 1", "Link 2"]
+[[model.relations]]
+kind = "dynamic"
+from = "Base"
+to = "Link 1"
+motion = "revolute"
+axis = [0.0, 0.0, 1.0]
+[[model.relations]]
+kind = "dynamic"
+from = "Link 1"
+to = "Link 2"
+motion = "revolute"
+origin = { translation = [0.1, 0.0, 0.0] }
+axis = [0.0, 1.0, 0.0]
+[[model.observations]]
+sensor = "j1"
+kind = "state"
+from = "Base"
+to = "Link 1"
+noise = [0.001]
+systems = ["arm"]
+[[model.observations]]
+sensor = "j2"
+kind = "state"
+from = "Link 1"
+to = "Link 2"
+noise = [0.001]
+systems = ["arm"]
+"#,
+        "arm.toml",
+    )
+    .unwrap();
+    #[derive(serde::Serialize)]
+    struct JointState {
+        header: scenarios_msgs::Header,
+        name: Vec<String>,
+        position: Vec<f64>,
+        velocity: Vec<f64>,
+        effort: Vec<f64>,
+    }
+    let msg = JointState {
+        header: header(1.0, ""),
+        name: vec!["gripper".into(), "arm_joint_2".into(), "arm_joint_1".into()],
+        position: vec![0.01, -0.5, 0.25],
+        velocity: vec![],
+        effort: vec![],
+    };
+    let mut bag = BagWriter::with_options(std::io::Cursor::new(Vec::new()), None, false).unwrap();
+    bag.write("/joint_states", MsgType::JointState, &msg, 1.01, 1.0, false)
+        .unwrap();
+    let bytes = bag.finish().unwrap().into_inner();
+    let map = BagMap::parse(
+        "[[topics]]\ntopic = \"/joint_states\"\nsystem = \"arm\"\njoints = { arm_joint_1 = \"j1\", arm_joint_2 = \"j2\" }\n",
+        "map.toml",
+    )
+    .unwrap();
+    let read = parse_bag(&bytes, "js.mcap", &map, &model);
+    assert!(read.errors.is_empty(), "{:?}", read.errors);
+    // The unmapped gripper joint is left out; the two others in message order.
+    let got: Vec<(String, Vec<f64>)> = read
+        .log
+        .entries
+        .iter()
+        .map(|e| match &e.record {
+            LogRecord::Sample { sample, .. } => match &sample.value {
+                Measurement::State(q) => (sample.sensor.to_string(), q.clone()),
+                v => panic!("{v:?}"),
+            },
+            r => panic!("{r:?}"),
+        })
+        .collect();
+    assert_eq!(
+        got,
+        vec![
+            ("j2".to_string(), vec![-0.5]),
+            ("j1".to_string(), vec![0.25])
+        ]
+    );
+}
