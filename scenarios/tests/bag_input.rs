@@ -713,3 +713,17 @@ systems = ["arm"]
         ]
     );
 }
+
+#[test]
+fn the_covariance_written_to_a_bag_reads_back_as_the_models() {
+    // to_ros is the inverse of to_model: a full 6x6 SPD matrix at a general rotation.
+    let r = UnitQuaternion::from_euler_angles(0.3, -0.7, 2.1);
+    let a = DMatrix::from_fn(6, 6, |i, j| ((i * 7 + j * 3) % 5) as f64 * 0.1 - 0.2);
+    let model_cov = &a * a.transpose() + DMatrix::identity(6, 6) * 0.01;
+    let ros = scenarios::pose_covariance_to_ros(&model_cov, &r);
+    let back = pose_covariance_to_model(&ros, &r).unwrap().unwrap();
+    assert!((&back - &model_cov).amax() < 1e-14, "{back}");
+    // And the translation block is untouched (both in the parent frame).
+    assert_eq!(ros[0], model_cov[(0, 0)]);
+    assert_eq!(ros[7], model_cov[(1, 1)]);
+}
