@@ -148,9 +148,21 @@ pub fn run_handover_logged(
     recorder: &mut Recorder,
     log: Option<&std::path::Path>,
 ) -> anyhow::Result<RunMetrics> {
+    run_handover_recorded(options, recorder, log, false)
+}
+
+/// [`run_handover_logged`]; with `scans` the log carries each raw laser scan the
+/// application processed (a `scan` row, `--record-bag`) in place of its detection, so a
+/// replay runs the pole detection on the recorded scans.
+pub fn run_handover_recorded(
+    options: &HandoverOptions,
+    recorder: &mut Recorder,
+    log: Option<&std::path::Path>,
+    scans: bool,
+) -> anyhow::Result<RunMetrics> {
     let wall = Instant::now();
     let mut run = HandoverRun::new(options, recorder)?;
-    run.log = LogWriter::maybe_create(log)?;
+    run.log = LogWriter::maybe_create(log)?.with_scans(scans);
     while !run.is_done() {
         run.step(recorder)?;
     }
@@ -279,7 +291,10 @@ impl HandoverRun {
         else {
             return Ok(());
         };
-        if let Some(sample) = &result.sample {
+        if self.log.records_scans() {
+            let diameter_m = self.app.baton_diameter_m;
+            self.log.scan(t, scan, diameter_m, &self.pole_detection)?;
+        } else if let Some(sample) = &result.sample {
             self.log.sample(t, &scan.receiver, sample, false)?;
         }
         if let Some(robot) = node.robot(result.robot) {

@@ -37,6 +37,7 @@ pub use handover::{
     Actuation, BATON_HELD, BATON_HELD_BY_OTHER, Command as RobotCommand, Commands, Decision, Event,
     HandoverConfig, HandoverRun, Machine, ModelChange, Phase, Progress, Reality, Report, RobotSpec,
     ScanResult, Scenario as HandoverScenario, SystemNode, Task, run_handover, run_handover_logged,
+    run_handover_recorded,
 };
 pub use kinematics::ArmChain;
 pub use lint::{

@@ -27,7 +27,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use clap::Parser as _;
 use scenarios::{
-    Cli, Command, HandoverArgs, MultiRunMetrics, RunMetrics, run_handover_logged, run_seeds,
+    Cli, Command, HandoverArgs, MultiRunMetrics, RunMetrics, run_handover_recorded, run_seeds,
     scenario_name,
 };
 
@@ -90,7 +90,9 @@ fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
             .map(|p| scenarios::save_path_for_run(p, run_index, args.runs));
         let keep = user_log.is_some();
         let log = args.bag.log_path(user_log, run_index, args.runs);
-        let metrics = run_handover_logged(&args.options(Some(seed)), &mut recorder, log.as_deref())
+        let scans = args.bag.records_scans();
+        let options = args.options(Some(seed));
+        let metrics = run_handover_recorded(&options, &mut recorder, log.as_deref(), scans)
             .with_context(|| format!("the handover of {} failed to run", scenario.display()))?;
         recorder.finish().context("cannot finish the recording")?;
         if let Some(log) = &log {

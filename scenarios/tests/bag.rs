@@ -9,8 +9,8 @@ use std::path::PathBuf;
 
 use scenarios::{
     BagMap, HandoverOptions, LogRecord, MultilaterationOptions, MultilaterationRecording, Recorder,
-    ReplaySettings, SensorLog, parse_bag, replay, run_handover_logged, run_multilateration_logged,
-    write_log_bag,
+    ReplaySettings, SensorLog, parse_bag, replay, run_handover_logged, run_handover_recorded,
+    run_multilateration_logged, write_log_bag,
 };
 use worldmodel::Model;
 
@@ -77,6 +77,83 @@ fn a_recorded_handover_replays_from_its_bag_bit_for_bit() {
         assert_eq!(frames.len(), replayed.errors[view].len());
     }
     assert!(compared > 100, "{compared} errors compared");
+}
+
+#[test]
+fn a_handover_recorded_with_its_raw_scans_replays_the_pole_detection_on_them() {
+    let scenario = asset("handover.toml");
+    let (csv, detections_csv) = (temp("handover_scans.csv"), temp("handover_det.csv"));
+    let options = HandoverOptions {
+        scenario: scenario.clone(),
+        seed: Some(3),
+        duration_secs: Some(13.0),
+        estimator: None,
+    };
+    let live =
+        run_handover_recorded(&options, &mut Recorder::disabled(), Some(&csv), true).unwrap();
+    // Recording the scans in place of the detections does not change the run.
+    let with_detections =
+        run_handover_logged(&options, &mut Recorder::disabled(), Some(&detections_csv)).unwrap();
+    assert_eq!(live.errors, with_detections.errors);
+    let model = worldmodel::load_model_file(&scenario).unwrap();
+    let (log, bag) = log_through_bag(&csv, &model, "handover_scans.mcap");
+    // Every scan row comes back from its LaserScan message bit for bit (float32 ranges in
+    // both), with the detection's parameters from the channel's metadata (no map).
+    same_rows(&log, &bag);
+    let scans = bag
+        .entries
+        .iter()
+        .filter(|e| matches!(e.record, LogRecord::Scan { .. }))
+        .count();
+    let detections = SensorLog::read(&detections_csv, &model)
+        .unwrap()
+        .entries
+        .iter()
+        .filter(|e| {
+            matches!(&e.record, LogRecord::Sample { sample, .. } if sample.sensor.starts_with("laser"))
+        })
+        .count();
+    assert!(scans >= detections, "{scans} scans, {detections} detections");
+    let from_csv = replay(model.clone(), &log, &ReplaySettings::default(), None).unwrap();
+    let from_bag = replay(model, &bag, &ReplaySettings::default(), None).unwrap();
+    assert_eq!(from_csv.errors, from_bag.errors);
+    assert_eq!(from_csv.samples, from_bag.samples);
+    let other_samples = log
+        .entries
+        .iter()
+        .filter(|e| matches!(e.record, LogRecord::Sample { .. }))
+        .count();
+    // The replay's detection searches within `search_radius_m` of the view's estimate; the
+    // live application's around its own track, gated (state a bag does not carry). So the
+    // detections differ a little, and the frame they feed: the baton. Everything else is
+    // the live run's bit for bit (the laser observes the baton only).
+    for (view, frames) in &live.errors {
+        for (frame, l) in frames {
+            let r = &from_bag.errors[view][frame];
+            assert_eq!(l.samples, r.samples, "{view} {frame}");
+            if frame != "Baton" {
+                assert_eq!(l.mean_m.to_bits(), r.mean_m.to_bits(), "{view} {frame}");
+                assert_eq!(l.max_m.to_bits(), r.max_m.to_bits(), "{view} {frame}");
+            }
+        }
+    }
+    // Measured (seed 3, 13 s): 260 scans; 223 detections live, 221 in the replay. The giver's
+    // (youbot_a) baton error: mean 3.422 mm live, 3.397 mm replayed, within a tenth of the
+    // laser's 1 cm range noise. The receiver's: mean 8.9 -> 12.3 mm, max 35.5 -> 404 mm (the
+    // replay accepts a pole-like cluster the live track gate refuses); its mean stays below
+    // the baton's 30 mm diameter.
+    let replay_detections = from_bag.samples - other_samples;
+    assert!(
+        replay_detections.abs_diff(detections) * 20 <= detections,
+        "{replay_detections} detections replayed, {detections} live"
+    );
+    let baton = |m: &scenarios::ErrorsByView, v: &str| m[v]["Baton"].mean_m;
+    assert!((baton(&live.errors, "youbot_a") - baton(&from_bag.errors, "youbot_a")).abs() < 1e-3);
+    assert!(baton(&from_bag.errors, "youbot_b") < 0.03);
+    let _ = (
+        std::fs::remove_file(&csv),
+        std::fs::remove_file(&detections_csv),
+    );
 }
 
 #[test]

@@ -99,11 +99,19 @@ impl BagWriteArgs {
 /// `--record-bag` and `--out-mcap` of `handover` and `multilateration`.
 #[derive(Debug, Clone, Default, Args)]
 pub struct BagRecordArgs {
-    /// Write the run's samples, truth and topology changes as a ROS 2 bag (MCAP) to this
-    /// file (topics `/<system>/<sensor>`; it replays without a map). With --runs N > 1 one
+    /// Write the run's samples, raw laser scans (`LaserScan`), truth and topology changes
+    /// as a ROS 2 bag (MCAP) to this file (topics `/<system>/<sensor>`; it replays without
+    /// a map). With --runs N > 1 one
     /// file per run, as --record-log.
     #[arg(long, value_name = "RUN.mcap")]
     pub record_bag: Option<PathBuf>,
+
+    /// The bag (and the --record-log beside it) carries the pole detections as
+    /// `PointStamped` in place of the raw laser scans: its replay then equals the live run
+    /// bit for bit (the replay's own detection on the scans searches around the view's
+    /// estimate, the live one around the application's track).
+    #[arg(long, requires = "record_bag")]
+    pub bag_detections: bool,
 
     /// `--out-mcap`.
     #[command(flatten)]
@@ -114,6 +122,12 @@ impl BagRecordArgs {
     /// Whether a bag is wanted.
     pub fn is_enabled(&self) -> bool {
         self.record_bag.is_some() || self.write.out_mcap.is_some()
+    }
+
+    /// Whether the run's log records the raw laser scans (`--record-bag` without
+    /// `--bag-detections`).
+    pub fn records_scans(&self) -> bool {
+        self.record_bag.is_some() && !self.bag_detections
     }
 
     /// Where run `run_index` of `runs` records its CSV log: `log` (the run's

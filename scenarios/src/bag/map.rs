@@ -64,7 +64,7 @@ pub struct TopicMap {
 }
 
 /// The pole detection on a mapped laser topic.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PoleMap {
     /// The pole's diameter, m.
@@ -80,6 +80,45 @@ pub struct PoleMap {
 }
 
 impl PoleMap {
+    /// The channel metadata key under which a bag of ours carries a laser topic's pole
+    /// detection (TOML of this struct); a map's `pole` takes precedence.
+    pub const METADATA_KEY: &'static str = "scenarios/pole_detection";
+
+    /// The detection `detection` of a pole of `diameter_m`.
+    pub fn new(diameter_m: f64, detection: &worldmodel::PoleDetectionConfig) -> Self {
+        Self {
+            diameter_m,
+            search_radius_m: detection.search_radius_m,
+            cluster_gap_m: detection.cluster_gap_m,
+            width_tolerance_m: detection.width_tolerance_m,
+            min_points: detection.min_points,
+        }
+    }
+
+    /// It as a channel's metadata.
+    ///
+    /// # Errors
+    /// Only a bug: it cannot be written as TOML.
+    pub fn channel_metadata(&self) -> anyhow::Result<BTreeMap<String, String>> {
+        Ok(BTreeMap::from([(
+            Self::METADATA_KEY.to_string(),
+            toml::to_string(self)?,
+        )]))
+    }
+
+    /// The detection in a channel's metadata, if there is one (`Err`: malformed).
+    ///
+    /// # Errors
+    /// The entry is not a detection.
+    pub fn from_channel_metadata(
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<Option<Self>, String> {
+        metadata
+            .get(Self::METADATA_KEY)
+            .map(|text| toml::from_str(text).map_err(|e| e.message().to_string()))
+            .transpose()
+    }
+
     /// The detection's parameters.
     pub fn detection(&self) -> worldmodel::PoleDetectionConfig {
         worldmodel::PoleDetectionConfig {

@@ -9,7 +9,7 @@ use mcap::records::Record;
 use worldmodel::Model;
 
 use super::convert::convert;
-use super::map::{BagMap, TopicMap};
+use super::map::{BagMap, PoleMap, TopicMap};
 use super::msgs;
 use super::{CHANGES_TOPIC, EXACT_TIMES_ATTACHMENT, TRUTH_TOPIC};
 use crate::offline::{LogEntry, SensorLog};
@@ -238,6 +238,30 @@ fn resolve(model: &Model, map: &BagMap, topic: &str) -> Result<Role, BagErrorKin
     Ok(Role::Unknown)
 }
 
+/// A sensor topic without a `pole` in the map takes the detection its channel carries (a
+/// bag of ours, [`PoleMap::METADATA_KEY`]).
+fn with_pole(role: Role, channel: &mcap::records::Channel) -> Result<Role, BagErrorKind> {
+    match role {
+        Role::Sensor {
+            system,
+            sensor,
+            mut map,
+        } => {
+            if map.pole.is_none() {
+                map.pole = PoleMap::from_channel_metadata(&channel.metadata).map_err(|e| {
+                    BagErrorKind::Map(format!("channel metadata `{}`: {e}", PoleMap::METADATA_KEY))
+                })?;
+            }
+            Ok(Role::Sensor {
+                system,
+                sensor,
+                map,
+            })
+        }
+        other => Ok(other),
+    }
+}
+
 fn check_sensor(model: &Model, system: &str, sensor: &str) -> Result<(), BagErrorKind> {
     let id = model
         .observation_of(sensor)
@@ -326,7 +350,7 @@ pub fn parse_bag(bytes: &[u8], file: &str, map: &BagMap, model: &Model) -> BagLo
                     .get(&c.schema_id)
                     .map(|(name, _)| name.clone())
                     .unwrap_or_default();
-                let role = match resolve(model, map, &c.topic) {
+                let role = match resolve(model, map, &c.topic).and_then(|r| with_pole(r, &c)) {
                     Ok(role) => role,
                     Err(kind) => {
                         out.errors.push(BagError {

@@ -10,6 +10,7 @@ use nalgebra::DMatrix;
 use worldmodel::{Measurement, Model, Pose};
 
 use super::convert::pose_covariance_to_ros;
+use super::map::PoleMap;
 use super::msgs::{self, F64Array, Header, MsgType, PoseMsg, Quaternion, Time, Vector3};
 use super::{CHANGES_TOPIC, EXACT_TIMES_ATTACHMENT, TRUTH_TOPIC};
 use crate::offline::{LogRecord, LogWriter, SensorLog};
@@ -19,6 +20,7 @@ use crate::offline::{LogRecord, LogWriter, SensorLog};
 pub struct BagWriter<W: Write + Seek> {
     writer: mcap::Writer<W>,
     channels: HashMap<String, (u16, u32)>,
+    metadata: HashMap<String, BTreeMap<String, String>>,
     schemas: HashMap<MsgType, u16>,
     exact: Vec<u8>,
     exact_times: bool,
@@ -53,6 +55,7 @@ impl<W: Write + Seek> BagWriter<W> {
         Ok(Self {
             writer,
             channels: HashMap::new(),
+            metadata: HashMap::new(),
             schemas: HashMap::new(),
             exact: Vec::new(),
             exact_times,
@@ -95,9 +98,8 @@ impl<W: Write + Seek> BagWriter<W> {
                 (*id, *seq)
             }
             None => {
-                let id = self
-                    .writer
-                    .add_channel(schema, topic, "cdr", &BTreeMap::new())?;
+                let metadata = self.metadata.get(topic).cloned().unwrap_or_default();
+                let id = self.writer.add_channel(schema, topic, "cdr", &metadata)?;
                 self.channels.insert(topic.to_string(), (id, 0));
                 (id, 0)
             }
@@ -117,6 +119,11 @@ impl<W: Write + Seek> BagWriter<W> {
         self.exact.push(u8::from(batch));
         self.last_ns = self.last_ns.max(log_time);
         Ok(())
+    }
+
+    /// The metadata of `topic`'s channel, when it is created (by its first message).
+    pub fn set_channel_metadata(&mut self, topic: &str, metadata: BTreeMap<String, String>) {
+        self.metadata.insert(topic.to_string(), metadata);
     }
 
     /// Attaches the exact times and writes the summary.
@@ -217,7 +224,9 @@ pub fn sensor_topic(system: &str, sensor: &str) -> String {
 /// Writes a sensor log as a bag to `path`: every sample on `/<system>/<sensor>` (pose:
 /// `PoseStamped`, or `PoseWithCovarianceStamped` with a covariance; position:
 /// `PointStamped`; orientation: `Imu`; yaw, distance, height and state: `JointState` with
-/// the sensor as the joint's name), frame ids the observation's frames; truth on
+/// the sensor as the joint's name), frame ids the observation's frames; scan rows as
+/// `LaserScan` with the pole detection's parameters in the channel's metadata
+/// ([`PoleMap::METADATA_KEY`], so the bag replays without a map); truth on
 /// `/truth/tf`; topology changes as `std_msgs/String` rows on `/model/changes`.
 ///
 /// # Errors
@@ -235,14 +244,21 @@ pub fn write_log_bag(log: &SensorLog, model: &Model, path: &Path) -> anyhow::Res
                 batch,
             } => write_sample(&mut bag, model, system, sample, t, *batch)
                 .with_context(|| format!("{}:{}", log.file, entry.line))?,
-            LogRecord::Scan { scan, .. } => {
+            LogRecord::Scan {
+                scan,
+                diameter_m,
+                detection,
+            } => {
                 let frame = model
                     .observation_of(&scan.sensor)
                     .ok()
                     .and_then(|id| model.observation(id))
                     .map_or("", |o| model.frame_name(o.from));
+                let topic = sensor_topic(&scan.receiver, &scan.sensor);
+                let pole = PoleMap::new(*diameter_m, detection);
+                bag.set_channel_metadata(&topic, pole.channel_metadata()?);
                 bag.write(
-                    &sensor_topic(&scan.receiver, &scan.sensor),
+                    &topic,
                     MsgType::LaserScan,
                     &scan_msg(scan, frame)?,
                     t,

@@ -2,6 +2,8 @@
 //! order an application handed them to the world model. Format: see the README section
 //! "Sensor logs" and [`SensorLog`].
 
+mod scan;
+
 use std::fmt;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -91,6 +93,7 @@ pub struct LogEntry {
 /// t_secs,remove,FROM,TO
 /// t_secs,add,FROM,TO,static,X,Y,Z,QX,QY,QZ,QW
 /// t_secs,add,FROM,TO,placement,planar|full[,X,Y,Z,QX,QY,QZ,QW]
+/// t_secs,scan,SYSTEM,SENSOR,STAMP_SECS,DIAMETER,RADIUS,GAP,TOLERANCE,MIN_POINTS,ANGLE_MIN,STEP,R1,...,Rn
 /// ```
 ///
 /// Values per observation kind: pose 7 (x y z qx qy qz qw), position 3, orientation 4
@@ -142,7 +145,7 @@ pub enum LogErrorKind {
     #[error("the log has no rows")]
     Empty,
     /// The second field is not a known record.
-    #[error("unknown record `{0}` (expected sample, batch, truth, remove or add)")]
+    #[error("unknown record `{0}` (expected sample, batch, scan, truth, remove or add)")]
     UnknownRecord(String),
     /// A sample of a sensor the model has no observation for.
     #[error("unknown sensor `{0}`: no observation of the model")]
@@ -371,6 +374,33 @@ fn measurement(kind: ObservationKind, v: &[f64], column: usize) -> Result<Measur
     })
 }
 
+/// The observation of the sensor named in `sensor`, which must reach the system named in
+/// `system`.
+fn observation_in<'m>(
+    model: &'m Model,
+    system: &Field<'_>,
+    sensor: &Field<'_>,
+) -> Result<&'m worldmodel::Observation, RowError> {
+    let unknown = || {
+        (
+            sensor.column,
+            LogErrorKind::UnknownSensor(sensor.text.to_string()),
+        )
+    };
+    let id = model.observation_of(sensor.text).map_err(|_| unknown())?;
+    let observation = model.observation(id).ok_or_else(unknown)?;
+    if !observation.systems.iter().any(|s| s == system.text) {
+        return Err((
+            system.column,
+            LogErrorKind::SensorNotInSystem {
+                sensor: sensor.text.to_string(),
+                system: system.text.to_string(),
+            },
+        ));
+    }
+    Ok(observation)
+}
+
 fn sample_row(model: &Model, f: &[Field<'_>], batch: bool) -> Result<LogRecord, RowError> {
     let row_end = f.last().map_or(1, |x| x.column);
     if f.len() < 6 {
@@ -384,27 +414,7 @@ fn sample_row(model: &Model, f: &[Field<'_>], batch: bool) -> Result<LogRecord, 
         ));
     }
     let (system, sensor) = (&f[2], &f[3]);
-    let id = model.observation_of(sensor.text).map_err(|_| {
-        (
-            sensor.column,
-            LogErrorKind::UnknownSensor(sensor.text.to_string()),
-        )
-    })?;
-    let Some(observation) = model.observation(id) else {
-        return Err((
-            sensor.column,
-            LogErrorKind::UnknownSensor(sensor.text.to_string()),
-        ));
-    };
-    if !observation.systems.iter().any(|s| s == system.text) {
-        return Err((
-            system.column,
-            LogErrorKind::SensorNotInSystem {
-                sensor: sensor.text.to_string(),
-                system: system.text.to_string(),
-            },
-        ));
-    }
+    let observation = observation_in(model, system, sensor)?;
     let stamp_secs = number(&f[4])?;
     let values = &f[5..];
     let (n, d) = value_dims(model, observation.kind, observation.from, observation.to);
@@ -474,6 +484,7 @@ fn row(model: &Model, f: &[Field<'_>]) -> Result<(f64, LogRecord), RowError> {
     let parsed = match record.text {
         "sample" => sample_row(model, f, false)?,
         "batch" => sample_row(model, f, true)?,
+        "scan" => scan::scan_row(model, f)?,
         "truth" => {
             expect_count(f, "truth", &[11])?;
             let (from, to) = (frame(model, &f[2])?, frame(model, &f[3])?);
@@ -681,6 +692,9 @@ fn push_measurement(line: &mut String, value: &Measurement) {
 pub struct LogWriter {
     out: Option<(PathBuf, std::io::BufWriter<std::fs::File>)>,
     line: String,
+    /// Whether the application writes its raw laser scans (`scan` rows) in place of their
+    /// detections.
+    scans: bool,
 }
 
 impl LogWriter {
@@ -697,6 +711,7 @@ impl LogWriter {
         let mut writer = Self {
             out: Some((path.to_path_buf(), std::io::BufWriter::new(file))),
             line: String::new(),
+            scans: false,
         };
         writer.raw(LOG_HEADER)?;
         Ok(writer)
@@ -1037,7 +1052,7 @@ systems = ["robot"]
         );
         assert_eq!(
             e.to_string(),
-            "log.csv:1:5: unknown record `jump` (expected sample, batch, truth, remove or add)"
+            "log.csv:1:5: unknown record `jump` (expected sample, batch, scan, truth, remove or add)"
         );
     }
 
