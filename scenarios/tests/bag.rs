@@ -113,7 +113,10 @@ fn a_handover_recorded_with_its_raw_scans_replays_the_pole_detection_on_them() {
             matches!(&e.record, LogRecord::Sample { sample, .. } if sample.sensor.starts_with("laser"))
         })
         .count();
-    assert!(scans >= detections, "{scans} scans, {detections} detections");
+    assert!(
+        scans >= detections,
+        "{scans} scans, {detections} detections"
+    );
     let from_csv = replay(model.clone(), &log, &ReplaySettings::default(), None).unwrap();
     let from_bag = replay(model, &bag, &ReplaySettings::default(), None).unwrap();
     assert_eq!(from_csv.errors, from_bag.errors);

@@ -71,7 +71,8 @@ pub fn calibration_data(log: &SensorLog, model: &Model) -> (Vec<Sample>, Vec<Tru
     for (k, entry) in log.entries.iter().enumerate() {
         match &entry.record {
             LogRecord::Sample { sample, .. } => samples.push(sample.clone()),
-            // Scans give samples only through a view's expectation: not calibrated on.
+            // Scans give samples only through a view's expectation: not calibrated on
+            // (see `unused_scans`).
             LogRecord::Scan { .. } => {}
             LogRecord::Truth { from, to, pose } => {
                 if let (Ok(from), Ok(to)) = (model.frame(from), model.frame(to)) {
@@ -91,6 +92,30 @@ pub fn calibration_data(log: &SensorLog, model: &Model) -> (Vec<Sample>, Vec<Tru
     (samples, truth, 0)
 }
 
+/// The warning for a log's raw laser scans, which the calibration does not use: per
+/// receiving system and sensor, how many, and its topic in a bag of ours. A pole detection
+/// needs a view's expectation of the pole (the replay runs it), which a calibration of the
+/// model's constants, before any estimate, does not have; record the detections instead
+/// (`--bag-detections`, or the CSV `--record-log` of a run without `--record-bag`).
+pub fn unused_scans(log: &SensorLog) -> Vec<String> {
+    let mut count: std::collections::BTreeMap<(&str, &str), usize> = Default::default();
+    for entry in &log.entries {
+        if let LogRecord::Scan { scan, .. } = &entry.record {
+            *count.entry((&scan.receiver, &scan.sensor)).or_default() += 1;
+        }
+    }
+    count
+        .into_iter()
+        .map(|((system, sensor), n)| {
+            format!(
+                "{n} laser scans of sensor `{sensor}` (system `{system}`, topic `/{system}/{sensor}`) \
+                 not used: a pole detection needs a view's expectation; record the detections \
+                 (--bag-detections) to calibrate on them"
+            )
+        })
+        .collect()
+}
+
 /// Calibrates `params` of `model` from `log`.
 pub fn calibrate_log(
     model: &Model,
@@ -108,7 +133,17 @@ pub fn calibrate_log(
         use_truth,
         ..CalibrationOptions::default()
     };
-    let mut calibration = worldmodel::calibrate(model, &specs, &samples, &truth, &options)?;
+    let unused = unused_scans(log);
+    let mut calibration = worldmodel::calibrate(model, &specs, &samples, &truth, &options)
+        .map_err(|e| {
+            let e = anyhow::Error::from(e);
+            if unused.is_empty() {
+                e
+            } else {
+                e.context(unused.join("; "))
+            }
+        })?;
+    calibration.warnings.extend(unused);
     if after > 0 {
         calibration.warnings.push(format!(
             "the log changes the topology: the {after} rows from the first change on are not used"

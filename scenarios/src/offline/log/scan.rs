@@ -225,4 +225,20 @@ systems = ["robot"]
             LogErrorKind::ColumnCount { .. }
         ));
     }
+
+    #[test]
+    fn calibrate_names_the_scans_it_cannot_use() {
+        let model = worldmodel::parse_model(MODEL, "m.toml").unwrap();
+        let row =
+            |t: f64| format!("{t},scan,robot,laser,{t},0.03,0.5,0.05,0.015,2,-0.1,0.1,1.0,,1.0\n");
+        let log = SensorLog::parse(&(row(0.1) + &row(0.2)), "l.csv", &model).unwrap();
+        assert_eq!(
+            crate::offline::calibrate::unused_scans(&log),
+            [
+                "2 laser scans of sensor `laser` (system `robot`, topic `/robot/laser`) not used: \
+              a pole detection needs a view's expectation; record the detections \
+              (--bag-detections) to calibrate on them"
+            ]
+        );
+    }
 }
