@@ -33,7 +33,8 @@ pub enum LogRecord {
     },
     /// A laser scan `scan.receiver` received (a bag's `sensor_msgs/LaserScan`); replaying it
     /// runs the application's pole detection ([`worldmodel::pole_sample`]), whose result is
-    /// a position sample of `scan.sensor`. A CSV log carries the detections, not the scans.
+    /// a position sample of `scan.sensor`. A CSV log carries them as `scan` rows when the run
+    /// recorded its scans (`--record-bag`), else the detections.
     Scan {
         /// The scan (its sensor, receiver, stamp).
         scan: worldmodel::LaserScan,
