@@ -2,7 +2,9 @@
 //! handover log (seed 20261213) as CSV text and as the bag `--record-bag` writes, each
 //! parsed into the log's rows (messages per second = rows / time per iteration), and each
 //! parsed and replayed through the views' estimators (what `replay --log` / `replay --bag`
-//! do after reading the file).
+//! do after reading the file). A second group: the same run recorded with its raw laser
+//! scans (`--record-bag`: `scan` rows / `LaserScan` messages), whose replay runs the pole
+//! detection on every scan.
 //!
 //! `cargo bench -p scenarios --no-default-features --bench bag`
 
@@ -18,7 +20,7 @@ use std::path::PathBuf;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use scenarios::{
     BagMap, HandoverOptions, Recorder, ReplaySettings, SensorLog, parse_bag, replay,
-    run_handover_logged, write_log_bag,
+    run_handover_recorded, write_log_bag,
 };
 
 fn asset(name: &str) -> PathBuf {
@@ -28,22 +30,32 @@ fn asset(name: &str) -> PathBuf {
 }
 
 fn bag_against_csv(c: &mut Criterion) {
-    let csv_path = std::env::temp_dir().join("scenarios_bench_bag_handover_30s.csv");
-    let bag_path = std::env::temp_dir().join("scenarios_bench_bag_handover_30s.mcap");
+    compare(c, false);
+    compare(c, true);
+}
+
+fn compare(c: &mut Criterion, scans: bool) {
+    let name = if scans { "scans_30s" } else { "30s" };
+    let csv_path = std::env::temp_dir().join(format!("scenarios_bench_bag_handover_{name}.csv"));
+    let bag_path = std::env::temp_dir().join(format!("scenarios_bench_bag_handover_{name}.mcap"));
     let options = HandoverOptions {
         scenario: asset("handover.toml"),
         seed: None,
         duration_secs: Some(30.0),
         estimator: None,
     };
-    run_handover_logged(&options, &mut Recorder::disabled(), Some(&csv_path)).unwrap();
+    run_handover_recorded(&options, &mut Recorder::disabled(), Some(&csv_path), scans).unwrap();
     let model = worldmodel::load_model_file(&asset("handover.toml")).unwrap();
     let log = SensorLog::read(&csv_path, &model).unwrap();
     write_log_bag(&log, &model, &bag_path).unwrap();
     let text = std::fs::read_to_string(&csv_path).unwrap();
     let bytes = std::fs::read(&bag_path).unwrap();
     let map = BagMap::default();
-    let mut group = c.benchmark_group("read 30 s handover log");
+    let mut group = c.benchmark_group(if scans {
+        "read 30 s handover log with raw scans"
+    } else {
+        "read 30 s handover log"
+    });
     group.sample_size(10);
     group.throughput(Throughput::Elements(log.entries.len() as u64));
     group.bench_function("csv", |b| {
