@@ -192,6 +192,17 @@ pub enum LogErrorKind {
     /// A covariance that is not symmetric positive definite.
     #[error("the covariance of sensor `{0}` is not symmetric positive definite")]
     CovarianceNotPositiveDefinite(String),
+    /// A scan row of a sensor that is not a position observation (the pole detection's
+    /// result is a position sample).
+    #[error(
+        "sensor `{sensor}` ({kind}) cannot take a laser scan: its detection is a position sample"
+    )]
+    ScanOfNonPosition {
+        /// The sensor.
+        sensor: String,
+        /// Its observation kind.
+        kind: String,
+    },
     /// A relation kind the log cannot carry.
     #[error("cannot add `{0}` (only static and placement)")]
     UnsupportedRelation(String),

@@ -39,10 +39,9 @@ pub(super) fn scan_row(model: &worldmodel::Model, f: &[Field<'_>]) -> Result<Log
     if observation.kind != ObservationKind::Position {
         return Err((
             sensor.column,
-            LogErrorKind::ColumnCount {
-                what: format!("sensor `{}` ({})", sensor.text, observation.kind.name()),
-                found: 0,
-                expected: "a position sensor for a scan".to_string(),
+            LogErrorKind::ScanOfNonPosition {
+                sensor: sensor.text.to_string(),
+                kind: observation.kind.name().to_string(),
             },
         ));
     }
@@ -162,6 +161,13 @@ from = "Laser"
 to = "Pole"
 noise = [0.01, 0.01, 0.01]
 systems = ["robot"]
+[[model.observations]]
+sensor = "range"
+kind = "distance"
+from = "Laser"
+to = "Pole"
+noise = [0.01]
+systems = ["robot"]
 "#;
 
     #[test]
@@ -208,7 +214,7 @@ systems = ["robot"]
     }
 
     #[test]
-    fn a_scan_row_with_a_bad_range_or_too_few_fields_is_refused_with_its_column() {
+    fn a_scan_row_with_a_bad_range_a_non_position_sensor_or_too_few_fields_is_refused() {
         let model = worldmodel::parse_model(MODEL, "m.toml").unwrap();
         let e = SensorLog::parse(
             "0.1,scan,robot,laser,0.1,0.03,0.5,0.05,0.015,2,-0.1,0.1,1.0,x\n",
@@ -219,6 +225,16 @@ systems = ["robot"]
         let e = e.first().unwrap();
         assert_eq!((e.line, e.column), (1, 61));
         assert_eq!(e.kind, LogErrorKind::NotANumber("x".into()));
+        let e = SensorLog::parse(
+            "0.1,scan,robot,range,0.1,0.03,0.5,0.05,0.015,2,-0.1,0.1,1.0\n",
+            "l.csv",
+            &model,
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.first().unwrap().to_string(),
+            "l.csv:1:16: sensor `range` (distance) cannot take a laser scan: its detection is a position sample"
+        );
         let e = SensorLog::parse("0.1,scan,robot,compass,0.1\n", "l.csv", &model).unwrap_err();
         assert!(matches!(
             e.first().unwrap().kind,
