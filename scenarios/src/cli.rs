@@ -212,9 +212,13 @@ pub struct HandoverArgs {
     #[command(flatten)]
     pub run: crate::RunArgs,
 
+    /// `--record-bag` / `--out-mcap`: the run as a ROS 2 bag, the estimates as TF.
+    #[command(flatten)]
+    pub bag: crate::BagRecordArgs,
+
     /// Run every role (sim, application, each system) as its own process over Zenoh on
     /// unix sockets of a fresh directory (needs the `zenoh` feature).
-    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log"], help_heading = "Distributed run")]
+    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log", "record_bag", "out_mcap"], help_heading = "Distributed run")]
     pub distributed: bool,
 
     /// How a distributed run goes.

@@ -1,6 +1,7 @@
 //! Applications on the world model (the baton handover, the multilateration, replay and
 //! calibration of sensor logs), their metrics, the command line and the Rerun recording.
 
+mod bag;
 mod batch;
 mod cli;
 mod config_check;
@@ -19,6 +20,12 @@ mod runner;
 pub mod transport;
 pub mod vicon_study;
 
+pub use bag::{
+    BagError, BagErrorKind, BagErrors, BagLog, BagMap, BagReadArgs, BagRecordArgs, BagWriteArgs,
+    BagWriter, CHANGES_TOPIC, EXACT_TIMES_ATTACHMENT, MsgType, PoleMap, TRUTH_TOPIC, TopicMap,
+    covariance_topic, parse_bag, pose_covariance_to_model, pose_covariance_to_ros, read_bag,
+    read_bag_lenient, sensor_topic, write_estimates_bag, write_log_bag,
+};
 pub use batch::{
     Application, BatchReport, Checked, OneRun, REVISION, RunError, RunLine, fnv1a64, run_batch,
 };
@@ -37,6 +44,7 @@ pub use handover::{
     Actuation, BATON_HELD, BATON_HELD_BY_OTHER, Command as RobotCommand, Commands, Decision, Event,
     HandoverConfig, HandoverRun, Machine, ModelChange, Phase, Progress, Reality, Report, RobotSpec,
     ScanResult, Scenario as HandoverScenario, SystemNode, Task, run_handover, run_handover_logged,
+    run_handover_recorded,
 };
 pub use handover::{HandoverApp, HandoverSummary, MultiRunMetrics};
 pub use kinematics::ArmChain;

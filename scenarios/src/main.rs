@@ -70,6 +70,7 @@ fn main() -> ExitCode {
 fn handover(args: &HandoverArgs) -> anyhow::Result<bool> {
     let app = HandoverApp {
         distributed: args.distributed.then(|| args.distributed_args.clone()),
+        bag: args.bag.clone(),
     };
     scenarios::run_batch(&app, &args.run)
 }

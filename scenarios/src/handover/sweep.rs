@@ -9,7 +9,7 @@ use serde::Serialize;
 use serde_json::Value;
 
 use crate::batch::{Application, BatchReport, Checked, OneRun, with_zero_keys, without_keys};
-use crate::{DistributedArgs, HandoverOptions, RunArgs, RunMetrics};
+use crate::{BagRecordArgs, DistributedArgs, HandoverOptions, RunArgs, RunMetrics};
 
 /// The wall-clock fields of [`RunMetrics`], left out of a `--jsonl` record.
 const WALL_CLOCK: [&str; 3] = ["wall_secs", "real_time_factor", "transport"];
@@ -20,6 +20,8 @@ const WALL_CLOCK: [&str; 3] = ["wall_secs", "real_time_factor", "transport"];
 pub struct HandoverApp {
     /// `Some` for `--distributed`: how its roles go.
     pub distributed: Option<DistributedArgs>,
+    /// `--record-bag` / `--out-mcap`.
+    pub bag: BagRecordArgs,
 }
 
 /// What `--json` adds over the runs of the handover.
@@ -76,12 +78,29 @@ impl Application for HandoverApp {
         let mut recorder =
             run.recording
                 .recorder(run.name, Some(run.seed), run.run_index, run.runs)?;
-        let metrics = super::run_handover_logged(
+        // A bag is written from the run's CSV log: the user's --record-log, else a
+        // temporary one beside the bag.
+        let keep = run.record_log.is_some();
+        let log = self
+            .bag
+            .log_path(run.record_log.clone(), run.run_index, run.runs);
+        let metrics = super::run_handover_recorded(
             &Self::options(run),
             &mut recorder,
-            run.record_log.as_deref(),
+            log.as_deref(),
+            self.bag.records_scans(),
         )?;
         recorder.finish().context("cannot finish the recording")?;
+        if let Some(log) = &log {
+            self.bag.finish_run(
+                run.scenario,
+                log,
+                keep,
+                run.estimator,
+                run.run_index,
+                run.runs,
+            )?;
+        }
         Ok(metrics)
     }
 

@@ -15,24 +15,34 @@ use super::{
 use crate::RunArgs;
 use crate::batch::{Application, BatchReport, Checked, OneRun, with_zero_keys, without_keys};
 
-/// Options of `scenarios multilateration`: the shared run options.
+/// Options of `scenarios multilateration`: the shared run options and the bag's.
 #[derive(Debug, Args)]
 pub struct MultilaterationArgs {
     /// `--scenario --seed --runs --shard --duration --estimator --json --jsonl --save --spawn
     /// --record-log`; with `--runs` the NEES test over the seeds.
     #[command(flatten)]
     pub run: RunArgs,
+
+    /// `--record-bag` / `--out-mcap`: the run as a ROS 2 bag, the estimates as TF.
+    #[command(flatten)]
+    pub bag: crate::BagRecordArgs,
 }
 
 /// Runs `scenarios multilateration`; `Ok(true)` when every run met its goal (start-position
 /// error at `goal_secs` within `goal_start_error_m`).
 pub fn run_multilateration_command(args: &MultilaterationArgs) -> anyhow::Result<bool> {
-    crate::run_batch(&MultilaterationApp, &args.run)
+    let app = MultilaterationApp {
+        bag: args.bag.clone(),
+    };
+    crate::run_batch(&app, &args.run)
 }
 
 /// The multilateration as a batch of runs.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct MultilaterationApp;
+#[derive(Debug, Clone, Default)]
+pub struct MultilaterationApp {
+    /// `--record-bag` / `--out-mcap` of each run.
+    pub bag: crate::BagRecordArgs,
+}
 
 /// The wall-clock fields of [`MultilaterationMetrics`], left out of a `--jsonl` record.
 const WALL_CLOCK: [&str; 3] = ["wall_secs", "real_time_factor", "estimator_step_median_us"];
@@ -129,9 +139,23 @@ impl Application for MultilaterationApp {
             duration_secs: run.duration_secs,
             estimator: run.estimator,
         };
-        let metrics =
-            run_multilateration_logged(&options, &mut recording, run.record_log.as_deref())?;
+        // With a bag wanted and no --record-log, the log goes to a file beside the bag.
+        let keep = run.record_log.is_some();
+        let log = self
+            .bag
+            .log_path(run.record_log.clone(), run.run_index, run.runs);
+        let metrics = run_multilateration_logged(&options, &mut recording, log.as_deref())?;
         recording.finish().context("cannot finish the recording")?;
+        if let Some(log) = &log {
+            self.bag.finish_run(
+                run.scenario,
+                log,
+                keep,
+                run.estimator,
+                run.run_index,
+                run.runs,
+            )?;
+        }
         Ok(metrics)
     }
 

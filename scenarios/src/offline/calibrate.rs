@@ -11,7 +11,7 @@ use worldmodel::{
     Calibration, CalibrationOptions, Model, ParameterSpec, Pose, RelationKind, Sample, TruthPose,
 };
 
-use super::command::{model_path, read_log, read_model};
+use super::command::model_and_log;
 use super::log::{LogRecord, SensorLog};
 use crate::batch::write_json;
 use crate::run_options::ScenarioArgs;
@@ -19,9 +19,9 @@ use crate::run_options::ScenarioArgs;
 /// Options of `scenarios calibrate`.
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {
-    /// The sensor log (CSV, see the README), found as --scenario is.
-    #[arg(long, value_name = "LOG.csv")]
-    pub log: PathBuf,
+    /// The sensor log (CSV, see the README), found as --scenario is; or `--bag`.
+    #[arg(long, value_name = "LOG.csv", required_unless_present = "bag")]
+    pub log: Option<PathBuf>,
 
     /// A parameter to estimate: `A->B` or `A->B:DOFS` (a Static Connection's transform or a
     /// Placement; DOFS e.g. `xyz`, `rpy`, `x,y,yaw`), or `FRAME[:DOFS]` (a frame's fixed
@@ -46,6 +46,10 @@ pub struct CalibrateArgs {
     /// log names (`# scenario: PATH`, written by `--record-log`).
     #[command(flatten)]
     pub scenario: ScenarioArgs,
+
+    /// `--bag` / `--map`: a ROS 2 bag instead of the CSV log.
+    #[command(flatten)]
+    pub bag: crate::BagReadArgs,
 }
 
 /// The figures of `calibrate --json`.
@@ -70,6 +74,9 @@ pub fn calibration_data(log: &SensorLog, model: &Model) -> (Vec<Sample>, Vec<Tru
     for (k, entry) in log.entries.iter().enumerate() {
         match &entry.record {
             LogRecord::Sample { sample, .. } => samples.push(sample.clone()),
+            // Scans give samples only through a view's expectation: not calibrated on
+            // (see `unused_scans`).
+            LogRecord::Scan { .. } => {}
             LogRecord::Truth { from, to, pose } => {
                 if let (Ok(from), Ok(to)) = (model.frame(from), model.frame(to)) {
                     truth.push(TruthPose {
@@ -86,6 +93,30 @@ pub fn calibration_data(log: &SensorLog, model: &Model) -> (Vec<Sample>, Vec<Tru
         }
     }
     (samples, truth, 0)
+}
+
+/// The warning for a log's raw laser scans, which the calibration does not use: per
+/// receiving system and sensor, how many, and its topic in a bag of ours. A pole detection
+/// needs a view's expectation of the pole (the replay runs it), which a calibration of the
+/// model's constants, before any estimate, does not have; record the detections instead
+/// (`--bag-detections`, or the CSV `--record-log` of a run without `--record-bag`).
+pub fn unused_scans(log: &SensorLog) -> Vec<String> {
+    let mut count: std::collections::BTreeMap<(&str, &str), usize> = Default::default();
+    for entry in &log.entries {
+        if let LogRecord::Scan { scan, .. } = &entry.record {
+            *count.entry((&scan.receiver, &scan.sensor)).or_default() += 1;
+        }
+    }
+    count
+        .into_iter()
+        .map(|((system, sensor), n)| {
+            format!(
+                "{n} laser scans of sensor `{sensor}` (system `{system}`, topic `/{system}/{sensor}`) \
+                 not used: a pole detection needs a view's expectation; record the detections \
+                 (--bag-detections) to calibrate on them"
+            )
+        })
+        .collect()
 }
 
 /// Calibrates `params` of `model` from `log`.
@@ -105,7 +136,17 @@ pub fn calibrate_log(
         use_truth,
         ..CalibrationOptions::default()
     };
-    let mut calibration = worldmodel::calibrate(model, &specs, &samples, &truth, &options)?;
+    let unused = unused_scans(log);
+    let mut calibration = worldmodel::calibrate(model, &specs, &samples, &truth, &options)
+        .map_err(|e| {
+            let e = anyhow::Error::from(e);
+            if unused.is_empty() {
+                e
+            } else {
+                e.context(unused.join("; "))
+            }
+        })?;
+    calibration.warnings.extend(unused);
     if after > 0 {
         calibration.warnings.push(format!(
             "the log changes the topology: the {after} rows from the first change on are not used"
@@ -226,10 +267,8 @@ fn summary(report: &CalibrationReport) -> String {
 
 /// Runs `scenarios calibrate`; `Ok(false)` when a parameter was not observable.
 pub fn run_calibrate_command(args: &CalibrateArgs) -> anyhow::Result<bool> {
-    let log_path = crate::find_file(&args.log);
-    let scenario = model_path(&args.scenario, &log_path)?;
-    let (text, model) = read_model(&scenario)?;
-    let log = read_log(&log_path, &model)?;
+    let (scenario, text, model, log) =
+        model_and_log(&args.scenario, args.log.as_deref(), &args.bag)?;
     let report = {
         // The least squares run inside worldmodel: the bar shows the time it takes.
         let _spinner = crate::progress::Spinner::new("calibrate");

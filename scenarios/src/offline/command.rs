@@ -15,8 +15,8 @@ use crate::run_options::{EstimatorArgs, OutputArgs, ScenarioArgs};
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
     /// The sensor log (CSV, see the README), found as --scenario is; repeat for several
-    /// logs: each one run of the report.
-    #[arg(long, value_name = "LOG.csv", required = true)]
+    /// logs: each one run of the report. Or `--bag`.
+    #[arg(long, value_name = "LOG.csv", required_unless_present = "bag")]
     pub log: Vec<PathBuf>,
 
     /// Replay only this system's view (default: every view).
@@ -42,6 +42,14 @@ pub struct ReplayArgs {
     /// errors as a recording.
     #[command(flatten)]
     pub output: OutputArgs,
+
+    /// `--bag` / `--map`: a ROS 2 bag instead of the CSV logs.
+    #[command(flatten)]
+    pub bag: crate::BagReadArgs,
+
+    /// `--out-mcap`: the estimates as TF (with several logs: one file per log).
+    #[command(flatten)]
+    pub bag_out: crate::BagWriteArgs,
 }
 
 /// Reads the `[model]` table of a file.
@@ -79,6 +87,38 @@ pub(crate) fn model_path(scenario: &ScenarioArgs, log: &Path) -> anyhow::Result<
     Ok(crate::find_file(Path::new(named.trim())))
 }
 
+/// The input of `calibrate` (and of `replay --bag`): the model file (`--scenario`, else the
+/// one the CSV log names), its text, the model and the log: the CSV `log`, else the bag of
+/// `bag` (which names no scenario: it needs `--scenario`). Bag and map are found as
+/// `--scenario` is.
+pub(crate) fn model_and_log(
+    scenario: &ScenarioArgs,
+    log: Option<&Path>,
+    bag: &crate::BagReadArgs,
+) -> anyhow::Result<(PathBuf, String, worldmodel::Model, SensorLog)> {
+    if let Some(bag_path) = &bag.bag {
+        let path = scenario.scenario.as_deref().with_context(|| {
+            format!(
+                "{}: a bag names no scenario; give --scenario MODEL.toml",
+                bag_path.display()
+            )
+        })?;
+        let path = crate::find_file(path);
+        let (text, model) = read_model(&path)?;
+        let found = crate::BagReadArgs {
+            bag: Some(crate::find_file(bag_path)),
+            map: bag.map.as_deref().map(crate::find_file),
+        };
+        let log = found.log_or_bag(None, &model)?;
+        return Ok((path, text, model, log));
+    }
+    let log_path = crate::find_file(log.context("give --log LOG.csv or --bag RUN.mcap")?);
+    let path = model_path(scenario, &log_path)?;
+    let (text, model) = read_model(&path)?;
+    let log = read_log(&log_path, &model)?;
+    Ok((path, text, model, log))
+}
+
 /// What `--json` of `replay` adds over its logs.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReplaySummary {
@@ -94,19 +134,22 @@ pub struct ReplaySummary {
 /// `--out` and `--json` (the report every application writes, one run per log). `Ok(true)`
 /// when every log replayed and every view answered its truth ([`ReplayMetrics::success`]).
 pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
-    let logs: Vec<PathBuf> = args.log.iter().map(|p| crate::find_file(p)).collect();
     // Every log parses, against its model (--scenario, else the one it names), before any
     // replays: a malformed row is refused input.
     let mut parsed = Vec::new();
-    for path in &logs {
-        let scenario = model_path(&args.scenario, path)?;
+    if let Some(bag) = &args.bag.bag {
+        let (scenario, _, model, log) = model_and_log(&args.scenario, None, &args.bag)?;
+        parsed.push((bag.clone(), scenario, model, log));
+    }
+    for path in args.log.iter().map(|p| crate::find_file(p)) {
+        let scenario = model_path(&args.scenario, &path)?;
         let (_, model) = read_model(&scenario)?;
-        let log = read_log(path, &model)?;
-        parsed.push((scenario, model, log));
+        let log = read_log(&path, &model)?;
+        parsed.push((path, scenario, model, log));
     }
     let scenario = parsed
         .first()
-        .map(|(s, ..)| s.clone())
+        .map(|(_, s, ..)| s.clone())
         .context("no --log given")?;
     let settings = ReplaySettings {
         system: args.system.clone(),
@@ -116,7 +159,7 @@ pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
     let runs = parsed.len() as u64;
     let mut run_metrics = Vec::new();
     let mut errors = Vec::new();
-    for (i, (path, (_, model, log))) in logs.iter().zip(&parsed).enumerate() {
+    for (i, (path, _, model, log)) in parsed.iter().enumerate() {
         let i = i as u64;
         let mut recording = args.output.recording.clone();
         recording.spawn &= i == 0;
@@ -124,7 +167,7 @@ pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
             .out
             .as_deref()
             .map(|p| crate::save_path_for_run(p, i, runs));
-        match replay_one(
+        let replayed = replay_one(
             model.clone(),
             log,
             &settings,
@@ -132,7 +175,20 @@ pub fn run_replay_command(args: &ReplayArgs) -> anyhow::Result<bool> {
             &recording,
             i,
             runs,
-        ) {
+        )
+        .and_then(|metrics| {
+            if let Some(mcap) = &args.bag_out.out_mcap {
+                let mcap = crate::save_path_for_run(mcap, i, runs);
+                crate::BagWriteArgs::write_estimates(
+                    &mcap,
+                    model.clone(),
+                    log,
+                    settings.estimator,
+                )?;
+            }
+            Ok(metrics)
+        });
+        match replayed {
             Ok(metrics) => {
                 println!("{}", replay_line(&metrics));
                 run_metrics.push(metrics);

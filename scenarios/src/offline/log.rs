@@ -2,6 +2,8 @@
 //! order an application handed them to the world model. Format: see the README section
 //! "Sensor logs" and [`SensorLog`].
 
+mod scan;
+
 use std::fmt;
 use std::path::Path;
 
@@ -31,6 +33,18 @@ pub enum LogRecord {
         sample: Sample,
         /// Whether it belongs to a batch.
         batch: bool,
+    },
+    /// A laser scan `scan.receiver` received (a bag's `sensor_msgs/LaserScan`); replaying it
+    /// runs the application's pole detection ([`worldmodel::pole_sample`]), whose result is
+    /// a position sample of `scan.sensor`. A CSV log carries them as `scan` rows when the run
+    /// recorded its scans (`--record-bag`), else the detections.
+    Scan {
+        /// The scan (its sensor, receiver, stamp).
+        scan: worldmodel::LaserScan,
+        /// The pole's diameter, m.
+        diameter_m: f64,
+        /// The detection's parameters.
+        detection: worldmodel::PoleDetectionConfig,
     },
     /// The true `from_from_to` at the row's time: what an estimate of `from → to` stands
     /// for (for a Start Position: the true odometry frame).
@@ -83,6 +97,7 @@ pub struct LogEntry {
 /// t_secs,remove,FROM,TO
 /// t_secs,add,FROM,TO,static,X,Y,Z,QX,QY,QZ,QW
 /// t_secs,add,FROM,TO,placement,planar|full[,X,Y,Z,QX,QY,QZ,QW]
+/// t_secs,scan,SYSTEM,SENSOR,STAMP_SECS,DIAMETER,RADIUS,GAP,TOLERANCE,MIN_POINTS,ANGLE_MIN,STEP,R1,...,Rn
 /// ```
 ///
 /// Values per observation kind: pose 7 (x y z qx qy qz qw), position 3, orientation 4
@@ -134,7 +149,7 @@ pub enum LogErrorKind {
     #[error("the log has no rows")]
     Empty,
     /// The second field is not a known record.
-    #[error("unknown record `{0}` (expected sample, batch, truth, remove or add)")]
+    #[error("unknown record `{0}` (expected sample, batch, scan, truth, remove or add)")]
     UnknownRecord(String),
     /// A sample of a sensor the model has no observation for.
     #[error("unknown sensor `{0}`: no observation of the model")]
@@ -180,6 +195,17 @@ pub enum LogErrorKind {
     /// A covariance that is not symmetric positive definite.
     #[error("the covariance of sensor `{0}` is not symmetric positive definite")]
     CovarianceNotPositiveDefinite(String),
+    /// A scan row of a sensor that is not a position observation (the pole detection's
+    /// result is a position sample).
+    #[error(
+        "sensor `{sensor}` ({kind}) cannot take a laser scan: its detection is a position sample"
+    )]
+    ScanOfNonPosition {
+        /// The sensor.
+        sensor: String,
+        /// Its observation kind.
+        kind: String,
+    },
     /// A relation kind the log cannot carry.
     #[error("cannot add `{0}` (only static and placement)")]
     UnsupportedRelation(String),
@@ -292,14 +318,21 @@ fn numbers(fields: &[Field<'_>]) -> Result<Vec<f64>, RowError> {
 /// (so a written log reads back bit for bit), normalized within the model's tolerance,
 /// refused beyond.
 fn rotation(xyzw: &[f64], column: usize) -> Result<UnitQuaternion<f64>, RowError> {
-    let q = Quaternion::new(xyzw[3], xyzw[0], xyzw[1], xyzw[2]);
+    unit_quaternion(xyzw[0], xyzw[1], xyzw[2], xyzw[3])
+        .map_err(|norm| (column, LogErrorKind::NotNormalized(norm)))
+}
+
+/// The unit quaternion `x, y, z, w` as [`rotation`] takes it (a bag's too); `Err(|q|)` when
+/// off unit norm beyond the model's tolerance.
+pub(crate) fn unit_quaternion(x: f64, y: f64, z: f64, w: f64) -> Result<UnitQuaternion<f64>, f64> {
+    let q = Quaternion::new(w, x, y, z);
     let norm = q.norm();
     if (norm - 1.0).abs() <= 1e-9 {
         Ok(UnitQuaternion::new_unchecked(q))
     } else if (norm - 1.0).abs() <= QUATERNION_NORM_TOLERANCE {
         Ok(UnitQuaternion::new_normalize(q))
     } else {
-        Err((column, LogErrorKind::NotNormalized(norm)))
+        Err(norm)
     }
 }
 
@@ -320,7 +353,12 @@ fn frame<'a>(model: &Model, field: &Field<'a>) -> Result<&'a str, RowError> {
 }
 
 /// The number of values and of residual components a sample of `kind` has.
-fn value_dims(model: &Model, kind: ObservationKind, from: FrameId, to: FrameId) -> (usize, usize) {
+pub(crate) fn value_dims(
+    model: &Model,
+    kind: ObservationKind,
+    from: FrameId,
+    to: FrameId,
+) -> (usize, usize) {
     match kind {
         ObservationKind::Pose => (7, 6),
         ObservationKind::Position => (3, 3),
@@ -351,6 +389,33 @@ fn measurement(kind: ObservationKind, v: &[f64], column: usize) -> Result<Measur
     })
 }
 
+/// The observation of the sensor named in `sensor`, which must reach the system named in
+/// `system`.
+fn observation_in<'m>(
+    model: &'m Model,
+    system: &Field<'_>,
+    sensor: &Field<'_>,
+) -> Result<&'m worldmodel::Observation, RowError> {
+    let unknown = || {
+        (
+            sensor.column,
+            LogErrorKind::UnknownSensor(sensor.text.to_string()),
+        )
+    };
+    let id = model.observation_of(sensor.text).map_err(|_| unknown())?;
+    let observation = model.observation(id).ok_or_else(unknown)?;
+    if !observation.systems.iter().any(|s| s == system.text) {
+        return Err((
+            system.column,
+            LogErrorKind::SensorNotInSystem {
+                sensor: sensor.text.to_string(),
+                system: system.text.to_string(),
+            },
+        ));
+    }
+    Ok(observation)
+}
+
 fn sample_row(model: &Model, f: &[Field<'_>], batch: bool) -> Result<LogRecord, RowError> {
     let row_end = f.last().map_or(1, |x| x.column);
     if f.len() < 6 {
@@ -364,27 +429,7 @@ fn sample_row(model: &Model, f: &[Field<'_>], batch: bool) -> Result<LogRecord, 
         ));
     }
     let (system, sensor) = (&f[2], &f[3]);
-    let id = model.observation_of(sensor.text).map_err(|_| {
-        (
-            sensor.column,
-            LogErrorKind::UnknownSensor(sensor.text.to_string()),
-        )
-    })?;
-    let Some(observation) = model.observation(id) else {
-        return Err((
-            sensor.column,
-            LogErrorKind::UnknownSensor(sensor.text.to_string()),
-        ));
-    };
-    if !observation.systems.iter().any(|s| s == system.text) {
-        return Err((
-            system.column,
-            LogErrorKind::SensorNotInSystem {
-                sensor: sensor.text.to_string(),
-                system: system.text.to_string(),
-            },
-        ));
-    }
+    let observation = observation_in(model, system, sensor)?;
     let stamp_secs = number(&f[4])?;
     let values = &f[5..];
     let (n, d) = value_dims(model, observation.kind, observation.from, observation.to);
@@ -454,6 +499,7 @@ fn row(model: &Model, f: &[Field<'_>]) -> Result<(f64, LogRecord), RowError> {
     let parsed = match record.text {
         "sample" => sample_row(model, f, false)?,
         "batch" => sample_row(model, f, true)?,
+        "scan" => scan::scan_row(model, f)?,
         "truth" => {
             expect_count(f, "truth", &[11])?;
             let (from, to) = (frame(model, &f[2])?, frame(model, &f[3])?);

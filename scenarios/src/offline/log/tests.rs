@@ -148,7 +148,7 @@ fn malformed_rows_name_line_and_column() {
     );
     assert_eq!(
         e.to_string(),
-        "log.csv:1:5: unknown record `jump` (expected sample, batch, truth, remove or add)"
+        "log.csv:1:5: unknown record `jump` (expected sample, batch, scan, truth, remove or add)"
     );
 }
 

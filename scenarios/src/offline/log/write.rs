@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use worldmodel::{Measurement, Model, PlacementDof, Pose, RelationKind, Sample};
 
-use super::{LOG_HEADER, SCENARIO_COMMENT};
+use super::{LOG_HEADER, LogRecord, SCENARIO_COMMENT};
 
 /// Appends `v` as a CSV field (shortest round-trip form: a written log reads back bit for bit).
 fn push_number(line: &mut String, v: f64) {
@@ -40,7 +40,10 @@ fn push_measurement(line: &mut String, value: &Measurement) {
 #[derive(Debug, Default)]
 pub struct LogWriter {
     out: Option<(PathBuf, std::io::BufWriter<std::fs::File>)>,
-    line: String,
+    pub(super) line: String,
+    /// Whether the application writes its raw laser scans (`scan` rows) in place of their
+    /// detections.
+    pub(super) scans: bool,
 }
 
 impl LogWriter {
@@ -57,6 +60,7 @@ impl LogWriter {
         let mut writer = Self {
             out: Some((path.to_path_buf(), std::io::BufWriter::new(file))),
             line: String::new(),
+            scans: false,
         };
         writer.raw(LOG_HEADER)?;
         Ok(writer)
@@ -90,14 +94,14 @@ impl LogWriter {
         Ok(())
     }
 
-    fn emit(&mut self) -> anyhow::Result<()> {
+    pub(super) fn emit(&mut self) -> anyhow::Result<()> {
         let line = std::mem::take(&mut self.line);
         let result = self.raw(&line);
         self.line = line;
         result
     }
 
-    fn start(&mut self, t_secs: f64, record: &str) {
+    pub(super) fn start(&mut self, t_secs: f64, record: &str) {
         self.line.clear();
         self.line.push_str(&format!("{t_secs},{record}"));
     }
@@ -139,6 +143,36 @@ impl LogWriter {
         self.emit()
     }
 
+    /// The fields after `t_secs` of a topology change row (`remove,…` / `add,…`; a bag
+    /// carries them as text). `None` for other records and a Dynamic Connection.
+    pub(crate) fn change_fields(record: &LogRecord) -> Option<String> {
+        let mut line = String::new();
+        match record {
+            LogRecord::Remove { from, to } => line.push_str(&format!("remove,{from},{to}")),
+            LogRecord::Add { from, to, kind } => {
+                line.push_str(&format!("add,{from},{to}"));
+                match kind {
+                    RelationKind::Static { transform } => {
+                        line.push_str(",static");
+                        push_pose(&mut line, transform);
+                    }
+                    RelationKind::Placement { dof, prior } => {
+                        line.push_str(match dof {
+                            PlacementDof::Planar => ",placement,planar",
+                            PlacementDof::Full => ",placement,full",
+                        });
+                        if let Some(p) = prior {
+                            push_pose(&mut line, p);
+                        }
+                    }
+                    RelationKind::Dynamic { .. } => return None,
+                }
+            }
+            _ => return None,
+        }
+        Some(line)
+    }
+
     /// The relation `from → to` was removed at `t_secs`.
     pub fn remove(&mut self, t_secs: f64, from: &str, to: &str) -> anyhow::Result<()> {
         if !self.is_enabled() {
@@ -161,26 +195,16 @@ impl LogWriter {
         if !self.is_enabled() {
             return Ok(());
         }
-        self.start(t_secs, "add");
-        self.line.push_str(&format!(",{from},{to}"));
-        match kind {
-            RelationKind::Static { transform } => {
-                self.line.push_str(",static");
-                push_pose(&mut self.line, transform);
-            }
-            RelationKind::Placement { dof, prior } => {
-                self.line.push_str(match dof {
-                    PlacementDof::Planar => ",placement,planar",
-                    PlacementDof::Full => ",placement,full",
-                });
-                if let Some(p) = prior {
-                    push_pose(&mut self.line, p);
-                }
-            }
-            RelationKind::Dynamic { .. } => {
-                anyhow::bail!("the sensor log cannot carry the Dynamic Connection {from} -> {to}")
-            }
-        }
+        let record = LogRecord::Add {
+            from: from.to_string(),
+            to: to.to_string(),
+            kind: kind.clone(),
+        };
+        let Some(fields) = Self::change_fields(&record) else {
+            anyhow::bail!("the sensor log cannot carry the Dynamic Connection {from} -> {to}")
+        };
+        self.line.clear();
+        self.line.push_str(&format!("{t_secs},{fields}"));
         self.emit()
     }
 
