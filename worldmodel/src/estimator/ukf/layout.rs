@@ -113,6 +113,55 @@ pub(crate) fn logical_path_over(
     None
 }
 
+/// How breadth-first search from one frame reached every frame it reaches: per frame id,
+/// the frame before it, the relation and whether it is followed `from → to`.
+pub(crate) type LogicalTree = Vec<Option<(FrameId, RelationId, bool)>>;
+
+/// The whole breadth-first tree of [`logical_path`] from `a`: the search that stops at `b`
+/// discovers the frames in the same order and gives each the same predecessor, so the path
+/// to any `b` read from the tree ([`path_in_tree`]) is the one [`logical_path`] finds. One
+/// tree serves every observation from the same frame (a Vicon's many markers).
+pub(crate) fn logical_tree(model: &Model, a: FrameId) -> LogicalTree {
+    let mut came: LogicalTree = vec![None; model.frame_count()];
+    let mut queue = VecDeque::from([a]);
+    while let Some(f) = queue.pop_front() {
+        for &rid in model.relations_at(f) {
+            let Some(r) = model.relation(rid) else {
+                continue;
+            };
+            let next = r.other(f);
+            let Some(slot) = came.get_mut(next.0 as usize) else {
+                continue;
+            };
+            if next == a || slot.is_some() {
+                continue;
+            }
+            *slot = Some((f, rid, r.from == f));
+            queue.push_back(next);
+        }
+    }
+    came
+}
+
+/// The path `a → b` in `a`'s tree ([`logical_tree`]); `None` when the tree does not reach `b`.
+pub(crate) fn path_in_tree(tree: &LogicalTree, a: FrameId, b: FrameId) -> Option<RelationPath> {
+    if a == b {
+        return Some(Vec::new());
+    }
+    let mut path = Vec::new();
+    let mut cur = b;
+    loop {
+        let (prev, rid, forward) = (*tree.get(cur.0 as usize)?)?;
+        path.push((rid, forward));
+        if prev == a {
+            break;
+        }
+        cur = prev;
+    }
+    path.reverse();
+    Some(path)
+}
+
 /// The logical loops of the model: the relations of each biconnected component of the
 /// logical graph with more than one relation (two relations lie on a common simple cycle
 /// exactly when they are in one such component). Tarjan's edge-stack algorithm, iterative.
@@ -263,6 +312,8 @@ impl Layout {
             .collect();
         let mut parent: HashMap<RelationId, RelationId> = state.iter().map(|r| (*r, *r)).collect();
         let mut measured: Vec<(ObservationId, RelationPath, Vec<RelationId>)> = Vec::new();
+        // One breadth-first tree per frame observations start from.
+        let mut trees: HashMap<FrameId, LogicalTree> = HashMap::new();
         for &oid in &view {
             if layout.roles.contains_key(&oid) {
                 continue;
@@ -290,7 +341,10 @@ impl Layout {
                     }
                 }
             } else {
-                let Some(path) = logical_path(model, o.from, o.to) else {
+                let tree = trees
+                    .entry(o.from)
+                    .or_insert_with(|| logical_tree(model, o.from));
+                let Some(path) = path_in_tree(tree, o.from, o.to) else {
                     layout.roles.insert(oid, ObservationRole::NotConnected);
                     continue;
                 };
@@ -341,5 +395,58 @@ impl Layout {
             }
         }
         layout
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tree_gives_the_paths_the_search_gives_between_every_two_frames() {
+        // The handover's model (25 frames, two robots, arm chains), with a loop added (a
+        // grasp: Gripper A -> Baton beside Origin -> Baton) and an isolated frame.
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/handover.toml");
+        let mut model = crate::load_model_file(&path).unwrap();
+        model
+            .add_relation(
+                "Gripper A",
+                "Baton",
+                RelationKind::Placement {
+                    dof: crate::PlacementDof::Full,
+                    prior: None,
+                },
+            )
+            .unwrap();
+        model.add_frame("Alone").unwrap();
+        let frames: Vec<FrameId> = (0..model.frame_count() as u32).map(FrameId).collect();
+        let mut compared = 0;
+        for &a in &frames {
+            let tree = logical_tree(&model, a);
+            for &b in &frames {
+                assert_eq!(
+                    path_in_tree(&tree, a, b),
+                    logical_path(&model, a, b),
+                    "{} -> {}",
+                    model.frame_name(a),
+                    model.frame_name(b)
+                );
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, 26 * 26);
+        // By hand: Origin -> Gripper A through the grasp, Origin -> Baton -> Gripper A, two
+        // relations (through the robot: Start Position, base, four joints, seven).
+        let (origin, gripper) = (
+            model.frame("Origin").unwrap(),
+            model.frame("Gripper A").unwrap(),
+        );
+        assert_eq!(logical_path(&model, origin, gripper).unwrap().len(), 2);
+        let alone = model.frame("Alone").unwrap();
+        assert_eq!(
+            path_in_tree(&logical_tree(&model, origin), origin, alone),
+            None
+        );
     }
 }
