@@ -159,6 +159,23 @@ impl Reality {
             .context("the simulation refused a command")
     }
 
+    /// Stops the bases of `system`'s robots (the arms and grippers hold their targets): what
+    /// a robot's driver does when its controller falls silent.
+    ///
+    /// # Errors
+    /// The simulation refuses the command (it knows the robot: it cannot).
+    pub fn stop_robots_of(&mut self, system: &str) -> anyhow::Result<()> {
+        use anyhow::Context as _;
+        for (owner, index) in &self.robot_systems {
+            if owner == system {
+                self.sim
+                    .set_base_twist(*index, 0.0, 0.0, 0.0)
+                    .context("the simulation refused to stop a base")?;
+            }
+        }
+        Ok(())
+    }
+
     /// Takes the application's progress.
     pub fn set_progress(&mut self, progress: Progress) {
         self.progress = progress;
@@ -232,12 +249,10 @@ impl Reality {
             self.outcome.lifted = true;
         }
         if self.outcome.lifted && !self.outcome.floor_after_pickup && self.sim.baton_on_floor() {
-            if std::env::var_os("HANDOVER_TRACE").is_some() {
-                eprintln!(
-                    "{:7.3} s  the baton touches the floor",
-                    self.sim.time_secs()
-                );
-            }
+            tracing::debug!(
+                "{:7.3} s  the baton touches the floor",
+                self.sim.time_secs()
+            );
             self.outcome.floor_after_pickup = true;
         }
     }
@@ -256,9 +271,7 @@ impl Reality {
             on_floor_at_end: sim.baton_on_floor(),
             apart: robots_apart(sim, app),
         };
-        if std::env::var_os("HANDOVER_TRACE").is_some() {
-            eprintln!("{verdict:?}");
-        }
+        tracing::debug!("{verdict:?}");
         let failure_reason = progress.failure.clone().or_else(|| {
             (!progress.finished(app, sim_secs) && progress.failure.is_none()).then(|| {
                 format!(
