@@ -390,9 +390,15 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> 
     })
 }
 
-/// `f64` fields that a run may leave `NaN` (serialised as `null`): read `null` back as `NaN`.
+/// `f64` fields that a run may leave `NaN` (JSON writes it `null`): read `null` back as
+/// `NaN`. A binary format (the wire encoding a distributed role hands its outcome in) carries
+/// the `f64` itself, NaN included, and is read as one.
 pub(crate) fn f64_or_nan<'de, D: Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
-    Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
+    if deserializer.is_human_readable() {
+        Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
+    } else {
+        f64::deserialize(deserializer)
+    }
 }
 
 /// `value` as an object without `keys` (the wall-clock figures of a `--jsonl` record).

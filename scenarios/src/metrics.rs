@@ -407,6 +407,33 @@ mod tests {
     }
 
     #[test]
+    fn a_run_with_a_nan_error_reads_back_from_json_and_the_wire_encoding() {
+        // A view that answered no tick has a NaN mean: JSON writes it null and reads NaN
+        // back; the wire encoding (a distributed role's outcome) carries the f64 itself.
+        let mut metrics = run(7, true);
+        let mut errors = ErrorAccumulator::new();
+        errors.add("A", "Baton", 0.1 + 0.2);
+        metrics.errors = errors.stats();
+        metrics
+            .errors
+            .get_mut("A")
+            .unwrap()
+            .get_mut("Baton")
+            .unwrap()
+            .max_m = f64::NAN;
+        let wire: RunMetrics =
+            crate::transport::decode(&crate::transport::encode(&metrics).unwrap()).unwrap();
+        let json: RunMetrics =
+            serde_json::from_str(&serde_json::to_string(&metrics).unwrap()).unwrap();
+        for back in [wire, json] {
+            let stats = back.errors["A"]["Baton"];
+            assert_eq!(stats.mean_m.to_bits(), (0.1f64 + 0.2).to_bits());
+            assert!(stats.max_m.is_nan());
+            assert_eq!(back.seed, 7);
+        }
+    }
+
+    #[test]
     fn json_has_exactly_the_required_keys() {
         let mut metrics = run(7, true);
         let mut errors = ErrorAccumulator::new();
@@ -428,12 +455,16 @@ mod tests {
             "odometry_drift_m",
             "baton_held_m",
             "coverage",
+            // Written in every run (null in one process) so a distributed run's outcome
+            // decodes with the same shape.
+            "transport",
         ];
         expected.sort_unstable();
         let mut keys_sorted = keys.clone();
         keys_sorted.sort_unstable();
         assert_eq!(keys_sorted, expected);
         assert_eq!(json["real_time_factor"], 20.0);
+        assert_eq!(json["transport"], serde_json::Value::Null);
         assert_eq!(
             json["errors"]["A"]["Baton"],
             serde_json::json!({"mean_m": 0.5, "max_m": 0.5, "samples": 1})
