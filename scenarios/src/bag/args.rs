@@ -143,6 +143,33 @@ impl BagRecordArgs {
         })
     }
 
+    /// Runs `run` (one run of a batch) with the CSV log it should write — the user's
+    /// `--record-log`, else, when a bag is wanted, a temporary file beside the bag — then
+    /// writes the bags from that log ([`Self::finish_run`]).
+    ///
+    /// # Errors
+    /// The run's, or the bags'.
+    pub fn around_run<M>(
+        &self,
+        run: &crate::OneRun<'_>,
+        body: impl FnOnce(Option<&Path>) -> anyhow::Result<M>,
+    ) -> anyhow::Result<M> {
+        let keep = run.record_log.is_some();
+        let log = self.log_path(run.record_log.clone(), run.run_index, run.runs);
+        let metrics = body(log.as_deref())?;
+        if let Some(log) = &log {
+            self.finish_run(
+                run.scenario,
+                log,
+                keep,
+                run.estimator,
+                run.run_index,
+                run.runs,
+            )?;
+        }
+        Ok(metrics)
+    }
+
     /// After run `run_index`: the bags from its CSV log at `log` (the temporary one removed
     /// unless `keep`), with the estimates replayed on `estimator` (the run's), which gives
     /// the live run's estimates (the replay equals the run bit for bit).

@@ -78,30 +78,17 @@ impl Application for HandoverApp {
         let mut recorder =
             run.recording
                 .recorder(run.name, Some(run.seed), run.run_index, run.runs)?;
-        // A bag is written from the run's CSV log: the user's --record-log, else a
-        // temporary one beside the bag.
-        let keep = run.record_log.is_some();
-        let log = self
-            .bag
-            .log_path(run.record_log.clone(), run.run_index, run.runs);
-        let metrics = super::run_handover_recorded(
-            &Self::options(run),
-            &mut recorder,
-            log.as_deref(),
-            self.bag.records_scans(),
-        )?;
-        recorder.finish().context("cannot finish the recording")?;
-        if let Some(log) = &log {
-            self.bag.finish_run(
-                run.scenario,
+        // A bag is written from the run's CSV log.
+        self.bag.around_run(run, |log| {
+            let metrics = super::run_handover_recorded(
+                &Self::options(run),
+                &mut recorder,
                 log,
-                keep,
-                run.estimator,
-                run.run_index,
-                run.runs,
+                self.bag.records_scans(),
             )?;
-        }
-        Ok(metrics)
+            recorder.finish().context("cannot finish the recording")?;
+            Ok(metrics)
+        })
     }
 
     fn parallel(&self) -> bool {

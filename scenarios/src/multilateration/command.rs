@@ -139,24 +139,11 @@ impl Application for MultilaterationApp {
             duration_secs: run.duration_secs,
             estimator: run.estimator,
         };
-        // With a bag wanted and no --record-log, the log goes to a file beside the bag.
-        let keep = run.record_log.is_some();
-        let log = self
-            .bag
-            .log_path(run.record_log.clone(), run.run_index, run.runs);
-        let metrics = run_multilateration_logged(&options, &mut recording, log.as_deref())?;
-        recording.finish().context("cannot finish the recording")?;
-        if let Some(log) = &log {
-            self.bag.finish_run(
-                run.scenario,
-                log,
-                keep,
-                run.estimator,
-                run.run_index,
-                run.runs,
-            )?;
-        }
-        Ok(metrics)
+        self.bag.around_run(run, |log| {
+            let metrics = run_multilateration_logged(&options, &mut recording, log)?;
+            recording.finish().context("cannot finish the recording")?;
+            Ok(metrics)
+        })
     }
 
     fn success(metrics: &MultilaterationMetrics) -> bool {
