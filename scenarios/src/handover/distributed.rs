@@ -365,10 +365,25 @@ pub fn run_sim(
     }
     let mut log = LogWriter::disabled();
     let started = Instant::now();
-    let mut commands_of: BTreeMap<String, Commands> = BTreeMap::new();
     let mut commanded_at: BTreeMap<String, f64> = BTreeMap::new();
     let mut stopped: std::collections::BTreeSet<String> = std::collections::BTreeSet::new();
     while !reality.is_done() {
+        if !settings.lockstep {
+            // Free-running: what has arrived goes to the robots before the next physics step,
+            // as a driver applies a command when it comes (the commands of a control tick
+            // reach the step after it, as in lock-step, when they arrive in time).
+            while let Some(d) = mail.take::<DecisionMsg>("app/decision") {
+                reality.set_progress(d.progress);
+            }
+            for system in &systems {
+                while let Some(mut c) =
+                    mail.take::<CommandsMsg>(&format!("system/{system}/commands"))
+                {
+                    reality.apply(&mut c.commands)?;
+                    commanded_at.insert(system.clone(), reality.time_secs());
+                }
+            }
+        }
         let control = reality.step_physics();
         let step = reality.steps();
         let t = reality.time_secs();
@@ -418,21 +433,9 @@ pub fn run_sim(
                 }
                 reality.accumulate_errors(&scenario.model, &estimates, t, &mut log)?;
             } else {
-                // Free-running: whatever has arrived.
-                while let Some(d) = mail.take::<DecisionMsg>("app/decision") {
-                    reality.set_progress(d.progress);
-                }
+                // Free-running: the estimates that have arrived.
                 let mut estimates = Vec::new();
                 for system in &systems {
-                    while let Some(c) =
-                        mail.take::<CommandsMsg>(&format!("system/{system}/commands"))
-                    {
-                        commands_of.insert(system.clone(), c.commands);
-                        commanded_at.insert(system.clone(), t);
-                    }
-                    if let Some(c) = commands_of.get_mut(system) {
-                        reality.apply(c)?;
-                    }
                     // The driver's watchdog: a silent controller's base stops (once).
                     let since = commanded_at.get(system).copied().unwrap_or(0.0);
                     if t - since > settings.watchdog_secs && !stopped.contains(system) {
