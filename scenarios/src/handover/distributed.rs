@@ -347,22 +347,9 @@ pub fn run_sim(
     transport.subscribe("hello/*")?;
     let mut mail = Mailbox::new(transport, settings.clone());
     // The run starts once every role has heard every other: then every route stands.
-    let mut handshake = Handshake::new("sim", &scenario);
-    let deadline = Instant::now() + Duration::from_secs_f64(settings.peer_timeout_secs);
-    loop {
-        handshake.exchange(&mut mail)?;
-        if handshake.all_heard_all() {
-            break;
-        }
-        if Instant::now() >= deadline {
-            bail!(
-                "sim: the start-up handshake did not complete within {} s: {}",
-                settings.peer_timeout_secs,
-                handshake.missing()
-            );
-        }
-        mail.pump(Duration::from_millis(20), None)?;
-    }
+    announce(&mut mail, "sim", &scenario, |_, handshake| {
+        handshake.all_heard_all()
+    })?;
     let mut log = LogWriter::disabled();
     let started = Instant::now();
     let mut commanded_at: BTreeMap<String, f64> = BTreeMap::new();
@@ -544,57 +531,59 @@ impl Handshake {
         Ok(())
     }
 
-    /// Every role has heard every other role (this one included).
-    fn all_heard_all(&self) -> bool {
-        self.roles.iter().filter(|r| **r != self.role).all(|r| {
-            self.heard.get(r).is_some_and(|theirs| {
+    /// Each other role and what it lacks: `None` unheard, else the roles it has not heard.
+    fn lacking(&self) -> impl Iterator<Item = (&str, Option<Vec<&str>>)> {
+        self.roles.iter().filter(|r| **r != self.role).map(|r| {
+            let lacking = self.heard.get(r).map(|theirs| {
                 self.roles
                     .iter()
-                    .all(|other| other == r || theirs.contains(other))
-            })
+                    .filter(|o| *o != r && !theirs.contains(o))
+                    .map(String::as_str)
+                    .collect::<Vec<_>>()
+            });
+            (r.as_str(), lacking)
         })
+    }
+
+    /// Every role has heard every other role (this one included).
+    fn all_heard_all(&self) -> bool {
+        self.lacking()
+            .all(|(_, lacking)| lacking.is_some_and(|l| l.is_empty()))
     }
 
     /// What the handshake still waits for, in words.
     fn missing(&self) -> String {
-        let mut missing = Vec::new();
-        for r in self.roles.iter().filter(|r| **r != self.role) {
-            match self.heard.get(r) {
-                None => missing.push(format!("{r} unheard")),
-                Some(theirs) => {
-                    let lacking: Vec<&str> = self
-                        .roles
-                        .iter()
-                        .filter(|o| *o != r && !theirs.contains(o))
-                        .map(String::as_str)
-                        .collect();
-                    if !lacking.is_empty() {
-                        missing.push(format!("{r} has not heard {lacking:?}"));
-                    }
-                }
-            }
-        }
+        let missing: Vec<String> = self
+            .lacking()
+            .filter_map(|(r, lacking)| match lacking {
+                None => Some(format!("{r} unheard")),
+                Some(l) if !l.is_empty() => Some(format!("{r} has not heard {l:?}")),
+                Some(_) => None,
+            })
+            .collect();
         missing.join("; ")
     }
 }
 
-/// Takes part in the handshake as `role` until `started` says the run is under way.
+/// Takes part in the handshake as `role` until `started` says the run is under way (the
+/// sim: when every role has heard every other; the others: when the run's first message
+/// for them arrives).
 fn announce(
     mail: &mut Mailbox<'_>,
     role: &str,
     scenario: &Scenario,
-    started: impl Fn(&Mailbox<'_>) -> bool,
+    started: impl Fn(&Mailbox<'_>, &Handshake) -> bool,
 ) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs_f64(mail.settings.peer_timeout_secs);
     let mut handshake = Handshake::new(role, scenario);
     loop {
         handshake.exchange(mail)?;
-        if started(mail) {
+        if started(mail, &handshake) {
             return Ok(());
         }
         if Instant::now() >= deadline {
             bail!(
-                "{role}: the simulation did not start within {} s (handshake: {})",
+                "{role}: the run did not start within {} s (handshake: {})",
                 mail.settings.peer_timeout_secs,
                 handshake.missing()
             );
@@ -637,7 +626,7 @@ pub fn run_system(
     transport.subscribe("hello/*")?;
     let mut mail = Mailbox::new(transport, settings.clone());
     let role = format!("system:{system}");
-    announce(&mut mail, &role, &scenario, |m| has(m, &step_key))?;
+    announce(&mut mail, &role, &scenario, |m, _| has(m, &step_key))?;
     let mut next_seq = 0u64;
     let mut last_heard = Instant::now();
     let started = Instant::now();
@@ -868,7 +857,7 @@ pub fn run_application(
     transport.subscribe("hello/*")?;
     let mut mail = Mailbox::new(transport, settings.clone());
     let first = format!("system/{}/reports", systems.first().context("no system")?);
-    announce(&mut mail, "application", &scenario, |m| {
+    announce(&mut mail, "application", &scenario, |m, _| {
         has(m, &first) || has(m, "sim/end")
     })?;
     let mut machine = Machine::default();
