@@ -188,7 +188,7 @@ fn parse_positive(text: &str) -> Result<f64, String> {
     }
 }
 
-/// A probability in [0, 1].
+/// A finite, non-negative number (seconds).
 fn parse_non_negative(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
         Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
@@ -197,6 +197,7 @@ fn parse_non_negative(text: &str) -> Result<f64, String> {
     }
 }
 
+/// A probability in [0, 1].
 fn parse_probability(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
         Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),

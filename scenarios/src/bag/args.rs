@@ -135,7 +135,7 @@ impl BagRecordArgs {
 
     /// Where run `run_index` of `runs` records its CSV log: `log` (the run's
     /// `--record-log`) if given, else, when a bag is wanted, a file beside it (removed after).
-    pub fn log_path(&self, log: Option<PathBuf>, run_index: u64, runs: u64) -> Option<PathBuf> {
+    fn log_path(&self, log: Option<PathBuf>, run_index: u64, runs: u64) -> Option<PathBuf> {
         log.or_else(|| {
             let bag = self.record_bag.as_ref().or(self.write.out_mcap.as_ref())?;
             let bag = crate::save_path_for_run(bag, run_index, runs);
@@ -176,7 +176,7 @@ impl BagRecordArgs {
     ///
     /// # Errors
     /// The log cannot be read or a bag written.
-    pub fn finish_run(
+    fn finish_run(
         &self,
         scenario: &Path,
         log: &Path,

@@ -970,6 +970,12 @@ mod tests {
             assert!(link.pass());
             link.send(t, sample(t));
         }
+        // The jitter would put some due before the one sent before it: the link holds it.
+        let dues: Vec<f64> = link.queue.iter().map(|(due, _)| *due).collect();
+        assert!(
+            dues.windows(2).all(|w| w[0] <= w[1]),
+            "a link does not reorder: {dues:?}"
+        );
         assert!(link.due(0.099).is_none(), "nothing before the delay");
         let mut got = Vec::new();
         let mut t = 0.0;
@@ -981,12 +987,7 @@ mod tests {
                 got.push(s.stamp_secs);
             }
         }
-        let sorted = {
-            let mut g = got.clone();
-            g.sort_by(f64::total_cmp);
-            g
-        };
-        assert_eq!(got, sorted, "a link does not reorder");
+        assert_eq!(got.len(), 10);
     }
 
     #[test]

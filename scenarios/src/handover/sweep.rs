@@ -50,7 +50,7 @@ impl Application for HandoverApp {
     type Metrics = RunMetrics;
     type Summary = HandoverSummary;
     const NAME: &'static str = "handover";
-    const DEFAULT_SCENARIO: &'static str = "assets/handover.toml";
+    const DEFAULT_SCENARIO: &'static str = crate::DEFAULT_HANDOVER_SCENARIO;
 
     fn check(&self, scenario: &Path, args: &RunArgs) -> anyhow::Result<Checked> {
         #[cfg(not(feature = "zenoh"))]

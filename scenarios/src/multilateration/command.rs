@@ -108,7 +108,7 @@ impl Application for MultilaterationApp {
     type Metrics = MultilaterationMetrics;
     type Summary = MultilaterationSummary;
     const NAME: &'static str = "multilateration";
-    const DEFAULT_SCENARIO: &'static str = "assets/multilateration.toml";
+    const DEFAULT_SCENARIO: &'static str = super::DEFAULT_MULTILATERATION_SCENARIO;
 
     fn check(&self, scenario: &Path, args: &RunArgs) -> anyhow::Result<Checked> {
         let options = MultilaterationOptions {

@@ -111,9 +111,10 @@ pub fn unused_scans(log: &SensorLog) -> Vec<String> {
         .into_iter()
         .map(|((system, sensor), n)| {
             format!(
-                "{n} laser scans of sensor `{sensor}` (system `{system}`, topic `/{system}/{sensor}`) \
+                "{n} laser scans of sensor `{sensor}` (system `{system}`, topic `{}`) \
                  not used: a pole detection needs a view's expectation; record the detections \
-                 (--bag-detections) to calibrate on them"
+                 (--bag-detections) to calibrate on them",
+                crate::bag::sensor_topic(system, sensor)
             )
         })
         .collect()

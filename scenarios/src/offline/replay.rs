@@ -351,11 +351,8 @@ pub fn replay_recorded(
                 .with_context(|| at(entry))?;
                 if let Some(sample) = sample {
                     samples += 1;
-                    match world.push_sample(system, sample) {
-                        Ok(()) => {}
-                        Err(ModelError::StaleSample { .. }) => stale += 1,
-                        Err(e) => return Err(e).with_context(|| at(entry)),
-                    }
+                    stale +=
+                        push_batch(&mut world, system, vec![sample]).with_context(|| at(entry))?;
                 }
             }
             LogRecord::Truth { from, to, pose } => {

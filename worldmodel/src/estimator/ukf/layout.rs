@@ -75,7 +75,7 @@ pub(crate) fn logical_path_over(
     }
     // How each frame was reached, by frame id (a dense table: frame ids are small, and a
     // hash map of them dominated the UKF's layout of a 100-robot view).
-    let mut came: Vec<Option<(FrameId, RelationId, bool)>> = vec![None; model.frame_count()];
+    let mut came: LogicalTree = vec![None; model.frame_count()];
     let index = |f: FrameId| f.0 as usize;
     let mut queue = VecDeque::from([a]);
     while let Some(f) = queue.pop_front() {
@@ -95,17 +95,7 @@ pub(crate) fn logical_path_over(
             }
             *slot = Some((f, rid, r.from == f));
             if next == b {
-                let mut path = Vec::new();
-                let mut cur = b;
-                while let Some(&Some((prev, rid, forward))) = came.get(index(cur)) {
-                    path.push((rid, forward));
-                    if prev == a {
-                        break;
-                    }
-                    cur = prev;
-                }
-                path.reverse();
-                return Some(path);
+                return path_in_tree(&came, a, b);
             }
             queue.push_back(next);
         }
