@@ -325,7 +325,7 @@ impl HandoverRun {
         let decision = self.machine.tick(&self.app, self.roles, &reports, t);
         for change in &decision.changes {
             change
-                .apply(&mut self.world)
+                .apply(&mut self.world, t)
                 .with_context(|| format!("the topology change {change:?} was refused"))?;
         }
         for note in &decision.notes {

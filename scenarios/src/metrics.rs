@@ -134,6 +134,13 @@ pub struct TransportFigures {
     /// change, or started late).
     #[serde(default)]
     pub snapshots: u64,
+    /// Topology changes that reached the role's view after samples stamped later than the
+    /// change (each applied at its stamp, behind the view's present).
+    #[serde(default)]
+    pub changes_behind_present: u64,
+    /// The most any change was behind the view's present when it arrived, s.
+    #[serde(default)]
+    pub change_lag_max_secs: f64,
 }
 
 impl RunMetrics {

@@ -203,6 +203,15 @@ impl std::fmt::Display for Explanation {
 pub trait Estimator: std::fmt::Debug + Send {
     /// Reacts to one change of the common model (already applied to `model`).
     fn on_change(&mut self, model: &Model, change: &Change);
+    /// [`Estimator::on_change`] of a change its maker stamped at `t_secs` (the samples'
+    /// clock), which may reach the view after samples stamped later than it. An estimator
+    /// with a time-indexed topology starts the change's epoch at that stamp, within what
+    /// it holds (see [`crate::World::remove_relation_at`]); the default ignores the stamp:
+    /// the change holds from the view's present on.
+    fn on_change_at(&mut self, model: &Model, change: &Change, t_secs: f64) {
+        let _ = t_secs;
+        self.on_change(model, change);
+    }
     /// Takes a sample of an observation in this view (already validated by the view).
     fn on_sample(&mut self, model: &Model, sample: &Sample) -> Result<()>;
     /// [`Estimator::on_sample`] of a sample the view validated as one of observation `id`

@@ -222,6 +222,23 @@ impl World {
         }
     }
 
+    fn broadcast_at(&mut self, change: &Change, t_secs: f64) {
+        for view in &mut self.views {
+            view.estimator.on_change_at(&self.model, change, t_secs);
+        }
+    }
+
+    /// A change's stamp, checked before the model is touched.
+    fn check_stamp(what: &str, t_secs: f64) -> Result<()> {
+        if t_secs.is_finite() {
+            Ok(())
+        } else {
+            Err(Error::NonFinite {
+                what: format!("the time stamp of the change of {what}"),
+            })
+        }
+    }
+
     /// Adds a system and its view, with the model's default estimator
     /// ([`Model::default_estimator`], the cycle estimator unless set).
     pub fn add_system(&mut self, system: &str) -> Result<()> {
@@ -264,6 +281,46 @@ impl World {
         let change = self.model.remove_relation(from, to)?;
         self.broadcast(&change);
         Ok(())
+    }
+
+    /// [`World::remove_relation`] as its maker stamped it at `t_secs` (the samples' clock),
+    /// for a change that reaches this world later than it was made (another process made
+    /// it: the application over a network). A view whose estimator holds a time-indexed
+    /// topology (the time-aware one) starts the change's epoch at the stamp when its samples
+    /// have already passed it, so those stamped after it are read with the new topology, as
+    /// in a view the change had reached at once; a stamp ahead of the view's present takes
+    /// effect at the present. The cycle estimator and the UKF have no time-indexed topology:
+    /// for them it is [`World::remove_relation`].
+    ///
+    /// # Errors
+    /// A stamp that is not finite ([`Error::NonFinite`]); those of
+    /// [`World::remove_relation`]. The model is left as it was.
+    pub fn remove_relation_at(&mut self, from: &str, to: &str, t_secs: f64) -> Result<()> {
+        Self::check_stamp(&format!("`{from}` -> `{to}`"), t_secs)?;
+        let change = self.model.remove_relation(from, to)?;
+        self.broadcast_at(&change, t_secs);
+        Ok(())
+    }
+
+    /// [`World::add_relation_with_noise`] stamped at `t_secs`; see
+    /// [`World::remove_relation_at`].
+    ///
+    /// # Errors
+    /// As [`World::remove_relation_at`] and [`World::add_relation_with_noise`].
+    pub fn add_relation_with_noise_at(
+        &mut self,
+        from: &str,
+        to: &str,
+        kind: RelationKind,
+        noise: crate::RelationNoise,
+        t_secs: f64,
+    ) -> Result<RelationId> {
+        Self::check_stamp(&format!("`{from}` -> `{to}`"), t_secs)?;
+        let (id, change) = self
+            .model
+            .add_relation_with_noise(from, to, kind, Some(noise))?;
+        self.broadcast_at(&change, t_secs);
+        Ok(id)
     }
 
     /// Adds an observation.

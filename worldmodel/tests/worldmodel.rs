@@ -15,6 +15,8 @@ const TOL: f64 = 1e-9;
 
 #[path = "worldmodel/corners.rs"]
 mod corners;
+#[path = "worldmodel/late_change.rs"]
+mod late_change;
 
 fn youbot_world() -> World {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/youbot_world.toml");

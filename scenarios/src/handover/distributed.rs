@@ -814,20 +814,28 @@ fn apply_decision(
             .context("missed a topology change, and the application answers no snapshot")?;
         let snapshot: SnapshotMsg = crate::transport::decode(&bytes)?;
         mail.figures.snapshots += 1;
-        for (seq, _, change) in &snapshot.changes {
+        for (seq, t_secs, change) in &snapshot.changes {
             if *seq >= *next_seq && *seq < d.first_seq {
-                change.apply(world)?;
+                change.apply(world, *t_secs)?;
                 *next_seq = seq + 1;
             }
         }
     }
+    let present = world
+        .view(node.system())
+        .ok()
+        .and_then(worldmodel::WorldView::present_secs);
     for (k, change) in d.changes.iter().enumerate() {
         let seq = d.first_seq + k as u64;
         if seq < *next_seq {
             continue; // already applied (from a snapshot)
         }
+        if let Some(lag) = present.map(|p| p - d.t_secs).filter(|lag| *lag > 0.0) {
+            mail.figures.changes_behind_present += 1;
+            mail.figures.change_lag_max_secs = mail.figures.change_lag_max_secs.max(lag);
+        }
         change
-            .apply(world)
+            .apply(world, d.t_secs)
             .with_context(|| format!("the topology change #{seq} {change:?} was refused"))?;
         *next_seq = seq + 1;
     }

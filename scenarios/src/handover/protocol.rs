@@ -146,18 +146,20 @@ pub enum ModelChange {
 }
 
 impl ModelChange {
-    /// Applies the change to `world`'s model (every view follows).
+    /// Applies the change the application made at `t_secs` to `world`'s model (every view
+    /// follows; a view whose samples have passed `t_secs` starts it there, see
+    /// [`World::remove_relation_at`]).
     ///
     /// # Errors
     /// The model refuses it (an unknown frame, a relation that is not there, a duplicate);
     /// the model is left as it was.
-    pub fn apply(&self, world: &mut World) -> worldmodel::Result<()> {
+    pub fn apply(&self, world: &mut World, t_secs: f64) -> worldmodel::Result<()> {
         match self {
-            ModelChange::Remove { from, to } => world.remove_relation(from, to),
+            ModelChange::Remove { from, to } => world.remove_relation_at(from, to, t_secs),
             ModelChange::AddPlacement { from, to, .. } => {
                 let (kind, noise) = self.placement();
                 world
-                    .add_relation_with_noise(from, to, kind, noise)
+                    .add_relation_with_noise_at(from, to, kind, noise, t_secs)
                     .map(|_| ())
             }
         }

@@ -25,7 +25,14 @@
 //!   answers at that time.
 //! - **Topology history**: a change of the model at present time `T` starts a new epoch; a
 //!   query at `t < T` uses the model and the cycles valid then (before a grasp the baton
-//!   stands on the floor, after it it is in the gripper). No answer blends two epochs;
+//!   stands on the floor, after it it is in the gripper). A change stamped by its maker
+//!   ([`Estimator::on_change_at`]) starts its epoch at its stamp when that lies behind the
+//!   present (it reached the view after samples stamped later: over a network): the
+//!   samples from its stamp on are read with the new topology, as in a view it reached at
+//!   once. Epochs stay in order and a view holds none that starts after its present: the
+//!   stamp is taken within [start of the current epoch, present], and a change that
+//!   follows another with no sample between them starts with it (the model between the
+//!   two was never the model of any sample). No answer blends two epochs;
 //!   within an epoch, sensor signals (continuous) may be read from before its start, except
 //!   by an estimate of a Placement added at its start: that one uses data from then on (a
 //!   scan of the baton on the floor says nothing of where it sits in the gripper). Epochs
@@ -621,7 +628,14 @@ impl Estimator for TimeAwareEstimator {
     fn on_change(&mut self, model: &Model, change: &Change) {
         self.memo.clear();
         self.memo_on = false;
-        self.change(model, change);
+        self.change(model, change, None);
+        self.memo_on = true;
+    }
+
+    fn on_change_at(&mut self, model: &Model, change: &Change, t_secs: f64) {
+        self.memo.clear();
+        self.memo_on = false;
+        self.change(model, change, Some(t_secs));
         self.memo_on = true;
     }
 

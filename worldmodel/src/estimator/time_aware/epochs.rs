@@ -67,11 +67,28 @@ impl TimeAwareEstimator {
         }
     }
 
-    /// [`Estimator::on_change`], the memo off.
-    pub(super) fn change(&mut self, model: &Model, change: &Change) {
+    /// The time at which a change stamped `stamp` (`None`: unstamped, the present) starts
+    /// its epoch: the stamp within [the current epoch's start, the present]; the current
+    /// epoch's start when no sample came since it began (its model is not held apart from
+    /// the one before). `None` before any sample.
+    fn change_time(&self, stamp: Option<f64>) -> Option<f64> {
+        let now = self.history.newest_secs()?;
+        let Some(stamp) = stamp else {
+            return Some(now);
+        };
+        match self.current_start {
+            Some(start) if self.snapshot_stale => Some(start),
+            Some(start) => Some(stamp.min(now).max(start)),
+            None => Some(stamp.min(now)),
+        }
+    }
+
+    /// [`Estimator::on_change`] (`stamp`: [`Estimator::on_change_at`]'s), the memo off.
+    pub(super) fn change(&mut self, model: &Model, change: &Change, stamp: Option<f64>) {
         // The pending values are those of the model and structure of the samples.
         self.settle_all();
-        if let Some(now) = self.history.newest_secs()
+        let at = self.change_time(stamp);
+        if let Some(now) = at
             && self.current_start.is_none_or(|start| now > start)
         {
             if let Some(snapshot) = self.snapshot.clone() {
@@ -89,8 +106,8 @@ impl TimeAwareEstimator {
                     .relation(*rid)
                     .is_some_and(|r| matches!(r.kind, crate::RelationKind::Placement { .. })) =>
             {
-                if let Some(now) = self.history.newest_secs() {
-                    self.placed.push((*rid, now));
+                if let Some(at) = at {
+                    self.placed.push((*rid, at));
                 }
             }
             // A removed Placement's time is kept while a past epoch holds it (`prune`): a
@@ -98,8 +115,8 @@ impl TimeAwareEstimator {
             _ => {}
         }
         if let Change::ObservationRemoved(oid, _) = change {
-            match self.history.newest_secs() {
-                Some(now) => self.removed.push((*oid, now)),
+            match at {
+                Some(at) => self.removed.push((*oid, at)),
                 None => self.history.clear(*oid),
             }
         }
