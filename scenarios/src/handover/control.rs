@@ -84,6 +84,9 @@ pub struct Robot {
     pub(super) grasp_in_base: Option<Vector3<f64>>,
     /// The baton in the base frame as the view saw it at each tick of the current reach.
     pub(super) sightings: Vec<Vector3<f64>>,
+    /// The baton in Origin as the view saw it at the last [`STEADY_TICKS`] ticks of the
+    /// approach (it stands still: a Placement).
+    steady: std::collections::VecDeque<Vector3<f64>>,
     /// Where the gripper was (base frame) when the current reach began.
     pub(super) reach_from: Option<Vector3<f64>>,
     /// The smoothed handover point this robot holds the baton at (giver), in Origin.
@@ -157,6 +160,7 @@ impl Robot {
             lane: None,
             grasp_in_base: None,
             sightings: Vec::new(),
+            steady: std::collections::VecDeque::new(),
             reach_from: None,
             last_fingers_m: None,
             fingers,
@@ -181,6 +185,7 @@ impl Robot {
         }
         self.followed = Some(now);
         self.settled_since = None;
+        self.steady.clear();
         if task.phase == super::machine::Phase::Cruise
             && let Some(lane) = self.plan.as_ref().and_then(|l| l.get(self.index))
         {
@@ -220,6 +225,19 @@ impl Robot {
         }
         let frame_from_origin = world.pose(system, frame, &app.origin).ok()?;
         handover_point.map(|h| (frame_from_origin * nalgebra::Point3::from(h)).coords)
+    }
+
+    /// The median of the view's last [`STEADY_TICKS`] estimates of a baton that stands still
+    /// (on the floor, a Placement), `seen` the one of this tick: each estimate carries one
+    /// scan's noise, and a goal derived from it would move with every scan (a base that
+    /// must stand settled at it never would, with a noisier laser).
+    pub(super) fn steady_baton(&mut self, seen: Vector3<f64>) -> Vector3<f64> {
+        if self.steady.len() == STEADY_TICKS {
+            self.steady.pop_front();
+        }
+        self.steady.push_back(seen);
+        let window: Vec<Vector3<f64>> = self.steady.iter().copied().collect();
+        median(&window).unwrap_or(seen)
     }
 
     /// Where to look for the baton in a scan stamped `stamp_secs`, in the Sensor frame, and
@@ -487,6 +505,10 @@ pub(super) fn along(from: &Vector3<f64>, to: &Vector3<f64>, distance_m: f64) -> 
 }
 
 /// The component-wise median of points (`None` for none).
+/// How many control ticks of estimates [`Robot::steady_baton`] takes the median of (1 s at
+/// the shipped 20 Hz: ten scans of a 10 Hz laser).
+const STEADY_TICKS: usize = 20;
+
 pub(super) fn median(points: &[Vector3<f64>]) -> Option<Vector3<f64>> {
     if points.is_empty() {
         return None;

@@ -100,11 +100,12 @@ fn giver(
         Phase::Approach => {
             out.set_gripper(robots[g].sim_index, app.gripper_open_m);
             // Where the view expects the baton: the estimate, else the prior.
-            let Some(baton) = robots[g].expected_baton_in(world, app, &app.origin, None) else {
+            let Some(seen) = robots[g].expected_baton_in(world, app, &app.origin, None) else {
                 hold(out, &robots[g])?;
                 report.missing = Some("the giver's view has no idea where the baton is".into());
                 return Ok(());
             };
+            let baton = robots[g].steady_baton(seen);
             let here = base.translation.vector.xy();
             let other = other.map(|p| p.translation.vector.xy());
             let yaw = match robots[g].approach_yaw {

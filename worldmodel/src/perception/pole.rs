@@ -8,7 +8,11 @@ use super::{LaserScan, PoleDetectionConfig};
 /// Finds the pole (baton) in a scan near where the application expects it (paper §6.1).
 ///
 /// 1. Split the scan into clusters of consecutive hits whose neighbours are closer than
-///    `cluster_gap_m` (a ray without return also splits).
+///    the cluster gap (a ray without return also splits). The gap is `cluster_gap_m`, or
+///    three standard deviations of the difference of two ranges when the scan's own noise
+///    makes that wider: a noisier scanner would otherwise cut a 3 cm pole into slivers too
+///    narrow to pass the width test. The range noise is read off the scan (see
+///    [`range_noise_m`]), never configured.
 /// 2. Keep clusters of at least `min_points` that lie *entirely* within `search_radius_m`
 ///    of `expected_in_sensor` (x, y in the scan plane; z ignored), so a wall or a robot
 ///    reaching into the search circle is not mistaken for the pole.
@@ -58,11 +62,14 @@ pub fn detect_pole(
     let expected = Vector3::new(expected_in_sensor.x, expected_in_sensor.y, 0.0);
     // The hit points, and the clusters as index ranges into them (two allocations a scan).
     let points: Vec<(usize, Vector3<f64>)> = scan.points_in_sensor().collect();
+    let gap_m = params
+        .cluster_gap_m
+        .max(3.0 * std::f64::consts::SQRT_2 * range_noise_m(scan));
     let mut clusters: Vec<std::ops::Range<usize>> = Vec::new();
     let mut start = 0;
     for k in 1..=points.len() {
         let joins = match (points.get(k - 1), points.get(k)) {
-            (Some((j, q)), Some((i, p))) => *j + 1 == *i && (p - q).norm() <= params.cluster_gap_m,
+            (Some((j, q)), Some((i, p))) => *j + 1 == *i && (p - q).norm() <= gap_m,
             _ => false,
         };
         if !joins {
@@ -108,6 +115,29 @@ pub fn detect_pole(
             Some(centre)
         })
         .min_by(|a, b| (a - expected).norm().total_cmp(&(b - expected).norm()))
+}
+
+/// The standard deviation of a scan's range noise, estimated from the scan itself: the
+/// median absolute second difference of the ranges of three consecutive rays that all
+/// return, scaled to a standard deviation (`1.4826 · median / √6`: for independent noise of
+/// std σ the second difference has std σ√6; on the smooth surfaces that make most of a
+/// scan the geometry adds next to nothing, and the median ignores the few triples across
+/// an edge). 0 with fewer than three such triples.
+pub fn range_noise_m(scan: &LaserScan) -> f64 {
+    let mut second: Vec<f64> = scan
+        .ranges_m
+        .windows(3)
+        .filter_map(|w| match w {
+            [Some(a), Some(b), Some(c)] => Some((a - 2.0 * b + c).abs()),
+            _ => None,
+        })
+        .collect();
+    if second.len() < 3 {
+        return 0.0;
+    }
+    let mid = second.len() / 2;
+    let (_, median, _) = second.select_nth_unstable_by(mid, f64::total_cmp);
+    1.4826 * *median / 6.0_f64.sqrt()
 }
 
 #[cfg(test)]
@@ -203,5 +233,55 @@ mod tests {
         let s = scan(&[(1.0, 0.2, 0.015), (1.0, -0.2, 0.015)], None);
         let c = detect_pole(&s, &Vector3::new(1.0, -0.15, 0.0), 0.03, &p).unwrap();
         assert!(c.y < -0.1);
+    }
+
+    /// Gaussian noise of std `sigma` on every range (Box-Muller on a 64-bit LCG).
+    fn noisy(mut s: LaserScan, sigma: f64, seed: u64) -> LaserScan {
+        let mut state = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            #[allow(clippy::cast_precision_loss)] // 53 bits
+            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+            u.max(1e-300)
+        };
+        for r in s.ranges_m.iter_mut().flatten() {
+            let (u, v) = (uniform(), uniform());
+            *r += sigma * (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos();
+        }
+        s
+    }
+
+    #[test]
+    fn the_range_noise_is_read_off_the_scan() {
+        // A wall 1.5 m ahead fills the scan; its geometry adds next to nothing.
+        for sigma in [0.0, 0.01, 0.02, 0.04] {
+            let s = noisy(scan(&[], Some(1.5)), sigma, 7);
+            let got = range_noise_m(&s);
+            assert!(
+                (got - sigma).abs() <= 0.15 * sigma + 1e-4,
+                "σ {sigma}: estimated {got}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_pole_is_found_in_scans_twice_as_noisy_as_the_shipped_laser() {
+        // The other robot's side 0.6 m behind the pole (a wall segment fills most of the
+        // scan, as the bases do), a 3 cm pole 0.8 m ahead: with 2 cm range noise the
+        // consecutive ranges differ by more than the 3 cm cluster gap on about a third of
+        // the pole's neighbouring rays. Measured: 196 of 200 found within 2 cm (the worst 1.9
+        // cm off), the fixed gap alone found 84; held at 190.
+        let truth = Vector3::new(0.8, 0.05, 0.0);
+        let mut found = 0;
+        for seed in 0..200 {
+            let s = noisy(scan(&[(truth.x, truth.y, 0.015)], Some(1.4)), 0.02, seed);
+            let c = detect_pole(&s, &Vector3::new(0.85, 0.0, 0.0), 0.03, &params());
+            if c.is_some_and(|c| (c - truth).norm() < 0.02) {
+                found += 1;
+            }
+        }
+        assert!(found >= 190, "{found} of 200");
     }
 }
