@@ -91,6 +91,9 @@ pub struct Robot {
     pub(super) reach_from: Option<Vector3<f64>>,
     /// The smoothed handover point this robot holds the baton at (giver), in Origin.
     pub(super) hold_point: Option<Vector3<f64>>,
+    /// Where the giver's gripper holds the baton on its way to the handover point, in
+    /// Origin (from the carry point, at `reach_speed_mps`).
+    pub(super) hold_at: Option<Vector3<f64>>,
     /// The handover point as this robot's view last knew it, in Origin (kept while the view
     /// cannot tell it, e.g. the other robot's pose stale in a Vicon outage).
     pub(super) meeting_point: Option<Vector3<f64>>,
@@ -165,6 +168,7 @@ impl Robot {
             last_fingers_m: None,
             fingers,
             hold_point: None,
+            hold_at: None,
             meeting_point: None,
             last_aim: None,
             limits_rad,

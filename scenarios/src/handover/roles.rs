@@ -282,7 +282,26 @@ fn giver(
                 }),
             };
             robots[g].hold_point = Some(smoothed);
-            let mut target = robots[g].in_base(base, &smoothed);
+            // The gripper goes from where it carried the baton to the handover point on a
+            // straight line at `reach_speed_mps` (the point is 20 cm and more from the carry
+            // point: a jump there swings the arm and the baton with it), then follows it.
+            let at = match robots[g].hold_at {
+                Some(at) => at,
+                None => {
+                    let carrying = robots[g].carry_grasp()? + Vector3::new(0.0, 0.0, app.lift_m);
+                    let carry = carry_point(&robots[g], carrying, app, 1.0);
+                    (base * nalgebra::Point3::from(carry)).coords
+                }
+            };
+            let step = app.reach_speed_mps / app.control_rate_hz;
+            let towards = smoothed - at;
+            let at = if towards.norm() > step {
+                at + towards.normalize() * step
+            } else {
+                smoothed
+            };
+            robots[g].hold_at = Some(at);
+            let mut target = robots[g].in_base(base, &at);
             target.z = carry_z_in_base;
             if task.phase == Phase::Retract {
                 let back = robots[g].approach_dir(&target) * app.retract_m * (since / 0.5).min(1.0);
