@@ -357,3 +357,61 @@ fn the_readme_variants_succeed_on_their_own_seed() {
         );
     }
 }
+
+/// Issue 20: sensors a little worse than shipped, in the simulation only (the model's noise
+/// stays the shipped one). Measured over seeds 500-549 (debug CLI): laser range noise ×2
+/// 50 of 50 (26 of 50 before the pole detector read the range noise off the scan: the 3 cm
+/// cluster gap cut the pole into slivers), Vicon noise ×5 50 of 50 (42 of 50 before the
+/// giver's gripper moved to the handover point on a line: its 21 cm jump at the engage
+/// swung the baton to the floor), both 50 of 50. Held here on the seeds that failed before
+/// (548 with the noisier laser, 510 with the noisier Vicon) and on the first of both.
+#[test]
+fn a_noisier_laser_and_a_noisier_vicon_still_hand_over() {
+    let text = std::fs::read_to_string(shipped()).unwrap();
+    let laser = |t: &str| {
+        let line = "\nrange_noise_m = 0.01\n";
+        assert_eq!(t.matches(line).count(), 2, "the shipped lasers' noise");
+        t.replace(line, "\nrange_noise_m = 0.02\n")
+    };
+    let vicon = |t: &str| {
+        let mut t = t.to_string();
+        for (from, to) in [
+            (
+                "\nposition_noise_m = 0.0003\n",
+                "\nposition_noise_m = 0.0015\n",
+            ),
+            (
+                "\nrotation_noise_rad = 0.001\n",
+                "\nrotation_noise_rad = 0.005\n",
+            ),
+        ] {
+            assert_eq!(t.matches(from).count(), 1, "the shipped Vicon's {from}");
+            t = t.replacen(from, to, 1);
+        }
+        t
+    };
+    for (name, edited, seed) in [
+        ("laser x2", laser(&text), 548),
+        ("vicon x5", vicon(&text), 510),
+        ("both", vicon(&laser(&text)), 500),
+    ] {
+        let path = std::env::temp_dir().join(format!(
+            "handover_noisier_{}_{}.toml",
+            name.replace(' ', "_"),
+            std::process::id()
+        ));
+        std::fs::write(&path, edited).unwrap();
+        let options = HandoverOptions {
+            scenario: path.clone(),
+            seed: Some(seed),
+            duration_secs: None,
+            estimator: None,
+        };
+        let m = run_handover(&options, &mut Recorder::disabled()).unwrap();
+        let _ = std::fs::remove_file(&path);
+        assert!(
+            m.success && m.handover_success && !m.baton_on_floor_at_end,
+            "{name} seed {seed}: {m:?}"
+        );
+    }
+}

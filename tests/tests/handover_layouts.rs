@@ -2,9 +2,11 @@
 //! baton in an 8 × 8 m free area — robots 2–6 m apart with any headings, the baton at least
 //! 0.6 m from either robot's footprint, the model's prior of the baton up to 0.4 m off, each
 //! robot's Start Position prior up to 0.3 m and 0.15 rad off its true start (issue 20: no
-//! truth in the set-up) — and moves and turns the whole layout rigidly; each layout is
-//! written as a variant of the shipped scenario file and run. Nothing in the application
-//! knows the layout.
+//! truth in the set-up) — and moves and turns the whole layout rigidly; each layout also
+//! scales the sensors' noise in the simulation, not in the model (issue 20: sensors a little
+//! worse than shipped): both lasers' range noise by a factor in [1, 2], the Vicon's
+//! position and rotation noise by one in [1, 5]. Each layout is written as a variant of
+//! the shipped scenario file and run. Nothing in the application knows the layout.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests
 
 use std::path::{Path, PathBuf};
@@ -42,7 +44,12 @@ struct Layout {
     baton: Vector2<f64>,
     prior: Vector2<f64>,
     start_priors: [(Vector2<f64>, f64); 2],
+    /// The factors on the lasers' range noise and on the Vicon's noise (simulation only).
+    noise: (f64, f64),
 }
+
+/// The ranges of the noise factors: lasers, Vicon.
+const NOISE_FACTORS: [(f64, f64); 2] = [(1.0, 2.0), (1.0, 5.0)];
 
 /// How far a Start Position prior lies from the true start at most: m, rad.
 const START_PRIOR_OFF: (f64, f64) = (0.3, 0.15);
@@ -100,11 +107,17 @@ fn layout(seed: u64) -> Layout {
                 yaw + yaw_off,
             )
         });
+        // Drawn after the priors, so the layouts and priors stay those of before.
+        let noise = (
+            rng.uniform(NOISE_FACTORS[0].0, NOISE_FACTORS[0].1),
+            rng.uniform(NOISE_FACTORS[1].0, NOISE_FACTORS[1].1),
+        );
         return Layout {
             robots,
             baton: place(baton),
             prior: place(prior),
             start_priors,
+            noise,
         };
     }
 }
@@ -174,9 +187,31 @@ fn variant(shipped: &str, layout: &Layout) -> String {
             "\nduration_secs = 150.0".to_string(),
         ),
     ];
-    edits.iter().fold(shipped.to_string(), |text, (old, new)| {
+    let text = edits.iter().fold(shipped.to_string(), |text, (old, new)| {
         replace_once(&text, old, new)
-    })
+    });
+    // Both lasers' line, then the Vicon's two.
+    let (laser, vicon) = layout.noise;
+    let laser_line = "\nrange_noise_m = 0.01\n";
+    assert_eq!(
+        text.matches(laser_line).count(),
+        2,
+        "the shipped lasers' noise"
+    );
+    let text = text.replace(
+        laser_line,
+        &format!("\nrange_noise_m = {:?}\n", 0.01 * laser),
+    );
+    let text = replace_once(
+        &text,
+        "\nposition_noise_m = 0.0003\n",
+        &format!("\nposition_noise_m = {:?}\n", 0.0003 * vicon),
+    );
+    replace_once(
+        &text,
+        "\nrotation_noise_rad = 0.001\n",
+        &format!("\nrotation_noise_rad = {:?}\n", 0.001 * vicon),
+    )
 }
 
 fn run_layout(dir: &Path, seed: u64) -> RunMetrics {
@@ -242,7 +277,11 @@ fn layouts_are_in_the_family() {
             assert!((prior - p).norm() <= START_PRIOR_OFF.0, "seed {seed}");
             assert!((prior_yaw - yaw).abs() <= START_PRIOR_OFF.1, "seed {seed}");
         }
+        assert!((1.0..2.0).contains(&l.noise.0) && (1.0..5.0).contains(&l.noise.1));
     }
+    // The noise family reaches its ends: some layout has lasers more than 1.9 times and a
+    // Vicon more than 4.5 times as noisy as shipped, both.
+    assert!((0..200).any(|s| layout(s).noise.0 > 1.9 && layout(s).noise.1 > 4.5));
     // The family reaches its bounds: over 200 layouts some prior is more than 0.25 m and
     // more than 0.12 rad off.
     let off = |seed| {
@@ -310,6 +349,14 @@ fn the_variant_moves_the_baton_its_prior_and_both_robots() {
         let d = worldmodel::yaw_of(prior) - yaw;
         assert!(d.sin().abs() < 1e-12 && d.cos() > 0.0, "{name}");
     }
+    // The simulated sensors' noise is the layout's; the model's is the shipped one.
+    for robot in &sim.robots {
+        let laser = robot.laser.as_ref().unwrap();
+        assert!((laser.range_noise_m - 0.01 * l.noise.0).abs() < 1e-15);
+    }
+    let vicon = sim.vicon.as_ref().unwrap();
+    assert!((vicon.position_noise_m - 0.0003 * l.noise.1).abs() < 1e-15);
+    assert!((vicon.rotation_noise_rad - 0.001 * l.noise.1).abs() < 1e-15);
     let truth_a = l.robots[0].0;
     assert!(
         (l.start_priors[0].0 - truth_a).norm() > 1e-6,
@@ -325,6 +372,7 @@ fn the_variant_moves_the_baton_its_prior_and_both_robots() {
 #[test]
 fn a_hundred_and_twenty_layouts_succeed_at_least_95_percent() {
     let (successes, failures) = sweep(0..120);
+    println!("{successes} of 120 layouts succeeded: {failures:#?}");
     assert!(successes >= 114, "{successes} of 120: {failures:#?}");
 }
 
