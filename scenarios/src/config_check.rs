@@ -157,7 +157,7 @@ mod tests {
         let warnings = latency_warnings(&sim, 0.04, &text, "h.toml");
         assert_eq!(warnings.len(), 1, "{warnings:?}");
         assert!(
-            warnings[0].starts_with("h.toml:200:44: sim.vicon.timing.latency_secs = 0.05 s"),
+            warnings[0].starts_with("h.toml:194:44: sim.vicon.timing.latency_secs = 0.05 s"),
             "{warnings:?}"
         );
     }

@@ -209,9 +209,7 @@ impl HandoverRun {
             .model()
             .systems()
             .iter()
-            .map(|system| {
-                SystemNode::new(system, &scenario.app, world.model(), &scenario.sim_config)
-            })
+            .map(|system| SystemNode::new(system, &scenario.app, world.model()))
             .collect::<anyhow::Result<Vec<_>>>()?;
         let record_every = (0.1 / reality.sim().dt_secs()).round().max(1.0) as u64;
         let drawing = record::Drawing::new(&scenario.sim_config, &scenario.app, reality.sim());
@@ -219,7 +217,7 @@ impl HandoverRun {
         record::model_graph(recorder, &world, 0.0);
         Ok(Self {
             roles: scenario.roles()?,
-            pole_detection: scenario.sim_config.pole_detection.clone(),
+            pole_detection: scenario.app.pole_detection.clone(),
             app: scenario.app,
             reality,
             world,
@@ -285,8 +283,7 @@ impl HandoverRun {
         let Some(node) = self.nodes.iter_mut().find(|n| n.system() == scan.receiver) else {
             return Ok(());
         };
-        let Some(result) = node.scan(&mut self.world, &self.app, &self.pole_detection, scan)?
-        else {
+        let Some(result) = node.scan(&mut self.world, &self.app, scan)? else {
             return Ok(());
         };
         if self.log.records_scans() {

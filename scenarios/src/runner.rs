@@ -166,7 +166,7 @@ mod delivery_tests {
         let err = super::check_deliveries(&model, &sim, &unshared, "handover.toml").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "handover.toml:335:1: [model] sensor `arm_a_j1` goes to system `youbot_b`, but [sim] delivers it to [\"youbot_a\"] only"
+            "handover.toml:329:1: [model] sensor `arm_a_j1` goes to system `youbot_b`, but [sim] delivers it to [\"youbot_a\"] only"
         );
     }
 
@@ -187,7 +187,7 @@ mod delivery_tests {
         // 194, column 30 (`sensors = ["gripper_b_f1", "gripper_b_f2"]`).
         assert!(
             err.to_string().starts_with(
-                "handover.toml:194:28: [sim] delivers sensor `gripper_b_f2` to system `youbot_b`"
+                "handover.toml:188:28: [sim] delivers sensor `gripper_b_f2` to system `youbot_b`"
             ),
             "{err}"
         );

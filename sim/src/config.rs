@@ -74,8 +74,6 @@ pub struct SimConfig {
     /// Radio ranging. `[[sim.ranging]]` (optional).
     #[serde(default)]
     pub ranging: Vec<RangingConfig>,
-    /// Pole detection parameters. `[sim.pole_detection]`.
-    pub pole_detection: PoleDetectionConfig,
 }
 
 fn default_gravity() -> f64 {

@@ -279,7 +279,12 @@ fn detections(world: &mut World, expected_in_origin: Vector3<f64>) -> Vec<Option
                 &scan,
                 &expected,
                 c.baton.diameter_m,
-                &c.pole_detection,
+                &sim::PoleDetectionConfig {
+                    search_radius_m: 0.5,
+                    cluster_gap_m: 0.03,
+                    width_tolerance_m: 0.015,
+                    min_points: 2,
+                },
             ));
         }
     }

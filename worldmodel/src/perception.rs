@@ -59,7 +59,7 @@ impl LaserScan {
     }
 }
 
-/// Parameters of [`detect_pole`] (`[sim.pole_detection]` in a scenario file); the pole
+/// Parameters of [`detect_pole`] (`[application.pole_detection]` in a handover scenario file); the pole
 /// diameter is given apart.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]

@@ -28,10 +28,11 @@ pub enum Command {
     },
 }
 
-/// A command for the robot at `robot` (its index in the simulation's robot list).
+/// A command for the robot at `robot` (its index in `[application.robots]`: the
+/// application addresses its robots, the simulation's driver finds its own).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Actuation {
-    /// The robot's index in `[sim]`'s robot list.
+    /// The robot's index in `[application.robots]`.
     pub robot: usize,
     /// What it is told.
     pub command: Command,
@@ -69,12 +70,20 @@ impl Commands {
         self.0.push(Actuation { robot, command });
     }
 
-    /// Applies every command to the simulation, in order, and empties the list.
+    /// Applies every command to the simulation, in order, and empties the list;
+    /// `sim_index[i]` is the simulation's index of the application's robot `i`.
     ///
     /// # Errors
-    /// The first command the simulation refuses (an unknown robot, a non-finite value).
-    pub fn apply_to(&mut self, sim: &mut sim::World) -> sim::Result<()> {
+    /// A robot the application does not have; the first command the simulation refuses (a
+    /// non-finite value).
+    pub fn apply_to(&mut self, sim: &mut sim::World, sim_index: &[usize]) -> anyhow::Result<()> {
         for Actuation { robot, command } in self.0.drain(..) {
+            let robot = *sim_index.get(robot).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "a command for robot #{robot}: the application has {}",
+                    sim_index.len()
+                )
+            })?;
             match command {
                 Command::BaseTwist {
                     vx_mps,

@@ -109,6 +109,19 @@ pub struct HandoverConfig {
     pub settle_secs: f64,
     /// The robots.
     pub robots: Vec<RobotSpec>,
+    /// The pole detection on each laser scan (`[application.pole_detection]`).
+    pub pole_detection: worldmodel::PoleDetectionConfig,
+    /// The robots' arm (`[application.arm]`).
+    pub arm: ArmSpec,
+}
+
+/// What the application knows of its robots' arm (the youBot's: both robots have one).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmSpec {
+    /// Each joint's limits from the base, `[lower, upper]`, rad: the inverse kinematics keeps
+    /// within them.
+    pub joint_limits_rad: Vec<[f64; 2]>,
 }
 
 /// Largest distance, speed, gain or time of `[application]` accepted (m, m/s, 1/s, s).
@@ -123,7 +136,7 @@ impl HandoverConfig {
     /// let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/handover.toml");
     /// let text = std::fs::read_to_string(path)?.replace("lift_m = 0.05", "lift_m = nan");
     /// let err = scenarios::HandoverConfig::from_toml_str(&text, "h.toml").unwrap_err();
-    /// assert!(err.to_string().starts_with("h.toml:579:10: application.lift_m"), "{err}");
+    /// assert!(err.to_string().starts_with("h.toml:573:10: application.lift_m"), "{err}");
     /// # Ok::<(), Box<dyn std::error::Error>>(())
     /// ```
     pub fn from_toml_str(text: &str, file: &str) -> anyhow::Result<Self> {
@@ -181,6 +194,33 @@ impl HandoverConfig {
         )?;
         for (i, s) in self.grasp_prior_std.iter().enumerate() {
             c.positive(&format!("grasp_prior_std[{i}]"), *s, MAX_VALUE)?;
+        }
+        let p = &self.pole_detection;
+        c.positive(
+            "pole_detection.search_radius_m",
+            p.search_radius_m,
+            MAX_VALUE,
+        )?;
+        c.positive("pole_detection.cluster_gap_m", p.cluster_gap_m, MAX_VALUE)?;
+        c.in_range(
+            "pole_detection.width_tolerance_m",
+            p.width_tolerance_m,
+            0.0,
+            MAX_VALUE,
+        )?;
+        if p.min_points == 0 {
+            return Err(c.refuse("pole_detection.min_points", "must be at least 1"));
+        }
+        for (i, [lower, upper]) in self.arm.joint_limits_rad.iter().enumerate() {
+            let key = format!("arm.joint_limits_rad[{i}]");
+            c.in_range(&key, *lower, -MAX_VALUE, MAX_VALUE)?;
+            c.in_range(&key, *upper, -MAX_VALUE, MAX_VALUE)?;
+            if lower >= upper {
+                return Err(c.refuse(
+                    &key,
+                    format!("the lower limit {lower} rad must be below the upper {upper} rad"),
+                ));
+            }
         }
         if self.gripper_closed_m >= self.gripper_open_m {
             return Err(c.refuse(
@@ -312,6 +352,48 @@ mod tests {
             .map(|e| e.to_string())
     }
 
+    /// Issue 20: the application reads no `[sim]` table (on a real robot there is none):
+    /// the shipped file with every `[sim…]` table cut out still gives its configuration and
+    /// every system's control, with the arm limits and the pole detection of
+    /// `[application]`.
+    #[test]
+    fn the_application_builds_every_system_without_sim() {
+        let mut in_sim = false;
+        let without_sim: String = SHIPPED
+            .lines()
+            .filter(|line| {
+                let header = line.trim_start();
+                if header.starts_with('[') {
+                    in_sim = header.starts_with("[sim") || header.starts_with("[[sim");
+                }
+                !in_sim
+            })
+            .map(|line| format!("{line}\n"))
+            .collect();
+        let sim_header = |l: &str| l.starts_with("[sim") || l.starts_with("[[sim");
+        assert!(SHIPPED.lines().filter(|l| sim_header(l)).count() > 10);
+        assert!(!without_sim.lines().any(sim_header));
+        let app = HandoverConfig::from_toml_str(&without_sim, "h.toml").unwrap();
+        let model = worldmodel::parse_model(&without_sim, "h.toml").unwrap();
+        assert_eq!(app.arm.joint_limits_rad[2], [-2.6180, 2.5482]);
+        assert_eq!(app.pole_detection.min_points, 2);
+        for system in model.systems() {
+            let node = super::super::system::SystemNode::new(system, &app, &model).unwrap();
+            assert_eq!(node.system(), system);
+        }
+        // An arm of four joints in the application, five in the model: refused, named.
+        let four = without_sim.replace(", [-2.9234, 2.9234]]", "]");
+        let app = HandoverConfig::from_toml_str(&four, "h.toml").unwrap();
+        let err = super::super::system::SystemNode::new("youbot_a", &app, &model)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("joint_limits_rad lists 4 joints") && err.contains("has 5"),
+            "{err}"
+        );
+    }
+
     #[test]
     fn the_shipped_application_passes_every_check() {
         let model = worldmodel::parse_model(SHIPPED, "h.toml").unwrap();
@@ -328,80 +410,96 @@ mod tests {
             (
                 "lift_m = 0.05",
                 "lift_m = nan",
-                "h.toml:579:10: application.lift_m",
+                "h.toml:573:10: application.lift_m",
             ),
             (
                 "lift_m = 0.05",
                 "lift_m = -0.05",
-                "h.toml:579:10: application.lift_m",
+                "h.toml:573:10: application.lift_m",
             ),
             (
                 "duration_secs = 45.0",
                 "duration_secs = 1e12",
-                "h.toml:569:17: application.duration_secs",
+                "h.toml:563:17: application.duration_secs",
             ),
             (
                 "retract_m = 0.15",
                 "retract_m = inf",
-                "h.toml:584:13: application.retract_m",
+                "h.toml:578:13: application.retract_m",
             ),
             (
                 "carry_lateral_m = 0.35",
                 "carry_lateral_m = nan",
-                "h.toml:580:19: application.carry_lateral_m",
+                "h.toml:574:19: application.carry_lateral_m",
             ),
             (
                 "gripper_closed_m = 0.0",
                 "gripper_closed_m = 0.05",
-                "h.toml:594:20: application.gripper_closed_m",
+                "h.toml:588:20: application.gripper_closed_m",
             ),
             (
                 "[0.01, 0.01, 0.01, 0.05",
                 "[0.01, 0.0, 0.01, 0.05",
-                "h.toml:591:26: application.grasp_prior_std[1]",
+                "h.toml:585:26: application.grasp_prior_std[1]",
             ),
             (
                 "receiver = \"youbot_b\"",
                 "receiver = \"youbot_a\"",
-                "h.toml:575:12: application.receiver",
+                "h.toml:569:12: application.receiver",
             ),
             (
                 "receiver = \"youbot_b\"",
                 "receiver = \"youbot_c\"",
-                "h.toml:575:12: application.receiver",
+                "h.toml:569:12: application.receiver",
             ),
             // Names resolved against the model and the simulation.
             (
                 "origin = \"Origin\"",
                 "origin = \"Orgin\"",
-                "h.toml:571:10: application.origin",
+                "h.toml:565:10: application.origin",
             ),
             (
                 "start = \"Start Position B\"",
                 "start = \"Start Position C\"",
-                "h.toml:617:9: application.robots[1].start",
+                "h.toml:611:9: application.robots[1].start",
             ),
             (
                 "laser = \"laser_a\"",
                 "laser = \"laser_x\"",
-                "h.toml:612:9: application.robots[0].laser",
+                "h.toml:606:9: application.robots[0].laser",
             ),
             (
                 "sensor = \"Sensor A\"",
                 "sensor = \"Sensor Z\"",
-                "h.toml:611:10: application.robots[0].sensor",
+                "h.toml:605:10: application.robots[0].sensor",
             ),
             // Against the simulation: 1000 Hz control on a 100 Hz physics step; an opening
             // wider than the 4 cm stroke.
             (
                 "control_rate_hz = 20.0",
                 "control_rate_hz = 1000.0",
-                "h.toml:570:19: application.control_rate_hz",
+                "h.toml:564:19: application.control_rate_hz",
             ),
             (
                 "gripper_open_m = 0.04",
                 "gripper_open_m = 0.06",
-                "h.toml:593:18: application.gripper_open_m",
+                "h.toml:587:18: application.gripper_open_m",
+            ),
+            // The application's own processing steps and arm (issue 20: not from [sim]).
+            (
+                "min_points = 2",
+                "min_points = 0",
+                "h.toml:622:14: application.pole_detection.min_points",
+            ),
+            (
+                "cluster_gap_m = 0.03 ",
+                "cluster_gap_m = -0.03 ",
+                "h.toml:620:17: application.pole_detection.cluster_gap_m",
+            ),
+            (
+                "[-1.1345, 1.5708]",
+                "[1.5708, -1.1345]",
+                "h.toml:625:40: application.arm.joint_limits_rad[1]",
             ),
         ];
         for (from, to, start) in cases {

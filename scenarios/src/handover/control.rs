@@ -66,8 +66,6 @@ pub struct Robot {
     pub spec: RobotSpec,
     /// The system whose view it acts on (from the model: the receiver of its laser).
     pub system: String,
-    /// Its index in the simulator.
-    pub sim_index: usize,
     /// Its arm, derived from the model.
     pub chain: ArmChain,
     /// Last commanded joint angles (empty until the joint encoders' first reading).
@@ -111,8 +109,8 @@ pub struct Robot {
     pub(super) settled_since: Option<f64>,
     /// The lanes (per robot index) its view planned for the meeting.
     pub(super) plan: Option<Vec<Lane>>,
-    /// Its index in the application's robot list.
-    index: usize,
+    /// Its index in `[application.robots]`: the robot its commands address.
+    pub index: usize,
     /// The phase (and when it was entered) of the last task it followed.
     followed: Option<(super::machine::Phase, f64)>,
 }
@@ -124,14 +122,8 @@ impl Robot {
         spec: RobotSpec,
         index: usize,
         model: &Model,
-        sim_config: &sim::SimConfig,
+        app: &HandoverConfig,
     ) -> anyhow::Result<Self> {
-        let sim_index = sim_config
-            .robots
-            .iter()
-            .position(|r| r.name.as_deref().unwrap_or(&r.system) == spec.name)
-            .with_context(|| format!("no simulated robot `{}`", spec.name))?;
-        let arm = &sim_config.youbot.arm;
         let system = system_of_laser(model, &spec.laser).with_context(|| {
             format!(
                 "robot `{}`: no system receives its laser `{}` in the model",
@@ -146,15 +138,18 @@ impl Robot {
             .and_then(|o| o.max_age_secs)
             .unwrap_or(DEFAULT_TRACK_MAX_AGE_SECS);
         let fingers = finger_relations(model, &spec.gripper)?;
-        let limits_rad = arm
-            .joints
-            .iter()
-            .map(|j| (j.lower_rad, j.upper_rad))
-            .collect();
+        let limits = &app.arm.joint_limits_rad;
+        anyhow::ensure!(
+            limits.len() == chain.joints(),
+            "application.arm.joint_limits_rad lists {} joints; the arm of `{}` in the model has {}",
+            limits.len(),
+            spec.name,
+            chain.joints()
+        );
+        let limits_rad = limits.iter().map(|[lo, hi]| (*lo, *hi)).collect();
         Ok(Self {
             spec,
             system,
-            sim_index,
             chain,
             q: Vec::new(),
             last_detection_secs: None,
@@ -396,7 +391,7 @@ impl Robot {
         }
         let yaw_error = wrap(yaw - heading);
         let w = (yaw_error * app.yaw_gain_per_s).clamp(-1.0, 1.0);
-        out.set_base_twist(self.sim_index, v.x, v.y, w);
+        out.set_base_twist(self.index, v.x, v.y, w);
         Ok(error_in_base.norm().max(yaw_error.abs() * 0.3))
     }
 
@@ -419,7 +414,7 @@ impl Robot {
         let v_world = Rotation2::new(yaw) * Vector2::new(speed, 0.0) + vy_world;
         let v = Rotation2::new(-heading) * v_world;
         let w = (wrap(yaw - heading) * app.yaw_gain_per_s).clamp(-1.0, 1.0);
-        out.set_base_twist(self.sim_index, v.x, v.y, w);
+        out.set_base_twist(self.index, v.x, v.y, w);
         Ok(())
     }
 
@@ -453,7 +448,7 @@ impl Robot {
         for (a, v) in angles.iter_mut().zip(&self.q) {
             *a = *v;
         }
-        out.set_arm_targets(self.sim_index, angles);
+        out.set_arm_targets(self.index, angles);
         Ok(())
     }
 

@@ -616,7 +616,7 @@ pub fn run_system(
     }
     let app = scenario.app.clone();
     let mut world = scenario.world(options.estimator)?;
-    let mut node = SystemNode::new(system, &app, world.model(), &scenario.sim_config)?;
+    let mut node = SystemNode::new(system, &app, world.model())?;
     let frames = super::tracked_frames(&app);
     let step_key = format!("sim/step/{system}");
     transport.subscribe(&step_key)?;
@@ -681,7 +681,7 @@ pub fn run_system(
             node.ingest(&mut world, sample)?;
         }
         for scan in &step.scans {
-            node.scan(&mut world, &app, &scenario.sim_config.pole_detection, scan)?;
+            node.scan(&mut world, &app, scan)?;
         }
         if step.control {
             let mut commands = Commands::default();

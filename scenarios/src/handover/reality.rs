@@ -154,8 +154,9 @@ impl Reality {
     /// The simulation refuses one (an unknown robot, a non-finite value).
     pub fn apply(&mut self, commands: &mut Commands) -> anyhow::Result<()> {
         use anyhow::Context as _;
+        let sim_index: Vec<usize> = self.robot_systems.iter().map(|(_, i)| *i).collect();
         commands
-            .apply_to(&mut self.sim)
+            .apply_to(&mut self.sim, &sim_index)
             .context("the simulation refused a command")
     }
 

@@ -413,8 +413,11 @@ pub fn scan(
     }
     recorder.set_time_secs(t);
     let system = entity(&robot.spec.name);
+    let Some(index) = sim.robot_index(&robot.spec.name) else {
+        return;
+    };
     let points: Vec<[f64; 3]> = sim
-        .laser_points_in_origin(robot.sim_index)
+        .laser_points_in_origin(index)
         .iter()
         .map(|p| [p.x, p.y, p.z])
         .collect();

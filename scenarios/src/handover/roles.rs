@@ -98,7 +98,7 @@ fn giver(
     match task.phase {
         Phase::Start => hold(out, &robots[g])?,
         Phase::Approach => {
-            out.set_gripper(robots[g].sim_index, app.gripper_open_m);
+            out.set_gripper(robots[g].index, app.gripper_open_m);
             // Where the view expects the baton: the estimate, else the prior.
             let Some(seen) = robots[g].expected_baton_in(world, app, &app.origin, None) else {
                 hold(out, &robots[g])?;
@@ -185,7 +185,7 @@ fn giver(
             {
                 if inserting {
                     robot.last_fingers_m = None;
-                    out.set_gripper(robot.sim_index, app.gripper_closed_m);
+                    out.set_gripper(robot.index, app.gripper_closed_m);
                     report.event = Some(Event::Closing);
                 } else {
                     let above = Vector3::new(0.0, 0.0, app.grasp_height_m);
@@ -202,7 +202,7 @@ fn giver(
             match grip(world, &mut robots[g], app) {
                 // Open and go round again from the pre-grasp point.
                 Grip::Missed => {
-                    out.set_gripper(robots[g].sim_index, app.gripper_open_m);
+                    out.set_gripper(robots[g].index, app.gripper_open_m);
                     report.event = Some(Event::Missed);
                 }
                 Grip::Holding if since > app.close_wait_secs => {
@@ -310,7 +310,7 @@ fn giver(
             robots[g].reach(out, &target)?;
             if task.phase == Phase::Release {
                 // The receiver holds the baton: let go.
-                out.set_gripper(robots[g].sim_index, app.gripper_open_m);
+                out.set_gripper(robots[g].index, app.gripper_open_m);
                 let open = robots[g]
                     .finger_gap(world)
                     .is_some_and(|gap| gap > app.baton_diameter_m + 0.005);
@@ -445,7 +445,7 @@ fn receiver(
                         && robot.gripper_at(world, &target, app.insert_tolerance_m) =>
                 {
                     robot.last_fingers_m = None;
-                    out.set_gripper(robot.sim_index, app.gripper_closed_m);
+                    out.set_gripper(robot.index, app.gripper_closed_m);
                     report.event = Some(Event::Closing);
                 }
                 Phase::ReceiverClose => match grip(world, robot, app) {
@@ -453,7 +453,7 @@ fn receiver(
                     // as the laser sees it next.
                     Grip::Missed => {
                         robot.last_aim = None;
-                        out.set_gripper(robot.sim_index, app.gripper_open_m);
+                        out.set_gripper(robot.index, app.gripper_open_m);
                         report.event = Some(Event::Missed);
                     }
                     Grip::Holding if since > app.close_wait_secs => {

@@ -38,22 +38,21 @@ pub struct ScanResult {
 }
 
 impl SystemNode {
-    /// The system `system` of the application `app` on `model`, with the robots of
-    /// `sim_config` (their arm limits and indices).
+    /// The system `system` of the application `app` on `model` (it reads nothing of
+    /// `[sim]`: on a real robot there is none).
     ///
     /// # Errors
-    /// A robot of `app` that the model or `[sim]` does not describe.
+    /// A robot of `app` that the model does not describe.
     pub fn new(
         system: &str,
         app: &HandoverConfig,
         model: &worldmodel::Model,
-        sim_config: &sim::SimConfig,
     ) -> anyhow::Result<Self> {
         let robots = app
             .robots
             .iter()
             .enumerate()
-            .map(|(i, spec)| Robot::new(spec.clone(), i, model, sim_config))
+            .map(|(i, spec)| Robot::new(spec.clone(), i, model, app))
             .collect::<anyhow::Result<Vec<_>>>()?;
         let index_of = |name: &str, role: &str| {
             robots
@@ -116,9 +115,9 @@ impl SystemNode {
         &mut self,
         world: &mut World,
         app: &HandoverConfig,
-        pole_detection: &worldmodel::PoleDetectionConfig,
         scan: &worldmodel::LaserScan,
     ) -> anyhow::Result<Option<ScanResult>> {
+        let pole_detection = &app.pole_detection;
         let mid = handover_point(world, app, &self.robots, &self.system);
         let task = &self.task;
         let Some(robot) = self

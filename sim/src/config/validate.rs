@@ -166,7 +166,6 @@ pub(super) fn validate(c: &SimConfig) -> Result<()> {
     youbot(c)?;
     baton(c)?;
     ground(c)?;
-    pole_detection(c)?;
 
     for (i, r) in c.robots.iter().enumerate() {
         let shared = r.arm_encoders.iter().flat_map(|a| a.shared_with.iter());
@@ -398,20 +397,6 @@ fn planar(parameter: &str, p: &PoseConfig) -> Result<()> {
 
 fn ground(c: &SimConfig) -> Result<()> {
     non_negative("sim.ground.friction", c.ground.friction)
-}
-
-fn pole_detection(c: &SimConfig) -> Result<()> {
-    let p = &c.pole_detection;
-    positive("sim.pole_detection.search_radius_m", p.search_radius_m)?;
-    positive("sim.pole_detection.cluster_gap_m", p.cluster_gap_m)?;
-    non_negative("sim.pole_detection.width_tolerance_m", p.width_tolerance_m)?;
-    if p.min_points == 0 {
-        return Err(Error::invalid(
-            "sim.pole_detection.min_points",
-            "must be at least 1",
-        ));
-    }
-    Ok(())
 }
 
 /// A set of names, refusing repeats (frames) or unknown references.

@@ -130,7 +130,7 @@ pub(in crate::handover) fn stand_off(
 
 /// Keeps a base where it is.
 pub(in crate::handover) fn hold(out: &mut Commands, robot: &Robot) -> anyhow::Result<()> {
-    out.set_base_twist(robot.sim_index, 0.0, 0.0, 0.0);
+    out.set_base_twist(robot.index, 0.0, 0.0, 0.0);
     Ok(())
 }
 
