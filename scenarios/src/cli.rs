@@ -107,6 +107,7 @@ impl DistributedArgs {
             jitter_secs: self.jitter,
             watchdog_secs: self.watchdog,
             clock_file: None,
+            recorder: false,
         }
     }
 }
@@ -119,7 +120,7 @@ pub struct NodeArgs {
     #[arg(long, value_name = "PATH.toml")]
     pub scenario: Option<PathBuf>,
 
-    /// The role: sim, application or system:NAME (a system of the model).
+    /// The role: sim, application, recorder or system:NAME (a system of the model).
     #[arg(long, value_name = "ROLE", value_parser = parse_role)]
     pub role: crate::handover::distributed::Role,
 
@@ -170,6 +171,15 @@ pub struct NodeArgs {
     #[arg(long, value_name = "PATH", hide = true)]
     pub clock_file: Option<PathBuf>,
 
+    /// The recorder role: write its Rerun recording to this .rrd file.
+    #[arg(long, value_name = "PATH.rrd")]
+    pub save: Option<PathBuf>,
+
+    /// A recorder role takes part in the run: every role waits for it at the start, and the
+    /// sim publishes the ground truth for it.
+    #[arg(long)]
+    pub with_recorder: bool,
+
     /// Lock-step, speed, timeouts, faults.
     #[command(flatten)]
     pub distributed: DistributedArgs,
@@ -218,8 +228,10 @@ pub struct HandoverArgs {
     pub bag: crate::BagRecordArgs,
 
     /// Run every role (sim, application, each system) as its own process over Zenoh on
-    /// unix sockets of a fresh directory (needs the `zenoh` feature).
-    #[arg(long, conflicts_with_all = ["save", "spawn", "record_log", "record_bag", "out_mcap"], help_heading = "Distributed run")]
+    /// unix sockets of a fresh directory (needs the `zenoh` feature). With --save, a
+    /// recorder role writes the recording of what it hears (estimates, truth, errors,
+    /// topology changes).
+    #[arg(long, conflicts_with_all = ["spawn", "record_log", "record_bag", "out_mcap"], help_heading = "Distributed run")]
     pub distributed: bool,
 
     /// How a distributed run goes.

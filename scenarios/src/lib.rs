@@ -36,7 +36,7 @@ pub use cli::{
     RecordingArgs, save_path_for_run, scenario_name,
 };
 pub use handover::distributed::{
-    NodeSettings, Role as NodeRole, run_application, run_sim, run_system,
+    NodeSettings, Role as NodeRole, run_application, run_recorder, run_sim, run_system,
 };
 #[cfg(feature = "zenoh")]
 pub use handover::launch::{DistributedRun, Kill, NodeOutcome, NodeRun, run_distributed, run_node};

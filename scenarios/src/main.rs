@@ -97,10 +97,12 @@ fn node(args: &scenarios::NodeArgs) -> anyhow::Result<bool> {
         multicast: args.multicast,
         settings: scenarios::NodeSettings {
             clock_file: args.clock_file.clone(),
+            recorder: args.with_recorder || args.role == scenarios::NodeRole::Recorder,
             ..args.distributed.settings(args.parent_pid)
         },
         json: args.json.clone(),
         outcome: args.outcome.clone(),
+        save: args.save.clone(),
     };
     if args.distributed.kill.is_some() {
         anyhow::bail!("--kill is an option of `handover --distributed`, not of one node");

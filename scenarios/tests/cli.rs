@@ -309,3 +309,49 @@ fn a_run_that_cannot_run_does_not_abort_the_report() {
             .all(|l| l.get("metrics").is_none() && l["error"].is_string())
     );
 }
+
+/// `--distributed --save`: a recorder process writes the run's recording (truth, estimates,
+/// errors); the recordings a distributed run has no role for are refused (exit 2, named).
+#[cfg(all(feature = "zenoh", feature = "rerun"))]
+#[test]
+fn a_distributed_run_records_through_its_recorder_role_and_refuses_the_rest() {
+    let dir = scratch("distributed-record");
+    let rrd = dir.join("run.rrd");
+    let out = scenarios(&[
+        "handover",
+        "--distributed",
+        "--lockstep",
+        "--duration",
+        "1.5",
+        "--save",
+        arg(&rrd),
+    ]);
+    // The run ends before any handover: exit 1 (a failed run), its recording written.
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let contents = scenarios::read_rrd(&rrd).unwrap();
+    let ticks = |entity: &str, component: &str| {
+        contents
+            .recording
+            .cells_of(entity, component)
+            .filter(|c| c.entity == entity)
+            .count()
+    };
+    // 1.5 s at 20 Hz: 30 control ticks, each with the truth and both views' estimates.
+    assert_eq!(ticks("/world/truth/Baton", "Transform3D:translation"), 30);
+    assert_eq!(
+        ticks("/world/youbot_a/youBot_A", "Transform3D:translation"),
+        30
+    );
+    assert_eq!(ticks("/errors/youbot_b/youBot_B", "Scalars:scalars"), 30);
+    let log = dir.join("run.csv");
+    let out = scenarios(&["handover", "--distributed", "--record-log", arg(&log)]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("--record-log"), "{stderr}");
+    assert!(!log.exists());
+}

@@ -42,6 +42,7 @@ fn lockstep() -> DistributedRun {
         program: Some(PathBuf::from(env!("CARGO_BIN_EXE_scenarios"))),
         wall_timeout: Duration::from_secs(600),
         kill: None,
+        save: None,
     }
 }
 
@@ -108,6 +109,107 @@ fn lockstep_roles_over_the_memory_hub_equal_the_single_process_run() {
         let one = run_handover(&options, &mut Recorder::disabled()).unwrap();
         assert_same(seed, &one, &over_memory_hub(&options));
     }
+}
+
+/// The recorder role writes what it hears and changes nothing: through the grasp over the
+/// in-process transport, the sim's metrics equal the single-process run's, and the
+/// recording holds the truth, each view's estimates and errors of every tracked frame, and
+/// the grasp's topology changes; the mean of each recorded error series equals the mean
+/// error the sim's metrics computed on their own from the same ticks.
+#[cfg(feature = "rerun")]
+#[test]
+fn a_recorder_role_records_truth_estimates_errors_and_changes() {
+    let seed = 2;
+    let options = options(seed, Some(14.0));
+    let one = run_handover(&options, &mut Recorder::disabled()).unwrap();
+    let path = std::env::temp_dir().join(format!("recorder_role_{}.rrd", std::process::id()));
+    let hub = MemoryHub::new();
+    let settings = NodeSettings {
+        recorder: true,
+        ..lockstep_settings()
+    };
+    let (mut sim, mut app, mut rec) = (
+        hub.endpoint("sim"),
+        hub.endpoint("application"),
+        hub.endpoint("recorder"),
+    );
+    let (mut a, mut b) = (
+        hub.endpoint("system:youbot_a"),
+        hub.endpoint("system:youbot_b"),
+    );
+    let split = std::thread::scope(|scope| {
+        let app = scope.spawn(|| run_application(&options, &settings, &mut app));
+        let a = scope.spawn(|| run_system(&options, "youbot_a", &settings, &mut a));
+        let b = scope.spawn(|| run_system(&options, "youbot_b", &settings, &mut b));
+        let rec = scope.spawn(|| scenarios::run_recorder(&options, &settings, &mut rec, &path));
+        let (metrics, _) = run_sim(&options, &settings, &mut sim).unwrap();
+        for role in [app, a, b, rec] {
+            assert_eq!(role.join().unwrap().unwrap().malformed, 0);
+        }
+        metrics
+    });
+    assert_same(seed, &one, &split);
+    let contents = scenarios::read_rrd(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    let recording = &contents.recording;
+    // A scalar cell reads `PrimitiveArray<Float64>\n[\n  4.2e-5,\n]`.
+    let value = |c: &scenarios::Cell| -> f64 {
+        let inner = c.value.split(['[', ']']).nth(1).unwrap_or("");
+        inner
+            .trim()
+            .trim_end_matches(',')
+            .parse()
+            .unwrap_or_else(|_| panic!("{c:?}"))
+    };
+    for (view, frames) in [
+        (
+            "youbot_a",
+            ["youBot A", "youBot B", "Baton", "Start Position A"],
+        ),
+        (
+            "youbot_b",
+            ["youBot A", "youBot B", "Baton", "Start Position B"],
+        ),
+    ] {
+        for frame in frames {
+            let entity = format!("/{}", scenarios::entity_path(&["world", view, frame]));
+            assert!(
+                recording
+                    .cells_of(&entity, "Transform3D:translation")
+                    .count()
+                    > 100,
+                "{entity}"
+            );
+            let truth = format!("/{}", scenarios::entity_path(&["world", "truth", frame]));
+            assert!(
+                recording
+                    .cells_of(&truth, "Transform3D:translation")
+                    .count()
+                    > 100
+            );
+            let errors = format!("/{}", scenarios::entity_path(&["errors", view, frame]));
+            let series: Vec<f64> = recording
+                .cells_of(&errors, "Scalars:scalars")
+                .filter(|c| c.entity == errors)
+                .map(value)
+                .collect();
+            #[allow(clippy::cast_precision_loss)] // a few hundred ticks
+            let mean = series.iter().sum::<f64>() / series.len() as f64;
+            let stats = &split.errors[view][frame];
+            assert_eq!(series.len() as u64, stats.samples, "{view} {frame}: ticks");
+            assert!(
+                (mean - stats.mean_m).abs() <= 1e-9 * stats.mean_m,
+                "{view} {frame}: recorded mean {mean} over {} ticks, metrics {stats:?}",
+                series.len()
+            );
+        }
+    }
+    assert!(
+        recording
+            .cells_of("/log/topology", "TextLog:text")
+            .any(|c| c.value.contains("AddPlacement") && c.value.contains("Baton")),
+        "no grasp in the topology log"
+    );
 }
 
 /// The split over processes changes nothing: a whole lock-step distributed handover equals
@@ -247,6 +349,7 @@ fn a_killed_and_restarted_system_recovers_from_the_snapshot() {
             at_secs: 12.0,
             restart_after_secs: Some(0.5),
         }),
+        save: None,
     };
     let metrics = run_distributed(&options, &run).unwrap();
     let transport = metrics.transport.as_ref().unwrap();
@@ -274,6 +377,7 @@ fn a_killed_and_restarted_system_recovers_from_the_snapshot() {
 fn a_kill_in_lockstep_is_refused() {
     let run = DistributedRun {
         kill: Some("system:youbot_b@3".parse().unwrap()),
+        save: None,
         ..lockstep()
     };
     let error = run_distributed(&options(1, Some(5.0)), &run).unwrap_err();

@@ -13,10 +13,14 @@
 //! | `sim/step/<system>` | sim → system | [`StepMsg`]: one physics step's samples and scans |
 //! | `system/<system>/reports` | system → application | [`ReportsMsg`] at a control tick |
 //! | `system/<system>/commands` | system → sim | [`CommandsMsg`] at a control tick |
-//! | `app/decision` | application → systems, sim | [`DecisionMsg`]: task, progress, changes |
-//! | `system/<system>/estimates` | system → sim | [`EstimatesMsg`], for the metrics |
+//! | `app/decision` | application → systems, sim, recorder | [`DecisionMsg`]: task, progress, changes |
+//! | `system/<system>/estimates` | system → sim, recorder | [`EstimatesMsg`], for the metrics |
 //! | `app/snapshot` | queryable of the application | [`SnapshotMsg`]: every change so far |
+//! | `sim/truth` | sim → recorder | [`TruthMsg`] at a control tick (only with a recorder) |
 //! | `sim/end` | sim → every role | [`EndMsg`] |
+//!
+//! The `recorder` (optional, `NodeSettings::recorder`) writes a Rerun recording of what it
+//! hears: each view's estimates, the sim's ground truth, their errors, the topology changes.
 //!
 //! Lock-step: the sim takes its next physics step only once every system has sent its
 //! commands and estimates of a control tick and the application its decision: the run is the
@@ -123,6 +127,18 @@ pub struct EstimatesMsg {
     pub estimates: Vec<Option<Pose>>,
 }
 
+/// The ground truth of what the views estimate at a control tick, for the recorder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TruthMsg {
+    /// The step of the tick.
+    pub step: u64,
+    /// Its time, s.
+    pub t_secs: f64,
+    /// One per tracked frame (as [`EstimatesMsg::estimates`]), in Origin, of what its
+    /// estimate stands for (a Start Position: the odometry frame).
+    pub truth: Vec<Option<Pose>>,
+}
+
 /// Every topology change so far: what a system that missed one rebuilds its model from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SnapshotMsg {
@@ -148,6 +164,8 @@ pub enum Role {
     System(String),
     /// The application.
     Application,
+    /// The Rerun recording of what it hears (optional).
+    Recorder,
 }
 
 impl std::str::FromStr for Role {
@@ -157,10 +175,11 @@ impl std::str::FromStr for Role {
         match text {
             "sim" => Ok(Role::Sim),
             "application" => Ok(Role::Application),
+            "recorder" => Ok(Role::Recorder),
             _ => match text.strip_prefix("system:") {
                 Some(name) if !name.is_empty() => Ok(Role::System(name.to_string())),
                 _ => Err(format!(
-                    "unknown role `{text}`: sim, application or system:NAME"
+                    "unknown role `{text}`: sim, application, recorder or system:NAME"
                 )),
             },
         }
@@ -172,6 +191,7 @@ impl std::fmt::Display for Role {
         match self {
             Role::Sim => f.write_str("sim"),
             Role::Application => f.write_str("application"),
+            Role::Recorder => f.write_str("recorder"),
             Role::System(name) => write!(f, "system:{name}"),
         }
     }
@@ -203,6 +223,9 @@ pub struct NodeSettings {
     /// The sim writes its simulated time there at each control tick (for the parent of a
     /// distributed run: when to kill a role).
     pub clock_file: Option<std::path::PathBuf>,
+    /// A `recorder` role takes part in the run (the handshake waits for it; the sim
+    /// publishes the ground truth for it).
+    pub recorder: bool,
 }
 
 impl Default for NodeSettings {
@@ -217,6 +240,7 @@ impl Default for NodeSettings {
             jitter_secs: 0.0,
             watchdog_secs: 0.5,
             clock_file: None,
+            recorder: false,
         }
     }
 }
@@ -341,6 +365,7 @@ pub fn run_sim(
     let (scenario, duration) = load(options)?;
     let systems = scenario.model.systems().to_vec();
     let mut reality = Reality::new(&scenario, duration)?;
+    let tracked = super::tracked_frames(&scenario.app);
     transport.subscribe("system/*/commands")?;
     transport.subscribe("system/*/estimates")?;
     transport.subscribe("app/decision")?;
@@ -398,6 +423,20 @@ pub fn run_sim(
         }
         out.samples.clear();
         reality.give_back(out);
+        if control && settings.recorder {
+            let truth = tracked
+                .iter()
+                .map(|frame| super::record::truth_of_estimate(reality.sim(), &scenario.app, frame))
+                .collect();
+            mail.put(
+                "sim/truth",
+                &TruthMsg {
+                    step,
+                    t_secs: t,
+                    truth,
+                },
+            )?;
+        }
         if control {
             if settings.lockstep {
                 let decision: DecisionMsg =
@@ -473,8 +512,9 @@ pub fn run_sim(
     Ok((reality.metrics(wall.elapsed().as_secs_f64()), figures))
 }
 
-/// Every role of a run of `scenario`: `sim`, `application`, one `system:NAME` per system.
-fn roles_of(scenario: &Scenario) -> Vec<String> {
+/// Every role of a run of `scenario`: `sim`, `application`, one `system:NAME` per system,
+/// and `recorder` when one takes part.
+fn roles_of(scenario: &Scenario, recorder: bool) -> Vec<String> {
     let mut roles = vec!["sim".to_string(), "application".to_string()];
     roles.extend(
         scenario
@@ -483,6 +523,9 @@ fn roles_of(scenario: &Scenario) -> Vec<String> {
             .iter()
             .map(|s| format!("system:{s}")),
     );
+    if recorder {
+        roles.push("recorder".to_string());
+    }
     roles
 }
 
@@ -496,10 +539,10 @@ struct Handshake {
 }
 
 impl Handshake {
-    fn new(role: &str, scenario: &Scenario) -> Self {
+    fn new(role: &str, scenario: &Scenario, recorder: bool) -> Self {
         Self {
             role: role.to_string(),
-            roles: roles_of(scenario),
+            roles: roles_of(scenario, recorder),
             heard: BTreeMap::new(),
             next_hello: Instant::now(),
         }
@@ -575,7 +618,7 @@ fn announce(
     started: impl Fn(&Mailbox<'_>, &Handshake) -> bool,
 ) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs_f64(mail.settings.peer_timeout_secs);
-    let mut handshake = Handshake::new(role, scenario);
+    let mut handshake = Handshake::new(role, scenario, mail.settings.recorder);
     loop {
         handshake.exchange(mail)?;
         if started(mail, &handshake) {
@@ -947,6 +990,109 @@ pub fn run_application(
             },
         )?;
     }
+}
+
+/// Runs the `recorder` role: a Rerun recording, written to `save`, of what it hears — the
+/// sim's ground truth of the tracked frames (`world/truth/<frame>`), each view's estimates
+/// of them (`world/<system>/<frame>`) and their errors (`errors/<system>/<frame>`, m), and
+/// the application's topology changes (`log/topology`). It reads nothing but messages.
+///
+/// # Errors
+/// A malformed scenario, the recording cannot be written, a transport failure, a silent run.
+pub fn run_recorder(
+    options: &HandoverOptions,
+    settings: &NodeSettings,
+    transport: &mut dyn Transport,
+    save: &std::path::Path,
+) -> anyhow::Result<TransportFigures> {
+    use crate::entity_path;
+    let (scenario, _) = load(options)?;
+    let frames = super::tracked_frames(&scenario.app);
+    let systems = scenario.model.systems().to_vec();
+    let id = crate::recording_id(&scenario.name, options.seed);
+    let mut recorder = crate::Recorder::to_file(save, &id)?;
+    transport.subscribe("system/*/estimates")?;
+    transport.subscribe("sim/truth")?;
+    transport.subscribe("app/decision")?;
+    transport.subscribe("sim/end")?;
+    // Declared last: a peer that has heard this role knows every subscription above.
+    transport.subscribe("hello/*")?;
+    let mut mail = Mailbox::new(transport, settings.clone());
+    announce(&mut mail, "recorder", &scenario, |m, _| {
+        has(m, "sim/truth") || has(m, "sim/end")
+    })?;
+    // The truth of the last ticks by step: the estimates of a tick are placed at its time.
+    let mut truths: BTreeMap<u64, TruthMsg> = BTreeMap::new();
+    let mut waiting: Vec<(String, EstimatesMsg)> = Vec::new();
+    let mut heard = Instant::now();
+    loop {
+        let mut any = false;
+        while let Some(truth) = mail.take::<TruthMsg>("sim/truth") {
+            any = true;
+            recorder.set_time_secs(truth.t_secs);
+            for (frame, pose) in frames.iter().zip(&truth.truth) {
+                if let Some(pose) = pose {
+                    recorder.log_axes(&entity_path(&["world", "truth", frame]), pose, 0.1);
+                }
+            }
+            truths.insert(truth.step, truth);
+            while truths.len() > 1000 {
+                truths.pop_first();
+            }
+        }
+        for system in &systems {
+            while let Some(e) = mail.take::<EstimatesMsg>(&format!("system/{system}/estimates")) {
+                any = true;
+                waiting.push((system.clone(), e));
+            }
+        }
+        // Estimates wait for their tick's truth (another publisher's: it may come later).
+        let newest = truths.last_key_value().map_or(0, |(step, _)| *step);
+        let ready: Vec<(String, EstimatesMsg)>;
+        (ready, waiting) = waiting.into_iter().partition(|(_, e)| e.step <= newest);
+        for (system, e) in ready {
+            let Some(truth) = truths.get(&e.step) else {
+                continue; // a tick whose truth never came (lost, free-running)
+            };
+            recorder.set_time_secs(truth.t_secs);
+            for ((frame, estimate), real) in frames.iter().zip(&e.estimates).zip(&truth.truth) {
+                let Some(estimate) = estimate else { continue };
+                recorder.log_axes(&entity_path(&["world", &system, frame]), estimate, 0.1);
+                if let Some(real) = real {
+                    let error = (estimate.translation.vector - real.translation.vector).norm();
+                    recorder.log_scalar(&entity_path(&["errors", &system, frame]), error);
+                }
+            }
+        }
+        while let Some(d) = mail.take::<DecisionMsg>("app/decision") {
+            any = true;
+            if !d.changes.is_empty() {
+                recorder.set_time_secs(d.t_secs);
+                for (k, change) in d.changes.iter().enumerate() {
+                    let text = format!(
+                        "#{} at {:.3} s: {change:?}",
+                        d.first_seq + k as u64,
+                        d.t_secs
+                    );
+                    recorder.log_text("log/topology", "INFO", &text);
+                }
+            }
+        }
+        if has(&mail, "sim/end") {
+            break;
+        }
+        if any {
+            heard = Instant::now();
+        } else if heard.elapsed().as_secs_f64() > settings.peer_timeout_secs {
+            bail!(
+                "recorder: the run has been silent for {} s",
+                settings.peer_timeout_secs
+            );
+        }
+        mail.pump(Duration::from_millis(20), None)?;
+    }
+    recorder.finish()?;
+    Ok(mail.figures.clone())
 }
 
 #[cfg(test)]

@@ -49,6 +49,8 @@ pub struct NodeRun {
     /// Where the role writes its [`NodeOutcome`] in the wire encoding (lossless: a parent
     /// reads it back bit for bit, where JSON's decimal floats need not parse back exactly).
     pub outcome: Option<PathBuf>,
+    /// The recorder role's Rerun recording (`--save`).
+    pub save: Option<PathBuf>,
 }
 
 /// Runs one role until the run ends (or a peer falls silent, or the parent dies); `Ok(true)`
@@ -92,6 +94,21 @@ pub fn run_node(run: &NodeRun) -> anyhow::Result<bool> {
             None,
             run_application(&run.options, &run.settings, &mut transport)?,
         ),
+        Role::Recorder => {
+            let save = run
+                .save
+                .as_deref()
+                .context("the recorder role needs --save PATH.rrd")?;
+            (
+                None,
+                super::distributed::run_recorder(
+                    &run.options,
+                    &run.settings,
+                    &mut transport,
+                    save,
+                )?,
+            )
+        }
     };
     let success = metrics.as_ref().is_none_or(|m| m.success);
     let outcome = NodeOutcome {
@@ -185,6 +202,8 @@ pub struct DistributedRun {
     pub wall_timeout: Duration,
     /// A role to kill mid-run (free-running only), and when to restart it.
     pub kill: Option<Kill>,
+    /// A Rerun recording of the run by a `recorder` role, to this file.
+    pub save: Option<PathBuf>,
 }
 
 /// Runs one handover with every role its own child process on unix sockets of a fresh
@@ -215,6 +234,9 @@ pub fn run_distributed(
             .iter()
             .map(|s| Role::System(s.clone())),
     );
+    if run.save.is_some() {
+        roles.push(Role::Recorder);
+    }
     if run.kill.is_some() && run.settings.lockstep {
         bail!("--kill needs a free-running run: in lock-step the sim waits for the killed role");
     }
@@ -278,6 +300,12 @@ pub fn run_distributed(
         }
         if run.settings.lockstep {
             command.arg("--lockstep");
+        }
+        if let Some(save) = &run.save {
+            command.arg("--with-recorder");
+            if *role == Role::Recorder {
+                command.arg("--save").arg(save);
+            }
         }
         command
     };

@@ -164,6 +164,11 @@ fn run_distributed(args: &DistributedArgs, run: &OneRun<'_>) -> anyhow::Result<R
         program: None,
         wall_timeout: std::time::Duration::from_secs_f64(wall),
         kill,
+        save: run
+            .recording
+            .save
+            .as_deref()
+            .map(|path| crate::save_path_for_run(path, run.run_index, run.runs)),
     };
     crate::run_distributed(&HandoverApp::options(run), &distributed)
 }
