@@ -77,6 +77,12 @@ pub struct DistributedArgs {
     #[arg(long, value_name = "SECS", default_value_t = 0.0, value_parser = parse_non_negative)]
     pub jitter: f64,
 
+    /// Every application decision (its task and topology changes) reaches the systems this
+    /// much later, simulated s: a change then arrives after samples stamped later than it,
+    /// and each system applies it at its stamp.
+    #[arg(long, value_name = "SECS", default_value_t = 0.0, value_parser = parse_non_negative)]
+    pub change_delay: f64,
+
     /// The sim stops a system's bases when its commands have been missing this long
     /// (a driver's watchdog), simulated s.
     #[arg(long, value_name = "SECS", default_value_t = 0.5, value_parser = parse_positive)]
@@ -105,6 +111,7 @@ impl DistributedArgs {
             loss: self.loss,
             delay_secs: self.delay,
             jitter_secs: self.jitter,
+            change_delay_secs: self.change_delay,
             watchdog_secs: self.watchdog,
             clock_file: None,
             recorder: false,

@@ -212,6 +212,47 @@ fn a_recorder_role_records_truth_estimates_errors_and_changes() {
     );
 }
 
+/// Issue 18, item 3 over the wire: every decision of the application reaches the systems
+/// 0.3 s late (lock-step, so the run is deterministic). Each topology change then arrives
+/// after samples stamped later than it, is applied at its stamp, and the handover still
+/// succeeds. Measured (seed 20261213): both systems got all four changes behind their
+/// present, by up to 0.29 s (0.3 s less the physics step, 10 ms, between the decision's tick
+/// and the newest sample the view has when the change is applied).
+#[test]
+fn changes_that_arrive_after_later_samples_are_applied_at_their_stamps() {
+    let options = options(20_261_213, None);
+    let hub = MemoryHub::new();
+    let settings = NodeSettings {
+        change_delay_secs: 0.3,
+        ..lockstep_settings()
+    };
+    let (mut sim, mut app) = (hub.endpoint("sim"), hub.endpoint("application"));
+    let (mut a, mut b) = (
+        hub.endpoint("system:youbot_a"),
+        hub.endpoint("system:youbot_b"),
+    );
+    let (metrics, systems) = std::thread::scope(|scope| {
+        let app = scope.spawn(|| run_application(&options, &settings, &mut app));
+        let a = scope.spawn(|| run_system(&options, "youbot_a", &settings, &mut a));
+        let b = scope.spawn(|| run_system(&options, "youbot_b", &settings, &mut b));
+        let (metrics, _) = run_sim(&options, &settings, &mut sim).unwrap();
+        app.join().unwrap().unwrap();
+        let systems = [a.join().unwrap().unwrap(), b.join().unwrap().unwrap()];
+        (metrics, systems)
+    });
+    assert!(metrics.success, "{metrics:?}");
+    for figures in &systems {
+        // The run's four changes (the giver's grasp: Origin -> Baton removed, Gripper A ->
+        // Baton added; the receiver's grasp: Gripper B -> Baton added; the release: Gripper
+        // A -> Baton removed), each behind the view's present.
+        assert_eq!(figures.changes_behind_present, 4, "{figures:?}");
+        assert!(
+            figures.change_lag_max_secs > 0.1 && figures.change_lag_max_secs <= 0.3 + 1e-9,
+            "{figures:?}"
+        );
+    }
+}
+
 /// The split over processes changes nothing: a whole lock-step distributed handover equals
 /// the single-process run of the same seed, and carries every role's transport figures.
 #[cfg(feature = "zenoh")]

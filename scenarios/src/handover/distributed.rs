@@ -216,6 +216,9 @@ pub struct NodeSettings {
     /// Jitter on that delay: each sample waits `delay + jitter · u` more, `u` uniform in
     /// [0, 1) (seeded), in order (a link does not reorder), simulated s.
     pub jitter_secs: f64,
+    /// Every decision of the application reaches a system this much later (its task and
+    /// topology changes), simulated s.
+    pub change_delay_secs: f64,
     /// The sim stops a system's bases when that system's commands have been missing this
     /// long (free-running: a robot's driver watchdog; a killed system's robot stands),
     /// simulated s.
@@ -238,6 +241,7 @@ impl Default for NodeSettings {
             loss: 0.0,
             delay_secs: 0.0,
             jitter_secs: 0.0,
+            change_delay_secs: 0.0,
             watchdog_secs: 0.5,
             clock_file: None,
             recorder: false,
@@ -678,13 +682,20 @@ pub fn run_system(
     let mut dropped = 0u64;
     let mut last_step: Option<u64> = None;
     let mut link = Link::new(settings, scenario.sim_config.seed, system);
+    // Decisions held back by `change_delay_secs`, in order.
+    let mut late: VecDeque<DecisionMsg> = VecDeque::new();
+    let delay = settings.change_delay_secs;
     loop {
         if has(&mail, "sim/end") {
             break;
         }
         if !settings.lockstep {
             while let Some(d) = mail.take::<DecisionMsg>("app/decision") {
-                apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
+                if delay > 0.0 {
+                    late.push_back(d);
+                } else {
+                    apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
+                }
             }
         }
         let Some(step) = mail.take::<StepMsg>(&step_key) else {
@@ -710,6 +721,13 @@ pub fn run_system(
             mail.figures.missed_steps += step.step - expected;
         }
         last_step = Some(step.step);
+        while let Some(d) = late.pop_front() {
+            if d.t_secs + delay > step.t_secs {
+                late.push_front(d);
+                break;
+            }
+            apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
+        }
         #[allow(clippy::cast_precision_loss)] // latencies of at most hours
         latencies_ms.push(unix_ns().saturating_sub(step.sent_unix_ns) as f64 * 1e-6);
         for sample in step.samples {
@@ -747,7 +765,11 @@ pub fn run_system(
             if settings.lockstep {
                 let d: DecisionMsg =
                     mail.wait_for("app/decision", |d: &DecisionMsg| d.step >= step.step, None)?;
-                apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
+                if delay > 0.0 {
+                    late.push_back(d);
+                } else {
+                    apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
+                }
             }
             mail.put(
                 &format!("system/{system}/estimates"),

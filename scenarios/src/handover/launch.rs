@@ -279,6 +279,8 @@ pub fn run_distributed(
             .arg(run.settings.delay_secs.to_string())
             .arg("--jitter")
             .arg(run.settings.jitter_secs.to_string())
+            .arg("--change-delay")
+            .arg(run.settings.change_delay_secs.to_string())
             .arg("--watchdog")
             .arg(run.settings.watchdog_secs.to_string())
             .arg("--outcome")
