@@ -1222,10 +1222,10 @@ mod tests {
 
     #[test]
     fn roles_parse_and_print_back() {
-        for text in ["sim", "application", "system:youbot_b"] {
+        for text in ["sim", "application", "recorder", "system:youbot_b"] {
             assert_eq!(text.parse::<Role>().unwrap().to_string(), text);
         }
-        for bad in ["", "system:", "recorder", "System:a"] {
+        for bad in ["", "system:", "Recorder", "System:a"] {
             assert!(bad.parse::<Role>().is_err(), "{bad}");
         }
     }
