@@ -17,5 +17,5 @@ pub use log::{
     LOG_HEADER, LogEntry, LogError, LogErrorKind, LogErrors, LogRecord, LogWriter,
     SCENARIO_COMMENT, SensorLog,
 };
-pub(crate) use log::{snapshot, unit_quaternion, value_dims};
+pub(crate) use log::{snapshot, unit_quaternion, value_dims, write_first_errors};
 pub use replay::{ReplayCheckpoint, ReplayMetrics, ReplaySettings, replay, replay_recorded};

@@ -112,21 +112,7 @@ pub struct BagErrors(pub Vec<BagError>);
 
 impl fmt::Display for BagErrors {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        const SHOWN: usize = 10;
-        for (i, e) in self.0.iter().take(SHOWN).enumerate() {
-            if i > 0 {
-                writeln!(f)?;
-            }
-            write!(f, "{e}")?;
-        }
-        if self.0.len() > SHOWN {
-            write!(
-                f,
-                "\n... and {} more malformed messages",
-                self.0.len() - SHOWN
-            )?;
-        }
-        Ok(())
+        crate::offline::write_first_errors(f, &self.0, "messages")
     }
 }
 

@@ -253,18 +253,31 @@ impl LogErrors {
 
 impl fmt::Display for LogErrors {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        const SHOWN: usize = 10;
-        for (i, e) in self.0.iter().take(SHOWN).enumerate() {
-            if i > 0 {
-                writeln!(f)?;
-            }
-            write!(f, "{e}")?;
-        }
-        if self.0.len() > SHOWN {
-            write!(f, "\n... and {} more malformed rows", self.0.len() - SHOWN)?;
-        }
-        Ok(())
+        write_first_errors(f, &self.0, "rows")
     }
+}
+
+/// The first ten of `errors`, one a line, then how many more malformed `what` there are.
+pub(crate) fn write_first_errors<E: fmt::Display>(
+    f: &mut fmt::Formatter<'_>,
+    errors: &[E],
+    what: &str,
+) -> fmt::Result {
+    const SHOWN: usize = 10;
+    for (i, e) in errors.iter().take(SHOWN).enumerate() {
+        if i > 0 {
+            writeln!(f)?;
+        }
+        write!(f, "{e}")?;
+    }
+    if errors.len() > SHOWN {
+        write!(
+            f,
+            "\n... and {} more malformed {what}",
+            errors.len() - SHOWN
+        )?;
+    }
+    Ok(())
 }
 
 impl std::error::Error for LogErrors {}
