@@ -3,40 +3,8 @@
 
 use super::*;
 
-const MODEL: &str = r#"
-[model]
-systems = ["robot"]
-frames = ["Origin", "Start", "Robot", "Sender"]
-[[model.relations]]
-kind = "static"
-from = "Origin"
-to = "Sender"
-transform = { translation = [1.0, 0.0, 0.0] }
-[[model.relations]]
-kind = "placement"
-from = "Origin"
-to = "Start"
-dof = "planar"
-[[model.relations]]
-kind = "dynamic"
-from = "Start"
-to = "Robot"
-motion = "omni_base"
-[[model.observations]]
-sensor = "odometry"
-kind = "pose"
-from = "Start"
-to = "Robot"
-noise = [0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
-systems = ["robot"]
-[[model.observations]]
-sensor = "range"
-kind = "distance"
-from = "Sender"
-to = "Robot"
-noise = [0.05]
-systems = ["robot"]
-"#;
+/// The model of the sensor-log and bag tests (shared with `tests/bag_input.rs`).
+const MODEL: &str = include_str!("../../../tests/data/range_robot.toml");
 
 fn model() -> Model {
     worldmodel::parse_model(MODEL, "m.toml").unwrap()
