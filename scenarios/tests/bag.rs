@@ -5,6 +5,8 @@
 //! (ignored tests). Foreign bags and bad input: `bag_input.rs`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests
 
+mod support;
+
 use std::path::PathBuf;
 
 use scenarios::{
@@ -65,17 +67,7 @@ fn a_recorded_handover_replays_from_its_bag_bit_for_bit() {
         |e| matches!(&e.record, LogRecord::Remove { from, to } if from == "Origin" && to == "Baton")
     ));
     let replayed = replay(model, &bag, &ReplaySettings::default(), None).unwrap();
-    let mut compared = 0;
-    for (view, frames) in &live.errors {
-        for (frame, l) in frames {
-            let r = &replayed.errors[view][frame];
-            assert_eq!(l.samples, r.samples, "{view} {frame}");
-            assert_eq!(l.mean_m.to_bits(), r.mean_m.to_bits(), "{view} {frame}");
-            assert_eq!(l.max_m.to_bits(), r.max_m.to_bits(), "{view} {frame}");
-            compared += l.samples;
-        }
-        assert_eq!(frames.len(), replayed.errors[view].len());
-    }
+    let compared = support::assert_same_errors(&live.errors, &replayed.errors);
     assert!(compared > 100, "{compared} errors compared");
 }
 

@@ -7,6 +7,8 @@
 //! their own Gaussian noise (rand_distr), written as CSV text the way any program would.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests
 
+mod support;
+
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -104,17 +106,7 @@ fn handover_record_then_replay(scenario: PathBuf, estimator: &str, duration_secs
         live.errors.keys().collect::<Vec<_>>(),
         replayed.errors.keys().collect::<Vec<_>>()
     );
-    let mut compared = 0;
-    for (view, frames) in &live.errors {
-        for (frame, l) in frames {
-            let r = &replayed.errors[view][frame];
-            assert_eq!(l.samples, r.samples, "{view} {frame}");
-            assert_eq!(l.mean_m.to_bits(), r.mean_m.to_bits(), "{view} {frame}");
-            assert_eq!(l.max_m.to_bits(), r.max_m.to_bits(), "{view} {frame}");
-            compared += l.samples;
-        }
-        assert_eq!(frames.len(), replayed.errors[view].len());
-    }
+    let compared = support::assert_same_errors(&live.errors, &replayed.errors);
     assert!(compared > 100, "{compared} errors compared");
 }
 
