@@ -16,14 +16,10 @@ use scenarios::{
 };
 use worldmodel::Model;
 
-fn asset(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../assets")
-        .join(name)
-}
+use support::asset;
 
 fn temp(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("scenarios_bag_{}_{name}", std::process::id()))
+    support::temp("bag", name)
 }
 
 /// The log at `csv` written as a bag and read back, with its model.

@@ -23,14 +23,10 @@ use scenarios::{
 };
 use worldmodel::{Model, Pose};
 
-fn asset(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../assets")
-        .join(name)
-}
+use support::asset;
 
 fn temp(name: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("scenarios_offline_{}_{name}", std::process::id()))
+    support::temp("offline", name)
 }
 
 fn model_of(text: &str) -> Model {
