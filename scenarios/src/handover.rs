@@ -175,7 +175,6 @@ pub fn run_handover_recorded(
 /// lock-step distributed run passes them.
 pub struct HandoverRun {
     app: HandoverConfig,
-    pole_detection: sim::PoleDetectionConfig,
     reality: Reality,
     world: World,
     /// One per system of the model, in the model's order.
@@ -217,7 +216,6 @@ impl HandoverRun {
         record::model_graph(recorder, &world, 0.0);
         Ok(Self {
             roles: scenario.roles()?,
-            pole_detection: scenario.app.pole_detection.clone(),
             app: scenario.app,
             reality,
             world,
@@ -288,7 +286,8 @@ impl HandoverRun {
         };
         if self.log.records_scans() {
             let diameter_m = self.app.baton_diameter_m;
-            self.log.scan(t, scan, diameter_m, &self.pole_detection)?;
+            self.log
+                .scan(t, scan, diameter_m, &self.app.pole_detection)?;
         } else if let Some(sample) = &result.sample {
             self.log.sample(t, &scan.receiver, sample, false)?;
         }

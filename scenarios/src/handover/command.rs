@@ -71,18 +71,19 @@ impl Commands {
     }
 
     /// Applies every command to the simulation, in order, and empties the list;
-    /// `sim_index[i]` is the simulation's index of the application's robot `i`.
+    /// `sim_index(i)` is the simulation's index of the application's robot `i`.
     ///
     /// # Errors
     /// A robot the application does not have; the first command the simulation refuses (a
     /// non-finite value).
-    pub fn apply_to(&mut self, sim: &mut sim::World, sim_index: &[usize]) -> anyhow::Result<()> {
+    pub fn apply_to(
+        &mut self,
+        sim: &mut sim::World,
+        sim_index: impl Fn(usize) -> Option<usize>,
+    ) -> anyhow::Result<()> {
         for Actuation { robot, command } in self.0.drain(..) {
-            let robot = *sim_index.get(robot).ok_or_else(|| {
-                anyhow::anyhow!(
-                    "a command for robot #{robot}: the application has {}",
-                    sim_index.len()
-                )
+            let robot = sim_index(robot).ok_or_else(|| {
+                anyhow::anyhow!("a command for robot #{robot}, which the application does not have")
             })?;
             match command {
                 Command::BaseTwist {

@@ -235,8 +235,7 @@ impl Robot {
             self.steady.pop_front();
         }
         self.steady.push_back(seen);
-        let window: Vec<Vector3<f64>> = self.steady.iter().copied().collect();
-        median(&window).unwrap_or(seen)
+        median(self.steady.make_contiguous()).unwrap_or(seen)
     }
 
     /// Where to look for the baton in a scan stamped `stamp_secs`, in the Sensor frame, and
@@ -503,11 +502,11 @@ pub(super) fn along(from: &Vector3<f64>, to: &Vector3<f64>, distance_m: f64) -> 
     }
 }
 
-/// The component-wise median of points (`None` for none).
 /// How many control ticks of estimates [`Robot::steady_baton`] takes the median of (1 s at
 /// the shipped 20 Hz: ten scans of a 10 Hz laser).
 const STEADY_TICKS: usize = 20;
 
+/// The component-wise median of points (`None` for none).
 pub(super) fn median(points: &[Vector3<f64>]) -> Option<Vector3<f64>> {
     if points.is_empty() {
         return None;

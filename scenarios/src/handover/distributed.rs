@@ -567,7 +567,8 @@ pub fn run_system(
     let mut dropped = 0u64;
     let mut last_step: Option<u64> = None;
     let mut link = Link::new(settings, scenario.sim_config.seed, system);
-    // Decisions held back by `change_delay_secs`, in order.
+    // Decisions not applied yet, in order: each is applied at the first step at least
+    // `change_delay_secs` after its tick (without a delay: at once).
     let mut late: VecDeque<DecisionMsg> = VecDeque::new();
     let delay = settings.change_delay_secs;
     loop {
@@ -576,11 +577,7 @@ pub fn run_system(
         }
         if !settings.lockstep {
             while let Some(d) = mail.take::<DecisionMsg>("app/decision") {
-                if delay > 0.0 {
-                    late.push_back(d);
-                } else {
-                    apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
-                }
+                late.push_back(d);
             }
         }
         let Some(step) = mail.take::<StepMsg>(&step_key) else {
@@ -606,11 +603,7 @@ pub fn run_system(
             mail.figures.missed_steps += step.step - expected;
         }
         last_step = Some(step.step);
-        while let Some(d) = late.pop_front() {
-            if d.t_secs + delay > step.t_secs {
-                late.push_front(d);
-                break;
-            }
+        while let Some(d) = late.pop_front_if(|d| d.t_secs + delay <= step.t_secs) {
             apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
         }
         #[allow(clippy::cast_precision_loss)] // latencies of at most hours
@@ -650,9 +643,9 @@ pub fn run_system(
             if settings.lockstep {
                 let d: DecisionMsg =
                     mail.wait_for("app/decision", |d: &DecisionMsg| d.step >= step.step, None)?;
-                if delay > 0.0 {
-                    late.push_back(d);
-                } else {
+                late.push_back(d);
+                // Its tick's decision, at once unless `change_delay_secs` holds it back.
+                while let Some(d) = late.pop_front_if(|d| d.t_secs + delay <= step.t_secs) {
                     apply_decision(&mut world, &mut node, &mut next_seq, &d, &mut mail)?;
                 }
             }

@@ -154,9 +154,11 @@ impl Reality {
     /// The simulation refuses one (an unknown robot, a non-finite value).
     pub fn apply(&mut self, commands: &mut Commands) -> anyhow::Result<()> {
         use anyhow::Context as _;
-        let sim_index: Vec<usize> = self.robot_systems.iter().map(|(_, i)| *i).collect();
+        let robots = &self.robot_systems;
         commands
-            .apply_to(&mut self.sim, &sim_index)
+            .apply_to(&mut self.sim, |i| {
+                robots.get(i).map(|(_, sim_index)| *sim_index)
+            })
             .context("the simulation refused a command")
     }
 
